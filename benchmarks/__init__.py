@@ -1,0 +1,1 @@
+"""Commands, metrics, reports: the ``cvloop`` console script lives in :mod:`benchmarks.cli`."""

@@ -1,0 +1,50 @@
+"""``cvloop``: one console script with a subcommand per job.
+
+User errors (:class:`sim.errors.CvloopError`) print one line, ``cvloop: error: ...``, and exit 2;
+no traceback. Each subcommand is also reachable as ``python -m benchmarks.cli SUBCOMMAND``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sim.errors import CvloopError
+
+
+def _render(args) -> int:
+    from benchmarks.render import render_command
+
+    return render_command(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="one ground image and one satellite tile (or the whole map with --map)")
+    r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
+    r.add_argument("--world", default=None, help="world spec overriding the scenario's, e.g. grid:seed=3")
+    r.add_argument("--seed", type=int, default=None, help="seed of route and traffic (default: the scenario's)")
+    r.add_argument("--step", type=int, default=0, help="simulation steps (0.1 s each) driven before rendering")
+    r.add_argument("--tile-px", type=int, default=512, help="tile size [px]")
+    r.add_argument("--paper", action="store_true", help="paper resolution ground image (256x1024)")
+    r.add_argument("--map", action="store_true", help="also write map.png: the whole world overhead, route drawn")
+    r.add_argument("--out", required=True, help="output folder")
+    r.set_defaults(func=_render)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CvloopError as exc:
+        print(f"cvloop: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cvloop: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

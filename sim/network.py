@@ -1,0 +1,325 @@
+"""Road networks from three sources into one model: netgenerate, OpenStreetMap, highway-env layouts.
+
+Each source ends as a SUMO ``.net.xml`` (SUMO drives on it), read back with sumolib into
+:class:`RoadNetwork`, the geometry the world builder dresses. OSM files also yield building
+footprints and trees (:class:`OsmFeatures`).
+"""
+
+from __future__ import annotations
+
+import gzip
+import re
+import subprocess
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import frames
+from sim.errors import NetworkBuildError
+from sim.paths import cache_dir, sumo_binary, sumo_tool_env
+from sim.spec import WorldKind, WorldSpec
+
+
+@dataclass
+class Lane:
+    id: str
+    edge_id: str
+    index: int  # 0 = rightmost, as in SUMO
+    shape: np.ndarray  # [N, 2] centreline, world metres
+    width_m: float
+
+
+@dataclass
+class Edge:
+    id: str
+    from_node: str
+    to_node: str
+    lanes: list[Lane]
+    length_m: float
+    speed_mps: float
+    has_opposite: bool  # a reverse edge between the same nodes (two-way street)
+
+
+@dataclass
+class Junction:
+    id: str
+    type: str
+    shape: np.ndarray  # [N, 2] polygon, may be empty
+    n_edges: int
+
+
+@dataclass
+class RoadNetwork:
+    """Drivable geometry of a SUMO network (internal junction lanes left out)."""
+
+    net_file: Path
+    edges: dict[str, Edge]
+    junctions: list[Junction]
+    bbox: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax [m]
+    internal_lanes: list[Lane] = field(default_factory=list)
+
+    @property
+    def lanes(self) -> list[Lane]:
+        return [lane for e in self.edges.values() for lane in e.lanes]
+
+    @property
+    def total_length_m(self) -> float:
+        return float(sum(e.length_m for e in self.edges.values()))
+
+
+@dataclass
+class Building:
+    footprint: np.ndarray  # [N, 2] polygon, world metres, counter-clockwise
+    height_m: float
+
+
+@dataclass
+class Tree:
+    xy: np.ndarray  # [2]
+    canopy_radius_m: float
+    height_m: float
+
+
+@dataclass
+class OsmFeatures:
+    buildings: list[Building] = field(default_factory=list)
+    trees: list[Tree] = field(default_factory=list)
+
+
+def _run_tool(args: list[str], what: str) -> None:
+    proc = subprocess.run(args, capture_output=True, text=True, env=sumo_tool_env())
+    if proc.returncode != 0:
+        lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if "Error" in ln] or \
+                (proc.stderr + proc.stdout).strip().splitlines()[-1:] or ["(no output)"]
+        raise NetworkBuildError(f"{what} failed: {lines[0].strip()}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Sources
+
+
+def _netgenerate(spec: WorldSpec, out: Path) -> None:
+    seed = spec.seed
+    args = [sumo_binary("netgenerate"), "--seed", str(seed), "-L", str(spec.get("lanes")),
+            "--no-turnarounds", "true", "--default.speed", "13.89", "-o", str(out)]
+    if spec.kind is WorldKind.GRID:
+        p = spec.get("perturb_m")
+        args += ["--grid", "--grid.number", str(spec.get("blocks") + 1), "--grid.length", str(spec.get("block_m")),
+                 "-j", "traffic_light", "--perturb-x", str(p), "--perturb-y", str(p)]
+    elif spec.kind is WorldKind.SPIDER:
+        p = spec.get("perturb_m")
+        args += ["--spider", "--spider.arm-number", str(spec.get("arms")), "--spider.circle-number",
+                 str(spec.get("circles")), "--spider.space-radius", str(spec.get("radius_m")),
+                 "--spider.omit-center", "-j", "priority", "--perturb-x", str(p), "--perturb-y", str(p)]
+    else:
+        args += ["--rand", "--rand.iterations", str(spec.get("iterations")), "--rand.min-distance",
+                 str(spec.get("min_m")), "--rand.max-distance", str(spec.get("max_m")), "-j", "priority"]
+    _run_tool(args, "netgenerate")
+
+
+def osm_xml_path(path: Path) -> Path:
+    """netconvert reads .osm and .osm.gz; a .osm.pbf is converted to .osm first (with osmium)."""
+    if not str(path).lower().endswith(".pbf"):
+        return path
+    import osmium
+
+    out = cache_dir("osm") / (path.name[:-4] + f".{zlib.crc32(path.read_bytes()):08x}.osm")
+    if not out.exists():
+        tmp = out.with_suffix(".tmp.osm")
+        tmp.unlink(missing_ok=True)
+        try:
+            with osmium.SimpleWriter(str(tmp)) as writer:
+                for obj in osmium.FileProcessor(str(path)):
+                    writer.add(obj)
+        except RuntimeError as exc:
+            raise NetworkBuildError(f"cannot read {path}: {exc}") from None
+        tmp.rename(out)
+    return out
+
+
+def _check_osm_readable(path: Path) -> None:
+    """Fail early, with the file named, on a file that is not OSM XML."""
+    opener = gzip.open if str(path).lower().endswith(".gz") else open
+    try:
+        with opener(path, "rb") as fh:
+            head = fh.read(2048)
+    except OSError as exc:
+        raise NetworkBuildError(f"cannot read {path}: {exc}") from None
+    if b"<osm" not in head:
+        raise NetworkBuildError(f"{path} is not an OpenStreetMap XML file (no <osm> element)")
+
+
+def _netconvert_osm(spec: WorldSpec, out: Path) -> None:
+    src = osm_xml_path(Path(spec.get("path")))
+    _check_osm_readable(src)
+    _run_tool([sumo_binary("netconvert"), "--osm-files", str(src), "-o", str(out),
+               "--keep-edges.by-vclass", "passenger", "--remove-edges.isolated", "true",
+               "--geometry.remove", "true", "--junctions.join", "true", "--tls.guess-signals", "true",
+               "--osm.sidewalks", "false", "--no-turnarounds", "true",
+               "--proj.utm", "true"], f"netconvert on {spec.get('path')}")
+
+
+def _highway_env_lanes(layout: str):
+    """The lane graph of a highway-env layout: {(from, to): [lane, ...]} (its own frame)."""
+    import highway_env  # noqa: F401  (registers the envs)
+    from highway_env.envs import HighwayEnv, IntersectionEnv, MergeEnv, RoundaboutEnv
+
+    cls = {"highway": HighwayEnv, "merge": MergeEnv, "roundabout": RoundaboutEnv,
+           "intersection": IntersectionEnv}[layout]
+    env = cls()
+    env.reset(seed=0)
+    graph = env.unwrapped.road.network.graph
+    env.close()
+    return {(a, b): lanes for a, nbrs in graph.items() for b, lanes in nbrs.items()}
+
+
+def _highway_env_to_plain(layout: str, length_cap_m: float, stem: Path) -> tuple[Path, Path]:
+    """Write SUMO plain nodes / edges for a highway-env layout, y mirrored into the world frame."""
+    graph = _highway_env_lanes(layout)
+    node_pts: dict[str, list[np.ndarray]] = {}
+    edges_xml = []
+    for (a, b), lanes in graph.items():
+        length = min(lanes[0].length, length_cap_m)
+        s = np.linspace(0.0, length, max(2, int(length // 2.0) + 1))
+        centre = np.mean([[lane.position(si, 0.0) for si in s] for lane in lanes], axis=0)
+        xy = frames.xy_world_from_highway_env(centre)
+        node_pts.setdefault(a, []).append(xy[0])
+        node_pts.setdefault(b, []).append(xy[-1])
+        shape = " ".join(f"{x:.2f},{y:.2f}" for x, y in xy)
+        width = float(lanes[0].width_at(0.0))
+        edges_xml.append(f'  <edge id="{a}_{b}" from="{a}" to="{b}" numLanes="{len(lanes)}" speed="27.8" '
+                         f'width="{width:.2f}" spreadType="center" shape="{shape}"/>')
+    nodes_xml = [f'  <node id="{n}" x="{np.mean(p, axis=0)[0]:.2f}" y="{np.mean(p, axis=0)[1]:.2f}" type="priority"/>'
+                 for n, p in node_pts.items()]
+    nod, edg = stem.with_suffix(".nod.xml"), stem.with_suffix(".edg.xml")
+    nod.write_text("<nodes>\n" + "\n".join(nodes_xml) + "\n</nodes>\n")
+    edg.write_text("<edges>\n" + "\n".join(edges_xml) + "\n</edges>\n")
+    return nod, edg
+
+
+def _netconvert_highway(spec: WorldSpec, out: Path) -> None:
+    nod, edg = _highway_env_to_plain(spec.get("layout"), spec.get("length_m"), out.parent / "plain")
+    _run_tool([sumo_binary("netconvert"), "-n", str(nod), "-e", str(edg), "-o", str(out),
+               "--no-turnarounds", "true", "--offset.disable-normalization", "true"], "netconvert (highway-env)")
+
+
+def build_net_file(spec: WorldSpec) -> Path:
+    """The SUMO network file of a spec, built once into the cache."""
+    folder = cache_dir("nets", f"{spec.kind.value}-{spec.key}")
+    out = folder / "net.net.xml"
+    if out.exists():
+        return out
+    tmp = folder / "building.net.xml"
+    if spec.kind in (WorldKind.GRID, WorldKind.SPIDER, WorldKind.RANDOM):
+        _netgenerate(spec, tmp)
+    elif spec.kind is WorldKind.OSM:
+        _netconvert_osm(spec, tmp)
+    else:
+        _netconvert_highway(spec, tmp)
+    tmp.rename(out)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading a network
+
+
+def load_network(net_file: Path, what: str = "") -> RoadNetwork:
+    """Read a .net.xml into a RoadNetwork; raises NetworkBuildError if it has no drivable road."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file), withInternal=True)
+    edges: dict[str, Edge] = {}
+    internal: list[Lane] = []
+    pairs = set()
+    for e in net.getEdges(withInternal=True):
+        lanes = [Lane(lane.getID(), e.getID(), lane.getIndex(), np.array(lane.getShape(), dtype=float)[:, :2],
+                      float(lane.getWidth())) for lane in e.getLanes() if lane.allows("passenger")]
+        if not lanes:
+            continue
+        if e.getFunction() == "internal":
+            internal.extend(lanes)
+            continue
+        pairs.add((e.getFromNode().getID(), e.getToNode().getID()))
+        edges[e.getID()] = Edge(e.getID(), e.getFromNode().getID(), e.getToNode().getID(), lanes,
+                                float(e.getLength()), float(e.getSpeed()), False)
+    if not edges:
+        raise NetworkBuildError(f"no drivable road (no edge open to passenger cars) in {what or net_file}")
+    for e in edges.values():
+        e.has_opposite = (e.to_node, e.from_node) in pairs
+    junctions = []
+    for node in net.getNodes():
+        shape = np.array(node.getShape(), dtype=float).reshape(-1, 3 if node.getShape() and len(node.getShape()[0]) == 3 else 2)[:, :2] \
+            if node.getShape() else np.zeros((0, 2))
+        junctions.append(Junction(node.getID(), node.getType(), shape,
+                                  len(node.getIncoming()) + len(node.getOutgoing())))
+    (xmin, ymin), (xmax, ymax) = net.getBBoxXY()
+    return RoadNetwork(Path(net_file), edges, junctions, (xmin, ymin, xmax, ymax), internal)
+
+
+# ----------------------------------------------------------------------------------------------
+# OSM features: buildings and trees
+
+
+_NUM = re.compile(r"[-+]?\d*\.?\d+")
+
+
+def _parse_height(tags) -> float | None:
+    h = tags.get("height")
+    if h:
+        m = _NUM.search(h)
+        if m:
+            value = float(m.group())
+            return value * 0.3048 if "ft" in h or "'" in h else value
+    levels = tags.get("building:levels")
+    if levels:
+        m = _NUM.search(levels)
+        if m:
+            return 3.0 * float(m.group()) + 1.0
+    return None
+
+
+def read_osm_features(path: Path, net_file: Path, rng: np.random.Generator, style_height_m) -> OsmFeatures:
+    """Building footprints (heights from tags, else from ``style_height_m(rng)``) and trees of an OSM file.
+
+    Coordinates are projected exactly as netconvert projected the roads (sumolib's convertLonLat2XY).
+    """
+    import osmium
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file))
+    feats = OsmFeatures()
+    src = osm_xml_path(Path(path))
+
+    def xy_of(lon, lat):
+        return net.convertLonLat2XY(lon, lat)
+
+    try:
+        fp = osmium.FileProcessor(str(src)).with_locations().with_areas()
+        for obj in fp:
+            tags = obj.tags
+            if obj.is_node() and tags.get("natural") == "tree":
+                x, y = xy_of(obj.location.lon, obj.location.lat)
+                feats.trees.append(Tree(np.array([x, y]), float(rng.uniform(2.0, 4.5)), float(rng.uniform(6.0, 12.0))))
+            elif obj.is_area() and "building" in tags:
+                for ring in obj.outer_rings():
+                    pts = np.array([xy_of(n.lon, n.lat) for n in ring], dtype=float)
+                    if len(pts) < 4:
+                        continue
+                    pts = pts[:-1] if np.allclose(pts[0], pts[-1]) else pts
+                    area2 = np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
+                    if area2 < 0:
+                        pts = pts[::-1]
+                    h = _parse_height(tags)
+                    feats.buildings.append(Building(pts, h if h else float(style_height_m(rng))))
+            elif obj.is_way() and tags.get("natural") == "tree_row":
+                pts = np.array([xy_of(n.lon, n.lat) for n in obj.nodes], dtype=float)
+                for a, b in zip(pts[:-1], pts[1:]):
+                    n = max(1, int(np.linalg.norm(b - a) // 9.0))
+                    for t in np.arange(n) / n:
+                        feats.trees.append(Tree(a + t * (b - a), float(rng.uniform(2.0, 4.0)), float(rng.uniform(6.0, 11.0))))
+    except (RuntimeError, osmium.InvalidLocationError) as exc:
+        raise NetworkBuildError(f"cannot read OSM features of {path}: {exc}") from None
+    return feats

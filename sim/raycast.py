@@ -1,0 +1,244 @@
+"""Per-column ray casting of the scene's solids into a level pinhole image (numba).
+
+For a level camera every image column is a vertical plane through the camera centre. One ray per
+column, in the ground plane, is intersected exactly with each candidate solid's outline (prism
+edges, cylinder and canopy circles); each hit covers one interval of rows per part (wall, roof,
+canopy silhouette from the tangent lines to the ellipse in that plane). Hits are painted far to
+near, which gives exact occlusion between solids of these shapes. Ray parameter ``t`` is the
+forward depth [m] (the ray direction has unit forward component).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+MAX_HITS = 96
+KIND_FACADE, KIND_CAR_BODY, KIND_CAR_CABIN, KIND_PLAIN = 0, 1, 2, 3
+HIT_PRISM, HIT_CYL, HIT_ELL = 0, 1, 2
+
+
+@njit(cache=True, inline="always")
+def _hash01(a, b, c):
+    """Deterministic pseudo-random number in [0, 1) from three integers."""
+    h = (a * 374761393 + b * 668265263 + c * 2147483647) & 0xFFFFFFFF
+    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
+    h = h ^ (h >> 16)
+    return (h & 0xFFFFFF) / 16777216.0
+
+
+@njit(cache=True)
+def _facade(kind, colour, sw, z, z1, pid):
+    """Wall colour (r, g, b) at distance ``sw`` along the wall and height ``z`` [m]."""
+    n = 0.94 + 0.12 * _hash01(int(sw * 12.0), int(z * 12.0), pid)
+    r, g, b = colour[0] * n, colour[1] * n, colour[2] * n
+    if kind == KIND_FACADE:
+        fz = z / 3.1 - math.floor(z / 3.1)
+        fs = sw / 2.6 - math.floor(sw / 2.6)
+        if z < 3.1:
+            win = 0.08 < fs < 0.92 and 0.12 < fz < 0.85
+        else:
+            win = 0.28 < fs < 0.72 and 0.3 < fz < 0.78 and z < z1 - 0.8
+        if win:
+            lit = 0.7 + 0.6 * _hash01(int(sw / 2.6), int(z / 3.1), pid + 17)
+            r, g, b = 55.0 * lit, 65.0 * lit, 80.0 * lit
+        elif 0.0 < fz < 0.05:  # floor line / cornice
+            r, g, b = r * 0.8, g * 0.8, b * 0.8
+    elif kind == KIND_CAR_BODY:
+        if z < 0.33:
+            r, g, b = 28.0, 28.0, 30.0
+        elif z > 0.85:
+            r, g, b = r * 1.1, g * 1.1, b * 1.1
+    elif kind == KIND_CAR_CABIN:
+        if z > 1.02 and z < 1.4:
+            r, g, b = 45.0, 50.0, 60.0
+    return r, g, b
+
+
+@njit(cache=True)
+def _put(img, depth, ids, row, col, r, g, b, t, oid, mix, hr, hg, hb):
+    img[row, col, 0] = r + (hr - r) * mix
+    img[row, col, 1] = g + (hg - g) * mix
+    img[row, col, 2] = b + (hb - b) * mix
+    depth[row, col] = t
+    ids[row, col] = oid
+
+
+@njit(cache=True)
+def _ellipse_slopes(tc, A, zc, B, h):
+    """Slopes m of the two lines z - h = m t through the camera tangent to the ellipse
+    ((t - tc)/A)^2 + ((z - zc)/B)^2 = 1. Returns (m_low, m_high, ok)."""
+    d = h - zc
+    K = tc * tc / (A * A) + d * d / (B * B) - 1.0
+    if K <= 0.0:
+        return -10.0, 10.0, False
+    qa = d * d / B ** 4 - K / (B * B)
+    qb = -2.0 * tc * d / (A * A * B * B)
+    qc = tc * tc / A ** 4 - K / (A * A)
+    disc = qb * qb - 4.0 * qa * qc
+    if disc < 0.0 or abs(qa) < 1e-12:
+        return -10.0, 10.0, False
+    sq = math.sqrt(disc)
+    m1 = (-qb - sq) / (2.0 * qa)
+    m2 = (-qb + sq) / (2.0 * qa)
+    return min(m1, m2), max(m1, m2), True
+
+
+@njit(cache=True)
+def render_columns(img, depth, ids, ox, oy, yaw, h, fx, fy, cx, cy,
+                   verts, start, count, z0, z1, colour, roof, kind, pid,
+                   cyl, cyl_col, cid, ell, ell_col, eid, sun, haze, haze_m):
+    """Paint solids into ``img`` [H, W, 3] float32 (pre-filled with sky and ground).
+
+    ``depth`` [H, W] (forward depth, m) and ``ids`` [H, W] (object id, -1 for none) are updated
+    where a solid is drawn. Prism i is ``verts[start[i]:start[i]+count[i]]`` (counter-clockwise);
+    ``pid``, ``cid``, ``eid`` give the ids written for prisms, cylinders and canopies.
+    ``sun`` = (x, y, z) unit vector towards the sun; ``haze`` RGB and ``haze_m`` its distance scale.
+    """
+    H, W = img.shape[0], img.shape[1]
+    c, s = math.cos(yaw), math.sin(yaw)
+    sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
+    sxh, syh = sun[0] / sun_h, sun[1] / sun_h
+    tin = np.empty(MAX_HITS)
+    tout = np.empty(MAX_HITS)
+    htype = np.empty(MAX_HITS, np.int64)
+    hidx = np.empty(MAX_HITS, np.int64)
+    hk = np.empty(MAX_HITS, np.int64)
+    hs = np.empty(MAX_HITS)
+    order = np.empty(MAX_HITS, np.int64)
+    for u in range(W):
+        a = -(u - cx) / fx  # left component per unit forward
+        dx = c - a * s
+        dy = s + a * c
+        dnorm = math.sqrt(dx * dx + dy * dy)
+        n = 0
+        for p in range(start.shape[0]):
+            t_min, t_max, k_min, s_min = 1e30, -1e30, -1, 0.0
+            st, cnt = start[p], count[p]
+            for k in range(cnt):
+                x1, y1 = verts[st + k, 0], verts[st + k, 1]
+                k2 = st + (k + 1) % cnt
+                ex, ey = verts[k2, 0] - x1, verts[k2, 1] - y1
+                det = -dx * ey + dy * ex
+                if abs(det) < 1e-12:
+                    continue
+                wx, wy = x1 - ox, y1 - oy
+                t = (-wx * ey + wy * ex) / det
+                sp = (dx * wy - dy * wx) / det
+                if sp < 0.0 or sp > 1.0 or t <= 0.05:
+                    continue
+                if t < t_min:
+                    t_min, k_min, s_min = t, st + k, sp
+                if t > t_max:
+                    t_max = t
+            if k_min >= 0 and n < MAX_HITS:
+                tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t_min, t_max, HIT_PRISM, p, k_min, s_min
+                n += 1
+        for q in range(cyl.shape[0]):
+            fxo, fyo = ox - cyl[q, 0], oy - cyl[q, 1]
+            qa = dx * dx + dy * dy
+            qb = 2.0 * (dx * fxo + dy * fyo)
+            qc = fxo * fxo + fyo * fyo - cyl[q, 2] ** 2
+            disc = qb * qb - 4 * qa * qc
+            if disc <= 0.0:
+                continue
+            sq = math.sqrt(disc)
+            t1, t2 = (-qb - sq) / (2 * qa), (-qb + sq) / (2 * qa)
+            if t1 > 0.05 and n < MAX_HITS:
+                tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t1, t2, HIT_CYL, q, 0, 0.0
+                n += 1
+        for q in range(ell.shape[0]):
+            fxo, fyo = ox - ell[q, 0], oy - ell[q, 1]
+            qa = dx * dx + dy * dy
+            qb = 2.0 * (dx * fxo + dy * fyo)
+            qc = fxo * fxo + fyo * fyo - ell[q, 3] ** 2
+            disc = qb * qb - 4 * qa * qc
+            if disc <= 0.0:
+                continue
+            sq = math.sqrt(disc)
+            t1, t2 = (-qb - sq) / (2 * qa), (-qb + sq) / (2 * qa)
+            if t1 > 0.05 and n < MAX_HITS:
+                tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t1, t2, HIT_ELL, q, 0, 0.0
+                n += 1
+        if n == 0:
+            continue
+        # Far to near (insertion sort on entry depth, descending).
+        for i in range(n):
+            order[i] = i
+        for i in range(1, n):
+            key = order[i]
+            j = i - 1
+            while j >= 0 and tin[order[j]] < tin[key]:
+                order[j + 1] = order[j]
+                j -= 1
+            order[j + 1] = key
+        for oi in range(n):
+            i = order[oi]
+            t_in, t_out = tin[i], tout[i]
+            mix = 1.0 - math.exp(-t_in * dnorm / haze_m)
+            if htype[i] == HIT_PRISM:
+                p = hidx[i]
+                za, zb = z0[p], z1[p]
+                pk = kind[p]
+                # Roof (seen from above when the prism is lower than the camera).
+                if zb < h and t_out > t_in:
+                    ra = cy + fy * (h - zb) / t_out
+                    rb = cy + fy * (h - zb) / t_in
+                    for row in range(max(0, int(math.ceil(ra))), min(H - 1, int(math.floor(rb))) + 1):
+                        tr = fy * (h - zb) / max(row - cy, 1e-6)
+                        wx, wy = ox + tr * dx, oy + tr * dy
+                        nz = 0.9 + 0.2 * _hash01(int(wx * 8.0), int(wy * 8.0), p)
+                        sh = 0.75 + 0.25 * sun[2]
+                        rr, gg, bb = roof[p, 0] * nz * sh, roof[p, 1] * nz * sh, roof[p, 2] * nz * sh
+                        if pk == KIND_CAR_CABIN:
+                            rr, gg, bb = 50.0, 55.0, 65.0
+                        _put(img, depth, ids, row, u, rr, gg, bb, tr, pid[p], mix, haze[0], haze[1], haze[2])
+                # Wall.
+                k = hk[i]
+                st, cnt = start[p], count[p]
+                k2 = st + (k - st + 1) % cnt
+                ex, ey = verts[k2, 0] - verts[k, 0], verts[k2, 1] - verts[k, 1]
+                el = math.sqrt(ex * ex + ey * ey) + 1e-9
+                lam = 0.55 + 0.45 * max(0.0, (ey * sxh - ex * syh) / el) * sun_h
+                sw = hs[i] * el
+                va = cy - fy * (zb - h) / t_in
+                vb = cy - fy * (za - h) / t_in
+                for row in range(max(0, int(math.ceil(va))), min(H - 1, int(math.floor(vb))) + 1):
+                    z = h - (row - cy) * t_in / fy
+                    rr, gg, bb = _facade(pk, colour[p], sw, z, zb, p)
+                    _put(img, depth, ids, row, u, rr * lam, gg * lam, bb * lam, t_in, pid[p], mix,
+                         haze[0], haze[1], haze[2])
+            elif htype[i] == HIT_CYL:
+                q = hidx[i]
+                px_, py_ = ox + t_in * dx - cyl[q, 0], oy + t_in * dy - cyl[q, 1]
+                lam = 0.5 + 0.5 * max(0.0, (px_ * sxh + py_ * syh) / cyl[q, 2]) * sun_h
+                va = cy - fy * (cyl[q, 4] - h) / t_in
+                vb = cy - fy * (cyl[q, 3] - h) / t_in
+                for row in range(max(0, int(math.ceil(va))), min(H - 1, int(math.floor(vb))) + 1):
+                    z = h - (row - cy) * t_in / fy
+                    nz = 0.85 + 0.3 * _hash01(int(z * 10.0), q, 3)
+                    _put(img, depth, ids, row, u, cyl_col[q, 0] * lam * nz, cyl_col[q, 1] * lam * nz,
+                         cyl_col[q, 2] * lam * nz, t_in, cid[q], mix, haze[0], haze[1], haze[2])
+            else:
+                q = hidx[i]
+                tc = 0.5 * (t_in + t_out)
+                half = 0.5 * (t_out - t_in)
+                rxy, rz = ell[q, 3], ell[q, 4]
+                # Chord half-length in t units is `half`; the cross-section's vertical semi-axis follows
+                # from the circle: b/r = sqrt(1 - (half * dnorm / r)^2).
+                frac = min(1.0, half * dnorm / rxy)
+                B = rz * frac
+                m_lo, m_hi, ok = _ellipse_slopes(tc, half, ell[q, 2], B, h)
+                if not ok:
+                    continue
+                va = cy - fy * m_hi
+                vb = cy - fy * m_lo
+                for row in range(max(0, int(math.ceil(va))), min(H - 1, int(math.floor(vb))) + 1):
+                    m = (cy - row) / fy
+                    sh = 0.55 + 0.45 * (m - m_lo) / max(m_hi - m_lo, 1e-9)
+                    nz = 0.7 + 0.6 * _hash01(u + 7 * row, row * 3 + q, q)
+                    f = sh * nz
+                    _put(img, depth, ids, row, u, ell_col[q, 0] * f, ell_col[q, 1] * f, ell_col[q, 2] * f,
+                         t_in, eid[q], mix, haze[0], haze[1], haze[2])

@@ -1,0 +1,148 @@
+"""World specs: ``kind:key=value,...`` strings parsed into a frozen, validated dataclass.
+
+Examples: ``grid``, ``grid:seed=3,blocks=8``, ``spider:arms=7``, ``random:seed=2``,
+``highway:layout=roundabout``, ``osm:path/to/map.osm`` (``.osm``, ``.osm.gz``, ``.osm.pbf``).
+A world is a pure function of its spec (the seed is part of it).
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sim.errors import WorldSpecError
+
+
+class WorldKind(str, enum.Enum):
+    GRID = "grid"
+    SPIDER = "spider"
+    RANDOM = "random"
+    OSM = "osm"
+    HIGHWAY = "highway"
+
+
+class Style(str, enum.Enum):
+    """How the world builder fills blocks: dense city, detached houses, or open country."""
+
+    URBAN = "urban"
+    SUBURBAN = "suburban"
+    RURAL = "rural"
+
+
+HIGHWAY_LAYOUTS = ("highway", "merge", "roundabout", "intersection")
+
+# Per kind: option -> (type, default, (min, max) or choices). Units in the names.
+_COMMON = {
+    "seed": (int, 0, (0, 2**31 - 1)),
+    "lanes": (int, 1, (1, 4)),
+    "parking": (float, 0.4, (0.0, 1.0)),  # fraction of streets with a parking strip
+    "trees": (float, 0.6, (0.0, 1.0)),  # fraction of sidewalks lined with trees
+}
+_OPTIONS: dict[WorldKind, dict] = {
+    WorldKind.GRID: {"blocks": (int, 6, (1, 30)), "block_m": (float, 120.0, (40.0, 400.0)),
+                     "perturb_m": (float, 8.0, (0.0, 40.0)), "style": (str, "urban", Style)},
+    WorldKind.SPIDER: {"arms": (int, 7, (3, 16)), "circles": (int, 4, (1, 20)),
+                       "radius_m": (float, 90.0, (40.0, 400.0)), "perturb_m": (float, 5.0, (0.0, 40.0)),
+                       "style": (str, "suburban", Style)},
+    WorldKind.RANDOM: {"iterations": (int, 60, (5, 2000)), "min_m": (float, 70.0, (30.0, 500.0)),
+                       "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style)},
+    WorldKind.OSM: {"path": (str, "", None), "style": (str, "urban", Style)},
+    WorldKind.HIGHWAY: {"layout": (str, "highway", HIGHWAY_LAYOUTS), "length_m": (float, 1500.0, (200.0, 10000.0)),
+                        "style": (str, "rural", Style)},
+}
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """A validated world spec. ``options`` holds every option of the kind, defaults filled in."""
+
+    kind: WorldKind
+    options: tuple[tuple[str, object], ...] = field(default_factory=tuple)
+
+    def get(self, key: str):
+        return dict(self.options)[key]
+
+    @property
+    def seed(self) -> int:
+        return int(self.get("seed"))
+
+    @property
+    def style(self) -> Style:
+        return Style(self.get("style"))
+
+    def with_options(self, **overrides) -> "WorldSpec":
+        opts = dict(self.options)
+        opts.update(overrides)
+        return parse_world_spec(self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in opts.items()))
+
+    def __str__(self) -> str:
+        return self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in self.options)
+
+    @property
+    def key(self) -> str:
+        """Short content hash naming this world's cache entries (includes the OSM file's bytes)."""
+        h = hashlib.sha1(str(self).encode())
+        if self.kind is WorldKind.OSM:
+            h.update(Path(self.get("path")).read_bytes())
+        return h.hexdigest()[:12]
+
+
+def _coerce(kind: WorldKind, key: str, raw: str, typ, bounds):
+    try:
+        value = typ(raw)
+    except ValueError:
+        raise WorldSpecError(f"world '{kind.value}': option {key}={raw!r} is not a {typ.__name__}") from None
+    if isinstance(bounds, tuple) and len(bounds) == 2 and not isinstance(bounds[0], str):
+        lo, hi = bounds
+        if not lo <= value <= hi:
+            raise WorldSpecError(f"world '{kind.value}': option {key}={value} is outside [{lo}, {hi}]")
+    elif isinstance(bounds, type) and issubclass(bounds, enum.Enum):
+        allowed = [m.value for m in bounds]
+        if value not in allowed:
+            raise WorldSpecError(f"world '{kind.value}': option {key}={value!r} is not one of {allowed}")
+    elif isinstance(bounds, tuple):
+        if value not in bounds:
+            raise WorldSpecError(f"world '{kind.value}': option {key}={value!r} is not one of {list(bounds)}")
+    return value
+
+
+def parse_world_spec(text: str | WorldSpec) -> WorldSpec:
+    """Parse ``kind[:k=v,...]``; ``osm:PATH[,k=v...]`` takes the path first. Raises WorldSpecError."""
+    if isinstance(text, WorldSpec):
+        return text
+    text = str(text).strip()
+    head, _, rest = text.partition(":")
+    try:
+        kind = WorldKind(head.strip().lower())
+    except ValueError:
+        raise WorldSpecError(
+            f"unknown world kind {head!r}; expected one of {[k.value for k in WorldKind]}") from None
+    allowed = {**_COMMON, **_OPTIONS[kind]}
+    given: dict[str, str] = {}
+    parts = [p for p in rest.split(",") if p.strip()] if rest else []
+    if kind is WorldKind.OSM and parts and "=" not in parts[0]:
+        given["path"] = parts.pop(0).strip()
+    for part in parts:
+        key, eq, value = part.partition("=")
+        key = key.strip()
+        if not eq:
+            raise WorldSpecError(f"world '{kind.value}': expected key=value, got {part!r}")
+        if key not in allowed:
+            raise WorldSpecError(f"world '{kind.value}': unknown option {key!r}; known: {sorted(allowed)}")
+        given[key] = value.strip()
+    options = {}
+    for key, (typ, default, bounds) in allowed.items():
+        options[key] = _coerce(kind, key, given[key], typ, bounds) if key in given else default
+    if kind is WorldKind.OSM:
+        path = Path(str(options["path"]))
+        if not options["path"]:
+            raise WorldSpecError("world 'osm': no file given; use osm:path/to/map.osm")
+        if not path.is_file():
+            raise WorldSpecError(f"world 'osm': file not found: {path}")
+        if not str(path).lower().endswith((".osm", ".osm.gz", ".osm.pbf")):
+            raise WorldSpecError(f"world 'osm': {path} is not .osm, .osm.gz or .osm.pbf")
+    if kind is WorldKind.RANDOM and options["min_m"] >= options["max_m"]:
+        raise WorldSpecError("world 'random': min_m must be below max_m")
+    return WorldSpec(kind, tuple(sorted(options.items())))
