@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--world", default=None, help="world spec overriding the scenario's, e.g. grid:seed=3")
     r.add_argument("--seed", type=int, default=None, help="seed of route and traffic (default: the scenario's)")
     r.add_argument("--step", type=int, default=0, help="simulation steps (0.1 s each) driven before rendering")
+    r.add_argument("--route-m", type=float, default=None, help="ego route length [m] (default: the scenario's)")
     r.add_argument("--tile-px", type=int, default=512, help="tile size [px]")
     r.add_argument("--paper", action="store_true", help="paper resolution ground image (256x1024)")
     r.add_argument("--map", action="store_true", help="also write map.png: the whole world overhead, route drawn")

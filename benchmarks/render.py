@@ -10,7 +10,7 @@ import numpy as np
 
 import frames
 from scenarios import load_scenario
-from sim.errors import CvloopError
+from sim.errors import CvloopError, RouteError
 from sim.sensors import GroundCamera, SatelliteCamera
 from sim.traffic import TrafficSim, plan_route
 from sim.world import build_world
@@ -52,8 +52,11 @@ def render_command(args) -> int:
     out = out_dir(args.out)
     print(f"building world {scenario.world} ...", flush=True)
     world = build_world(scenario.world)
-    route = plan_route(world.network, min(scenario.route.length_m, 0.9 * world.network.total_length_m),
-                       np.random.default_rng([seed, 1]))
+    length_m = scenario.route.length_m if args.route_m is None else args.route_m
+    try:
+        route = plan_route(world.network, length_m, np.random.default_rng([seed, 1]))
+    except RouteError as exc:
+        raise RouteError(f"{exc} on world {scenario.world}; ask for less with --route-m") from None
     K = frames.Intrinsics.paper() if args.paper else frames.Intrinsics.kitti_like()
     cam = GroundCamera(world, K, conditions=scenario.ground)
     sat = SatelliteCamera(world, scenario.satellite)

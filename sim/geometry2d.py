@@ -23,6 +23,12 @@ def offset_polyline(poly: np.ndarray, d: float) -> np.ndarray:
     return poly + vn * (d / cosang)[:, None]
 
 
+def offset_polygon(poly: np.ndarray, d: float) -> np.ndarray:
+    """Offset a closed counter-clockwise polygon [N, 2] by ``d`` metres inwards (negative = outwards)."""
+    closed = np.vstack([poly[-1:], poly, poly[:1]])
+    return offset_polyline(closed, d)[1:-1]
+
+
 def resample(poly: np.ndarray, step: float, start: float = 0.0, end: float | None = None):
     """Points, unit tangents and arc lengths every ``step`` metres along a polyline."""
     seg = np.diff(poly, axis=0)

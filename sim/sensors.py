@@ -22,9 +22,10 @@ import cv2
 import numpy as np
 
 import frames
-from sim import raycast
+from sim import geometry2d as g2
+from sim import draw, raycast
 from sim.materials import CANOPY_COLOUR, COARSE_STEP, colorize, grain_amplitudes, palette, periodic_noise, smooth_noise
-from sim.world import SolidKind, Solids, World, _SolidsBuilder
+from sim.world import SolidKind, Solids, World, SolidsBuilder
 
 SAT_M_PER_PX = 0.2  # resolution of the baked satellite map [m/px]
 SEASONS = tuple(CANOPY_COLOUR)
@@ -114,8 +115,6 @@ def shadow_mask(solids: Solids, geo: frames.TileGeoref, sun: np.ndarray, cars: n
             continue
         prism(solids.prism(i), float(solids.z1[i]))
     if cars is not None:
-        from sim import geometry2d as g2
-
         for x, y, yaw, length, width in cars:
             prism(g2.oriented_rect((x, y), frames.heading_vector(yaw), length, width), 1.45)
     m_px = 1.0 / geo.m_per_px
@@ -176,16 +175,18 @@ class SatelliteCamera:
 
     def _paint_tops(self, img: np.ndarray, geo: frames.TileGeoref, sun: np.ndarray) -> None:
         """Roofs, car roofs, lamp heads and canopies, lowest first (an ordered top-down fill)."""
-        from sim import geometry2d as g2
 
         s = self.world.solids
-        sh = 4
+        sh = draw.SHIFT
         sc = float(1 << sh)
         A = geo.A_uv_from_xy
         m_px = 1.0 / geo.m_per_px
 
         def px(xy):
-            return np.round((np.asarray(xy) @ A[:, :2].T + A[:, 2]) * sc).astype(np.int32)
+            return draw.px(A, xy)
+
+        def fill(poly, colour):
+            draw.fill_polygon(img, A, poly, colour, geo.m_per_px, line_type=cv2.LINE_AA)
 
         rng = np.random.default_rng([self.world.spec.seed, 13])
         items = []  # (top height, callable)
@@ -205,22 +206,22 @@ class SatelliteCamera:
                 poly = s.prism(i)
                 col = tuple(float(c) for c in s.roof_colour[i])
                 if s.kind[i] == SolidKind.FACADE and len(poly) == 4 and s.z1[i] < 10.0:
-                    _gable(img, poly, col, sun_h, px, sh)
+                    _gable(poly, col, sun_h, fill, px, img)
                 else:
-                    cv2.fillPoly(img, [px(poly)], col, cv2.LINE_AA, sh)
-                    if s.kind[i] == SolidKind.FACADE:
-                        edge = tuple(min(255.0, c * 1.25) for c in col)
-                        cv2.polylines(img, [px(poly)], True, edge, max(1, int(0.5 * m_px)), cv2.LINE_AA, sh)
-                        _roof_boxes(img, poly, col, rng, px, sh)
+                    if s.kind[i] == SolidKind.FACADE:  # parapet: a lighter rim inside the footprint
+                        fill(poly, tuple(min(255.0, c * 1.25) for c in col))
+                        fill(g2.offset_polygon(poly, 0.45), col)
+                        _roof_boxes(poly, col, rng, fill)
+                    else:
+                        fill(poly, col)
             elif what == "car":
                 x, y, yaw, length, width = self.world.sat_cars[i]
                 t = frames.heading_vector(yaw)
                 col = tuple(float(c) for c in self.world.sat_car_colour[i])
-                cv2.fillConvexPoly(img, px(g2.oriented_rect((x, y), t, length, width)), col, cv2.LINE_AA, sh)
-                cab = g2.oriented_rect(np.array([x, y]) - t * 0.06 * length, t, 0.55 * length, 0.9 * width)
-                cv2.fillConvexPoly(img, px(cab), (50.0, 55.0, 65.0), cv2.LINE_AA, sh)
-                roof = g2.oriented_rect(np.array([x, y]) - t * 0.06 * length, t, 0.3 * length, 0.8 * width)
-                cv2.fillConvexPoly(img, px(roof), col, cv2.LINE_AA, sh)
+                fill(g2.oriented_rect((x, y), t, length, width), col)
+                fill(g2.oriented_rect(np.array([x, y]) - t * 0.06 * length, t, 0.55 * length, 0.9 * width),
+                     (50.0, 55.0, 65.0))
+                fill(g2.oriented_rect(np.array([x, y]) - t * 0.06 * length, t, 0.3 * length, 0.8 * width), col)
             else:
                 x, y, zc, rxy, rz = s.ell[i]
                 tint = s.ell_tint[i]
@@ -247,8 +248,10 @@ class SatelliteCamera:
         while len(self._pyramid) <= level:
             self._pyramid.append(cv2.pyrDown(self._pyramid[-1]))
         img = self._pyramid[level]
-        g = self.map_georef
-        return img, frames.TileGeoref(g.center_xy, g.m_per_px * g.width / img.shape[1], img.shape[1], img.shape[0])
+        # cv2.pyrDown centres output pixel i on input pixel 2i: level pixel i is map pixel i * 2**level.
+        g, k = self.map_georef, 2 ** level
+        centre = g.xy_from_uv([(img.shape[1] - 1) / 2 * k, (img.shape[0] - 1) / 2 * k])
+        return img, frames.TileGeoref((float(centre[0]), float(centre[1])), g.m_per_px * k, img.shape[1], img.shape[0])
 
     def tile(self, center_xy, size_px: int | tuple[int, int] = 512, m_per_px: float | None = None,
              rotation_rad: float = 0.0) -> tuple[np.ndarray, frames.TileGeoref]:
@@ -266,8 +269,10 @@ class SatelliteCamera:
         return img, geo
 
 
-def _gable(img, poly, col, sun_h, px, sh) -> None:
-    """A pitched roof: two halves along the long axis, the sun-facing half brighter, a ridge line."""
+def _gable(poly, col, sun_h, fill, px, img) -> None:
+    """A pitched roof: two halves along the long axis, the sun-facing half brighter, a ridge line.
+
+    Drawn flat (the solid stays a prism for the ground camera); only the shading is a roof's."""
     e0, e1 = poly[1] - poly[0], poly[2] - poly[1]
     if np.linalg.norm(e0) < np.linalg.norm(e1):
         poly = np.roll(poly, -1, axis=0)
@@ -279,14 +284,13 @@ def _gable(img, poly, col, sun_h, px, sh) -> None:
     lit_b = float(np.dot(n, sun_h)) > 0
     for half, lit in ((half_a, not lit_b), (half_b, lit_b)):
         f = 1.15 if lit else 0.8
-        cv2.fillConvexPoly(img, px(half), tuple(min(255.0, c * f) for c in col), cv2.LINE_AA, sh)
-    cv2.line(img, tuple(px([m0])[0]), tuple(px([m1])[0]), tuple(min(255.0, c * 1.3) for c in col), 1, cv2.LINE_AA, sh)
+        fill(half, tuple(min(255.0, c * f) for c in col))
+    cv2.line(img, tuple(px([m0])[0]), tuple(px([m1])[0]), tuple(min(255.0, c * 1.3) for c in col), 1, cv2.LINE_AA,
+             draw.SHIFT)
 
 
-def _roof_boxes(img, poly, col, rng, px, sh) -> None:
+def _roof_boxes(poly, col, rng, fill) -> None:
     """HVAC boxes and skylights on flat roofs."""
-    from sim import geometry2d as g2
-
     c = poly.mean(axis=0)
     e = poly[1] - poly[0]
     size = np.linalg.norm(e)
@@ -296,7 +300,7 @@ def _roof_boxes(img, poly, col, rng, px, sh) -> None:
     for _ in range(rng.integers(0, 4)):
         off = rng.uniform(-0.3, 0.3, 2) * size
         box = g2.oriented_rect(c + off, t, rng.uniform(1.0, 3.0), rng.uniform(1.0, 3.0))
-        cv2.fillConvexPoly(img, px(box), tuple(min(255.0, v * rng.uniform(0.7, 1.4)) for v in col), cv2.LINE_AA, sh)
+        fill(box, tuple(min(255.0, v * rng.uniform(0.7, 1.4)) for v in col))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -458,9 +462,9 @@ class GroundCamera:
         V = A[1][0] * X + A[1][1] * Y + A[1][2]
         g0 = self._g0
         for r0, r1, lvl in self._bands:
-            k = 0.5 ** lvl
-            mu = (U[r0:r1] + 0.5) * k - 0.5
-            mv = (V[r0:r1] + 0.5) * k - 0.5
+            k = 0.5 ** lvl  # cv2.pyrDown centres output pixel i on input pixel 2i
+            mu = U[r0:r1] * k
+            mv = V[r0:r1] * k
             band = cv2.remap(self.levels[lvl], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                              borderValue=(110, 100, 80))
             img[g0 + r0:g0 + r1] = band
@@ -480,7 +484,7 @@ class GroundCamera:
         verts, z0, z1 = s.verts[gather], s.z0[pk], s.z1[pk]
         colour, roof, kind, pid = s.colour[pk], s.roof_colour[pk], s.kind[pk], pk.astype(np.int64)
         if traffic is not None and len(traffic.boxes):
-            sb = _SolidsBuilder()
+            sb = SolidsBuilder()
             for (x, y, yw, length, width), col in zip(traffic.boxes, traffic.colours):
                 sb.car((x, y), yw, length, width, col)
             d = sb.build()

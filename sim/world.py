@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 import frames
+from sim import draw
 from sim import geometry2d as g2
 from sim.errors import CvloopError
 from sim.materials import CAR_COLOURS, Mat
@@ -86,7 +87,7 @@ class Solids:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-class _SolidsBuilder:
+class SolidsBuilder:
     def __init__(self) -> None:
         self.polys: list[np.ndarray] = []
         self.pz: list[tuple[float, float]] = []
@@ -237,7 +238,7 @@ class _Painter:
         cv2.polylines(self.mats, [self.px(poly)], False, int(mat), t, cv2.LINE_8, SHIFT)
 
     def poly(self, poly, mat: Mat) -> None:
-        cv2.fillPoly(self.mats, [self.px(poly)], int(mat), cv2.LINE_8, SHIFT)
+        draw.fill_polygon(self.mats, self.raster.A_uv_from_xy, poly, int(mat), self.raster.m_per_px)
 
 
 def _style_heights(style: Style):
@@ -392,7 +393,7 @@ class _Occ:
             self.occ[sl] |= m
 
 
-def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: _SolidsBuilder, paint: _Painter,
+def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: SolidsBuilder, paint: _Painter,
                        sat_cars: list, trees_frac: float, counts: dict) -> None:
     """Buildings, parking lots, street trees, lamps and parked cars along every edge's right side."""
     p = _STYLES[style]
@@ -469,7 +470,7 @@ def _frontage(outer, length, extra_setback, p, occ, rng, heights, sb, paint, sat
         s += front + rng.uniform(*p.gap_m) if placed else 3.0
 
 
-def _tree(sb: _SolidsBuilder, xy, rng, street: bool) -> None:
+def _tree(sb: SolidsBuilder, xy, rng, street: bool) -> None:
     r = rng.uniform(2.2, 3.6) if street else rng.uniform(2.5, 5.0)
     zc = rng.uniform(4.5, 6.5) if street else rng.uniform(5.0, 8.0)
     rz = r * rng.uniform(0.7, 1.0)
@@ -480,7 +481,7 @@ def _tree(sb: _SolidsBuilder, xy, rng, street: bool) -> None:
     sb.ell_tint.append(rng.uniform(0.8, 1.2, 3).astype(np.float32))
 
 
-def _lamp(sb: _SolidsBuilder, xy, tangent, rng) -> None:
+def _lamp(sb: SolidsBuilder, xy, tangent, rng) -> None:
     h = rng.uniform(6.5, 8.0)
     sb.cyl.append((xy[0], xy[1], 0.1, 0.0, h))
     sb.cyl_col.append(np.array((110, 112, 115), np.float32))
@@ -543,7 +544,7 @@ def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts)
             counts["trees"] += 1
 
 
-def _osm_objects(feats, sb: _SolidsBuilder, paint: _Painter, occ: _Occ, rng, counts) -> None:
+def _osm_objects(feats, sb: SolidsBuilder, paint: _Painter, occ: _Occ, rng, counts) -> None:
     for b in feats.buildings:
         sb.prism(b.footprint, 0.0, b.height_m, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))], SolidKind.FACADE,
                  ROOF_COLOURS[rng.integers(len(ROOF_COLOURS))])
@@ -563,8 +564,9 @@ def build_world(spec: str | WorldSpec, progress=None) -> World:
     net = load_network(net_file, what=str(spec))
     xmin, ymin, xmax, ymax = net.bbox
     extent = (xmin - MARGIN_M, ymin - MARGIN_M, xmax + MARGIN_M, ymax + MARGIN_M)
-    w = int(np.ceil((extent[2] - extent[0]) / GROUND_M_PER_PX))
-    h = int(np.ceil((extent[3] - extent[1]) / GROUND_M_PER_PX))
+    # Sizes in multiples of 32 px, so that every 2x reduction (satellite map, pyramids) is exact.
+    w = int(np.ceil((extent[2] - extent[0]) / GROUND_M_PER_PX / 32.0)) * 32
+    h = int(np.ceil((extent[3] - extent[1]) / GROUND_M_PER_PX / 32.0)) * 32
     extent = (extent[0], extent[1], extent[0] + w * GROUND_M_PER_PX, extent[1] + h * GROUND_M_PER_PX)
     if w * h > 40000 * 40000:
         raise CvloopError(f"world {spec} is too large ({w * GROUND_M_PER_PX:.0f} x {h * GROUND_M_PER_PX:.0f} m)")
@@ -576,7 +578,7 @@ def build_world(spec: str | WorldSpec, progress=None) -> World:
     info = _dress_roads(net, paint, np.random.default_rng([spec.seed, 1]), style, float(spec.get("parking")))
     factor = 5
     occ = _Occ(raster, _occupancy(paint.mats, factor), factor)
-    sb = _SolidsBuilder()
+    sb = SolidsBuilder()
     sat_cars: list = []
     heights = _style_heights(style)
     if spec.kind is WorldKind.OSM:
