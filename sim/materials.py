@@ -10,6 +10,7 @@ import enum
 
 import cv2
 import numpy as np
+from numba import njit, prange
 
 
 class Mat(enum.IntEnum):
@@ -109,31 +110,53 @@ def upsample_rows(coarse: np.ndarray, step: int, r0: int, r1: int, w: int) -> np
     return sub[r0 - cr0 * step:r1 - cr0 * step, :w]
 
 
+@njit(cache=True, parallel=True)
+def _colorize_rows(mats, r0, r1, pal, grain, fine, coarse, step, shade, use_shade, out):
+    """out[0:r1-r0] = colour of material rows r0:r1 (see :func:`colorize`)."""
+    th, tw = fine.shape
+    ch, cw = coarse.shape
+    w = mats.shape[1]
+    inv = 1.0 / step
+    for rr in prange(r1 - r0):
+        r = r0 + rr
+        fr = r % th
+        cy = (r + 0.5) * inv - 0.5
+        y0 = min(max(int(np.floor(cy)), 0), ch - 2)
+        wy = min(max(cy - y0, 0.0), 1.0)
+        for c in range(w):
+            m = mats[r, c]
+            cx = (c + 0.5) * inv - 0.5
+            x0 = min(max(int(np.floor(cx)), 0), cw - 2)
+            wx = min(max(cx - x0, 0.0), 1.0)
+            co = (coarse[y0, x0] * (1 - wx) + coarse[y0, x0 + 1] * wx) * (1 - wy) + \
+                 (coarse[y0 + 1, x0] * (1 - wx) + coarse[y0 + 1, x0 + 1] * wx) * wy
+            f = 1.0 + grain[m, 0] * fine[fr, c % tw] * 0.5 + grain[m, 1] * co * 0.5
+            if use_shade:
+                f *= shade[r, c] * (1.0 / 255.0)
+            for k in range(3):
+                v = pal[m, k] * f
+                out[rr, c, k] = 0 if v < 0 else (255 if v > 255 else np.uint8(v))
+
+
 def colorize(mats: np.ndarray, pal: np.ndarray, grain: np.ndarray, fine: np.ndarray, coarse: np.ndarray,
              shade: np.ndarray | None = None, out_scale: float = 1.0, chunk: int = 1024) -> np.ndarray:
-    """Material ids [H, W] -> RGB uint8, processed in row chunks to bound memory.
+    """Material ids [H, W] -> RGB uint8, in row chunks (numba, parallel over rows).
 
-    ``fine`` is a periodic tile of noise (fine grain), ``coarse`` a smooth noise field at
-    1/COARSE_STEP of the raster's resolution, at least [H/COARSE_STEP + 1, W/COARSE_STEP + 1] (wear, patchiness; not periodic), ``shade`` an optional uint8 [H, W] factor
-    (255 = lit) for cast shadows. ``out_scale`` < 1 downsamples each chunk (INTER_AREA).
+    ``fine`` is a periodic tile of noise (fine grain); ``coarse`` a smooth noise field at
+    1/COARSE_STEP of the raster's resolution (wear, patchiness; not periodic); ``shade`` an optional
+    uint8 [H, W] factor (255 = lit) for cast shadows. ``out_scale`` < 1 downsamples each chunk
+    (INTER_AREA; 0.5 halves exactly when H and W are even).
     """
     h, w = mats.shape
-    th, tw = fine.shape
     oh, ow = int(round(h * out_scale)), int(round(w * out_scale))
     out = np.empty((oh, ow, 3), np.uint8)
-    reps = w // tw + 2
+    buf = np.empty((min(chunk, h), w, 3), np.uint8)
+    dummy = np.zeros((1, 1), np.uint8)
     for r0 in range(0, h, chunk):
         r1 = min(h, r0 + chunk)
-        m = mats[r0:r1]
-        rows = np.arange(r0, r1) % th
-        f = np.tile(fine[rows], (1, reps))[:, :w]
-        c = upsample_rows(coarse, COARSE_STEP, r0, r1, w)
-        g = grain[m]
-        factor = 1.0 + g[..., 0] * f * 0.5 + g[..., 1] * c * 0.5
-        if shade is not None:
-            factor *= shade[r0:r1].astype(np.float32) * (1.0 / 255.0)
-        rgb = pal[m] * factor[..., None]
-        rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+        _colorize_rows(mats, r0, r1, pal.astype(np.float32), grain.astype(np.float32), fine, coarse,
+                       COARSE_STEP, shade if shade is not None else dummy, shade is not None, buf)
+        rgb = buf[:r1 - r0]
         o0, o1 = int(round(r0 * out_scale)), int(round(r1 * out_scale))
         out[o0:o1] = rgb if out_scale == 1.0 else cv2.resize(rgb, (ow, o1 - o0), interpolation=cv2.INTER_AREA)
     return out

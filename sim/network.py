@@ -154,11 +154,16 @@ def _check_osm_readable(path: Path) -> None:
 def _netconvert_osm(spec: WorldSpec, out: Path) -> None:
     src = osm_xml_path(Path(spec.get("path")))
     _check_osm_readable(src)
-    _run_tool([sumo_binary("netconvert"), "--osm-files", str(src), "-o", str(out),
-               "--keep-edges.by-vclass", "passenger", "--remove-edges.isolated", "true",
-               "--geometry.remove", "true", "--junctions.join", "true", "--tls.guess-signals", "true",
-               "--osm.sidewalks", "false", "--no-turnarounds", "true",
-               "--proj.utm", "true"], f"netconvert on {spec.get('path')}")
+    try:
+        _run_tool([sumo_binary("netconvert"), "--osm-files", str(src), "-o", str(out),
+                   "--keep-edges.by-vclass", "passenger", "--remove-edges.isolated", "true",
+                   "--geometry.remove", "true", "--junctions.join", "true", "--tls.guess-signals", "true",
+                   "--osm.sidewalks", "false", "--no-turnarounds", "true",
+                   "--proj.utm", "true"], f"netconvert on {spec.get('path')}")
+    except NetworkBuildError as exc:
+        if "No edges loaded" in str(exc):
+            raise NetworkBuildError(f"no drivable road (no way open to passenger cars) in {spec.get('path')}") from None
+        raise
 
 
 def _highway_env_lanes(layout: str):

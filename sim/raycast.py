@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 MAX_HITS = 96
 KIND_FACADE, KIND_CAR_BODY, KIND_CAR_CABIN, KIND_PLAIN = 0, 1, 2, 3
@@ -86,35 +86,40 @@ def _ellipse_slopes(tc, A, zc, B, h):
     return min(m1, m2), max(m1, m2), True
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def render_columns(img, depth, ids, ox, oy, yaw, h, fx, fy, cx, cy,
-                   verts, start, count, z0, z1, colour, roof, kind, pid,
-                   cyl, cyl_col, cid, ell, ell_col, eid, sun, haze, haze_m):
+                   verts, start, count, z0, z1, colour, roof, kind, pid, prange_u,
+                   cyl, cyl_col, cid, crange_u, ell, ell_col, eid, erange_u, sun, haze, haze_m):
     """Paint solids into ``img`` [H, W, 3] float32 (pre-filled with sky and ground).
 
     ``depth`` [H, W] (forward depth, m) and ``ids`` [H, W] (object id, -1 for none) are updated
     where a solid is drawn. Prism i is ``verts[start[i]:start[i]+count[i]]`` (counter-clockwise);
-    ``pid``, ``cid``, ``eid`` give the ids written for prisms, cylinders and canopies.
+    ``pid``, ``cid``, ``eid`` give the ids written for prisms, cylinders and canopies; ``*range_u``
+    [N, 2] the (conservative) column range each solid can cover, so columns skip the others.
+    Columns are independent and run in parallel (numba threads).
     ``sun`` = (x, y, z) unit vector towards the sun; ``haze`` RGB and ``haze_m`` its distance scale.
     """
     H, W = img.shape[0], img.shape[1]
     c, s = math.cos(yaw), math.sin(yaw)
     sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
     sxh, syh = sun[0] / sun_h, sun[1] / sun_h
-    tin = np.empty(MAX_HITS)
-    tout = np.empty(MAX_HITS)
-    htype = np.empty(MAX_HITS, np.int64)
-    hidx = np.empty(MAX_HITS, np.int64)
-    hk = np.empty(MAX_HITS, np.int64)
-    hs = np.empty(MAX_HITS)
-    order = np.empty(MAX_HITS, np.int64)
-    for u in range(W):
+    TIN = np.empty((W, MAX_HITS))
+    TOUT = np.empty((W, MAX_HITS))
+    HTYPE = np.empty((W, MAX_HITS), np.int64)
+    HIDX = np.empty((W, MAX_HITS), np.int64)
+    HK = np.empty((W, MAX_HITS), np.int64)
+    HS = np.empty((W, MAX_HITS))
+    ORDER = np.empty((W, MAX_HITS), np.int64)
+    for u in prange(W):
+        tin, tout, htype, hidx, hk, hs, order = TIN[u], TOUT[u], HTYPE[u], HIDX[u], HK[u], HS[u], ORDER[u]
         a = -(u - cx) / fx  # left component per unit forward
         dx = c - a * s
         dy = s + a * c
         dnorm = math.sqrt(dx * dx + dy * dy)
         n = 0
         for p in range(start.shape[0]):
+            if u < prange_u[p, 0] or u > prange_u[p, 1]:
+                continue
             t_min, t_max, k_min, s_min = 1e30, -1e30, -1, 0.0
             st, cnt = start[p], count[p]
             for k in range(cnt):
@@ -137,6 +142,8 @@ def render_columns(img, depth, ids, ox, oy, yaw, h, fx, fy, cx, cy,
                 tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t_min, t_max, HIT_PRISM, p, k_min, s_min
                 n += 1
         for q in range(cyl.shape[0]):
+            if u < crange_u[q, 0] or u > crange_u[q, 1]:
+                continue
             fxo, fyo = ox - cyl[q, 0], oy - cyl[q, 1]
             qa = dx * dx + dy * dy
             qb = 2.0 * (dx * fxo + dy * fyo)
@@ -150,6 +157,8 @@ def render_columns(img, depth, ids, ox, oy, yaw, h, fx, fy, cx, cy,
                 tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t1, t2, HIT_CYL, q, 0, 0.0
                 n += 1
         for q in range(ell.shape[0]):
+            if u < erange_u[q, 0] or u > erange_u[q, 1]:
+                continue
             fxo, fyo = ox - ell[q, 0], oy - ell[q, 1]
             qa = dx * dx + dy * dy
             qb = 2.0 * (dx * fxo + dy * fyo)

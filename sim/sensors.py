@@ -160,15 +160,19 @@ class SatelliteCamera:
         sun = sun_vector(cap.sun_azimuth_deg, cap.sun_elevation_deg)
         lit = shadow_mask(w.solids, geo, sun, cars=w.sat_cars, include_cars=False)
         lit = cv2.GaussianBlur(lit, (3, 3), 0.8)
-        img = (img.astype(np.float32) * (lit[..., None] * (1.0 / 255.0)))
+        img = cv2.multiply(img, cv2.cvtColor(lit, cv2.COLOR_GRAY2RGB), scale=1.0 / 255.0)
+        del lit
         self._paint_tops(img, geo, sun)
-        rng = np.random.default_rng([w.spec.seed, 12])
         gain = cap.exposure * np.array(cap.colour_gain, np.float32)
-        img *= gain
+        img = cv2.transform(img, np.diag(gain).astype(np.float32))
         if cap.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), cap.blur_sigma_px)
-        img += rng.standard_normal(img.shape[:2], dtype=np.float32)[..., None] * cap.noise_sigma
-        img = np.clip(img, 0, 255).astype(np.uint8)
+        if cap.noise_sigma > 0:
+            rng = np.random.default_rng([w.spec.seed, 12])
+            for r0 in range(0, img.shape[0], 512):
+                rows = img[r0:r0 + 512]
+                n = rng.standard_normal(rows.shape[:2], dtype=np.float32)[..., None] * cap.noise_sigma
+                rows[:] = np.clip(rows + n, 0, 255).astype(np.uint8)
         ok, enc = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, cap.jpeg_quality])
         img = cv2.imdecode(enc, cv2.IMREAD_COLOR)
         return geo, img
@@ -497,11 +501,44 @@ class GroundCamera:
             pid = np.concatenate([pid, 3_000_000 + np.arange(d.n_prisms)])
         cx, cy = self._level_c
         cam = xy + frames.rot2(yaw) @ np.array([self.mount.forward_m, self.mount.left_m])
+        cyl, ell = s.cyl[ck], s.ell[ek]
         raycast.render_columns(
             img, depth, ids, float(cam[0]), float(cam[1]), float(yaw), self.mount.height_m, self.K.fx, self.K.fy, cx, cy,
             np.ascontiguousarray(verts, np.float64), new_start.astype(np.int64), counts.astype(np.int64),
             z0.astype(np.float64), z1.astype(np.float64), colour.astype(np.float64), roof.astype(np.float64),
-            kind.astype(np.int64), pid,
-            np.ascontiguousarray(s.cyl[ck], np.float64), s.cyl_colour[ck].astype(np.float64), (1_000_000 + ck).astype(np.int64),
-            np.ascontiguousarray(s.ell[ek], np.float64), self._canopy[ek].astype(np.float64), (2_000_000 + ek).astype(np.int64),
+            kind.astype(np.int64), pid, self._column_ranges(verts, new_start, counts, cam, yaw),
+            np.ascontiguousarray(cyl, np.float64), s.cyl_colour[ck].astype(np.float64), (1_000_000 + ck).astype(np.int64),
+            self._circle_ranges(cyl[:, :2], cyl[:, 2], cam, yaw),
+            np.ascontiguousarray(ell, np.float64), self._canopy[ek].astype(np.float64), (2_000_000 + ek).astype(np.int64),
+            self._circle_ranges(ell[:, :2], ell[:, 3], cam, yaw),
             self.sun, self._haze, self.cond.haze_m)
+
+    def _columns_of(self, pts, cam, yaw) -> np.ndarray:
+        """Level-image column of world points [N, 2]; points behind (or beside) the camera get +-inf."""
+        d = (pts - cam) @ frames.rot2(yaw)  # vehicle axes: forward, left
+        cx = self._level_c[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = cx - self.K.fx * d[:, 1] / d[:, 0]
+        u[d[:, 0] <= 0.05] = np.nan
+        return u
+
+    def _column_ranges(self, verts, start, count, cam, yaw) -> np.ndarray:
+        """[P, 2] int column ranges of prisms (all columns when a vertex is not in front)."""
+        W = self._level_size[0]
+        if len(start) == 0:
+            return np.zeros((0, 2), np.int64)
+        u = self._columns_of(verts, cam, yaw)
+        bad = np.isnan(u)
+        lo = np.minimum.reduceat(np.where(bad, -np.inf, u), start)
+        hi = np.maximum.reduceat(np.where(bad, np.inf, u), start)
+        anybad = np.maximum.reduceat(bad.astype(np.int8), start) > 0
+        lo[anybad], hi[anybad] = -1, W
+        return np.column_stack([np.floor(np.clip(lo, -1, W)) - 1, np.ceil(np.clip(hi, -1, W)) + 1]).astype(np.int64)
+
+    def _circle_ranges(self, centres, radii, cam, yaw) -> np.ndarray:
+        """[N, 2] int column ranges of vertical cylinders (their bounding squares' corners)."""
+        n = len(centres)
+        if n == 0:
+            return np.zeros((0, 2), np.int64)
+        corners = (centres[:, None, :] + radii[:, None, None] * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])).reshape(-1, 2)
+        return self._column_ranges(corners, np.arange(0, 4 * n, 4), np.full(n, 4), cam, yaw)

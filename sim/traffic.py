@@ -97,7 +97,6 @@ class TrafficSim:
         self.density = density
         self.step_length_s = step_length_s
         self.ego_speed_mps = ego_speed_mps
-        self._rng = np.random.default_rng([seed, 31])
         self._succ = _successors(net)
         lane_km = sum(len(e.lanes) * e.length_m for e in net.edges.values()) / 1000.0
         self.n_background = int(round(density * lane_km))
@@ -124,6 +123,7 @@ class TrafficSim:
         _ACTIVE = self
         self._closed = False
         self._n_added = 0
+        self._rng = np.random.default_rng([self.seed, 31])  # background traffic: same seed, same traffic
         libsumo.route.add("ego_route", list(self.route.edges))
         libsumo.vehicle.add(EGO, "ego_route", typeID="DEFAULT_VEHTYPE", depart="0", departPos="5",
                             departSpeed="0", departLane="first")

@@ -1,0 +1,118 @@
+"""libsumo in-process: routes, determinism, close / restart, external driving; trajectory replay."""
+
+import numpy as np
+import pytest
+
+import frames
+from sim.errors import RouteError, SimulationError
+from sim.traffic import TrafficSim, plan_route
+from sim.trajectory import Trajectory
+
+
+def _drive(sim, n):
+    states = []
+    for _ in range(n):
+        assert sim.step()
+        states.append(sim.ego())
+    return states
+
+
+def test_route_of_requested_length_uses_no_edge_twice(small_world):
+    r = plan_route(small_world.network, 800.0, np.random.default_rng(0))
+    assert r.length_m >= 800.0 and len(set(r.edges)) == len(r.edges)
+
+
+def test_five_km_route_on_a_mid_size_world():
+    from sim.network import build_net_file, load_network
+    from sim.spec import parse_world_spec
+
+    net = load_network(build_net_file(parse_world_spec("grid:seed=1")))
+    r = plan_route(net, 5000.0, np.random.default_rng(0))
+    assert r.length_m >= 5000.0
+
+
+def test_route_longer_than_the_network_allows(small_world):
+    with pytest.raises(RouteError, match="longest this network allows"):
+        plan_route(small_world.network, 50_000.0, np.random.default_rng(0), tries=20)
+
+
+def test_run_close_restart_is_deterministic(small_world):
+    r = plan_route(small_world.network, 600.0, np.random.default_rng(1))
+    sim = TrafficSim(small_world.network, r, seed=4, density=10.0)
+    a = _drive(sim, 150)
+    assert sim.n_background > 0
+    sim.close()
+    with pytest.raises(SimulationError, match="closed"):
+        sim.ego()
+    sim.start()
+    b = _drive(sim, 150)
+    sim.close()
+    assert all(np.array_equal(x.xy, y.xy) and x.yaw_rad == y.yaw_rad for x, y in zip(a, b))
+    assert a[-1].distance_m > 10.0  # it moved
+
+
+def test_other_seed_gives_other_traffic(small_world):
+    r = plan_route(small_world.network, 600.0, np.random.default_rng(1))
+    with TrafficSim(small_world.network, r, seed=1, density=10.0) as s1:
+        _drive(s1, 50)
+        b1 = s1.traffic_around(1000.0).boxes
+    with TrafficSim(small_world.network, r, seed=2, density=10.0) as s2:
+        _drive(s2, 50)
+        b2 = s2.traffic_around(1000.0).boxes
+    assert b1.shape != b2.shape or not np.allclose(b1, b2)
+
+
+def test_a_second_simulation_closes_the_first(small_world):
+    r = plan_route(small_world.network, 400.0, np.random.default_rng(2))
+    first = TrafficSim(small_world.network, r, seed=0)
+    second = TrafficSim(small_world.network, r, seed=0)
+    with pytest.raises(SimulationError):
+        first.step()
+    assert second.step()
+    second.close()
+
+
+def test_ego_pose_is_the_geometric_centre_on_its_lane(small_world):
+    r = plan_route(small_world.network, 400.0, np.random.default_rng(3))
+    with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
+        s = _drive(sim, 80)[-1]
+        import libsumo
+
+        front = np.array(libsumo.vehicle.getPosition("ego"))
+        length = libsumo.vehicle.getLength("ego")
+        assert np.allclose(s.xy + length / 2 * frames.heading_vector(s.yaw_rad), front)
+        # On its lane: the centre lies within half a lane width of the lane's centreline.
+        lane = small_world.network.edges[s.edge].lanes[0]
+        seg = lane.shape
+        def dist(a, b, p):
+            t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+            return np.linalg.norm(a + t * (b - a) - p)
+
+        d = min(dist(seg[i], seg[i + 1], s.xy) for i in range(len(seg) - 1))
+        assert d < lane.width_m / 2
+
+
+def test_external_driving_places_the_ego_exactly(small_world):
+    r = plan_route(small_world.network, 400.0, np.random.default_rng(3))
+    with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
+        s = _drive(sim, 30)[-1]
+        target = s.xy + 3.0 * frames.heading_vector(s.yaw_rad) + np.array([0.3, -0.2])
+        sim.move_ego(target, s.yaw_rad + 0.05, speed_mps=0.0)
+        sim.step()
+        e = sim.ego()
+        assert np.allclose(e.xy, target, atol=1e-6)
+        assert e.yaw_rad == pytest.approx(s.yaw_rad + 0.05, abs=1e-6)
+
+
+def test_recorded_trajectory_replays_without_sumo(small_world, tmp_path):
+    r = plan_route(small_world.network, 400.0, np.random.default_rng(4))
+    with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
+        states = _drive(sim, 100)
+    traj = Trajectory.from_states(states)
+    back = Trajectory.load_csv(traj.save_csv(tmp_path / "ego.csv"))
+    assert len(back) == 100
+    assert np.allclose(back.xy, traj.xy, atol=1e-6)
+    xy, yaw = back.pose_at(states[40].time_s)
+    assert np.allclose(xy, states[40].xy, atol=1e-5) and yaw == pytest.approx(states[40].yaw_rad, abs=1e-5)
+    mid, _ = back.pose_at(0.5 * (states[40].time_s + states[41].time_s))
+    assert np.allclose(mid, 0.5 * (states[40].xy + states[41].xy), atol=1e-5)

@@ -1,0 +1,132 @@
+"""World building from the three network sources; save / reload; bad input."""
+
+import gzip
+
+import numpy as np
+import pytest
+
+from sim.errors import CvloopError, NetworkBuildError, WorldSpecError
+from sim.spec import parse_world_spec
+from sim.world import SolidKind, build_world, load_world
+from tests.osm_fixtures import write_small_town
+
+
+def test_world_has_a_stated_extent_around_its_network(small_world):
+    xmin, ymin, xmax, ymax = small_world.extent
+    nx0, ny0, nx1, ny1 = small_world.network.bbox
+    assert xmin < nx0 and ymin < ny0 and xmax > nx1 and ymax > ny1
+    h, w = small_world.mats.shape
+    assert w * small_world.raster.m_per_px == pytest.approx(xmax - xmin)
+    assert h * small_world.raster.m_per_px == pytest.approx(ymax - ymin)
+
+
+def test_world_is_dressed(small_world):
+    s = small_world.stats
+    assert s["buildings"] > 10 and s["trees"] > 10 and s["poles"] > 5 and s["parked_cars"] > 5
+    from sim.materials import Mat
+
+    present = set(np.unique(small_world.mats).tolist())
+    for m in (Mat.ASPHALT, Mat.WHITE, Mat.SIDEWALK, Mat.KERB, Mat.GRASS, Mat.PATCH, Mat.CRACK, Mat.FOUNDATION):
+        assert int(m) in present, m.name
+    # Parked cars differ between the ground time and the satellite time.
+    assert len(small_world.sat_cars) > 0
+    n_ground_cars = int(np.sum(small_world.solids.kind == SolidKind.CAR_BODY))
+    assert n_ground_cars == s["parked_cars"]
+
+
+def test_save_and_reload_round_trip(small_world, tmp_path):
+    path = small_world.save(tmp_path / "w.npz")
+    back = load_world(path)
+    assert back.spec == small_world.spec and back.extent == small_world.extent
+    assert np.array_equal(back.mats, small_world.mats)
+    for k, v in small_world.solids.arrays().items():
+        assert np.array_equal(getattr(back.solids, k), v), k
+    assert back.network.total_length_m == pytest.approx(small_world.network.total_length_m)
+
+
+@pytest.mark.parametrize("spec", ["spider:seed=2,arms=5,circles=2,radius_m=60", "random:seed=3,iterations=15"])
+def test_netgenerate_kinds_build(spec):
+    w = build_world(spec)
+    assert len(w.network.edges) > 5 and w.stats["buildings"] > 0
+
+
+def test_perturbed_grid_blocks_are_not_square():
+    w = build_world("grid:seed=1,blocks=2,block_m=100,perturb_m=8")
+    lengths = sorted(e.length_m for e in w.network.edges.values())
+    assert lengths[-1] - lengths[0] > 2.0
+
+
+@pytest.mark.parametrize("layout", ["highway", "merge", "roundabout", "intersection"])
+def test_highway_env_layouts_convert(layout):
+    w = build_world(f"highway:layout={layout},length_m=400")
+    assert len(w.network.edges) >= 1
+    assert w.network.total_length_m > 100
+
+
+def test_highway_env_lanes_keep_right_hand_traffic():
+    """highway-env's lane 1 lies below lane 0 on screen (y down) = to the right when mirrored into W."""
+    w = build_world("highway:layout=highway,length_m=300")
+    (edge,) = w.network.edges.values()
+    lanes = sorted(edge.lanes, key=lambda lane: lane.index)
+    assert len(lanes) == 4
+    # SUMO lane 0 is the rightmost; driving east (+x), right is south (-y).
+    ys = [lane.shape[:, 1].mean() for lane in lanes]
+    assert ys == sorted(ys)
+    assert edge.lanes[0].shape[-1, 0] > edge.lanes[0].shape[0, 0]
+
+
+def test_osm_import_of_a_small_file(tmp_path):
+    osm = write_small_town(tmp_path / "town.osm")
+    w = build_world(f"osm:{osm}")
+    assert len(w.network.edges) >= 8
+    heights = sorted(float(h) for h, k in zip(w.solids.z1, w.solids.kind) if k == SolidKind.FACADE)
+    assert 12.0 in heights and 10.0 in heights  # height tag; 3 levels * 3 m + 1 m
+    assert w.stats["trees"] >= 2
+    # The tagged tree lies where its lon/lat projects (between the first and second row of streets).
+    import sumolib
+
+    net = sumolib.net.readNet(str(w.network.net_file))
+    tx, ty = net.convertLonLat2XY(11.5750 + 0.5 * 0.00135, 48.1370 + 0.7 * 0.0009)
+    d = np.hypot(w.solids.ell[:, 0] - tx, w.solids.ell[:, 1] - ty)
+    assert d.min() < 1e-6
+
+
+def test_osm_gz_and_pbf_are_accepted(tmp_path):
+    osm = write_small_town(tmp_path / "town.osm")
+    gz = tmp_path / "town.osm.gz"
+    gz.write_bytes(gzip.compress(osm.read_bytes()))
+    w_gz = build_world(f"osm:{gz}")
+    import osmium
+
+    pbf = tmp_path / "town.osm.pbf"
+    with osmium.SimpleWriter(str(pbf)) as writer:
+        for obj in osmium.FileProcessor(str(osm)):
+            writer.add(obj)
+    w_pbf = build_world(f"osm:{pbf}")
+    assert len(w_gz.network.edges) == len(w_pbf.network.edges) >= 8
+
+
+def test_malformed_osm_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.osm"
+    bad.write_text("<osm><node id='1' lat='x'")
+    with pytest.raises(NetworkBuildError, match="bad.osm"):
+        build_world(f"osm:{bad}")
+
+
+def test_osm_without_drivable_road_is_a_clear_error(tmp_path):
+    osm = write_small_town(tmp_path / "paths.osm", highway="footway")
+    with pytest.raises(NetworkBuildError, match="no drivable road"):
+        build_world(f"osm:{osm}")
+
+
+@pytest.mark.parametrize("text,match", [
+    ("volcano", "unknown world kind"), ("grid:blocks=abc", "not a int"), ("grid:blocks=0", "outside"),
+    ("grid:colour=red", "unknown option"), ("highway:layout=spiral", "not one of"), ("osm:missing.osm", "not found"),
+])
+def test_bad_world_specs(text, match):
+    with pytest.raises(WorldSpecError, match=match):
+        parse_world_spec(text)
+
+
+def test_world_errors_are_cvloop_errors():
+    assert issubclass(NetworkBuildError, CvloopError) and issubclass(WorldSpecError, CvloopError)
