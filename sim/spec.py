@@ -48,7 +48,8 @@ _OPTIONS: dict[WorldKind, dict] = {
                        "style": (str, "suburban", Style)},
     WorldKind.RANDOM: {"iterations": (int, 60, (5, 2000)), "min_m": (float, 70.0, (30.0, 500.0)),
                        "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style)},
-    WorldKind.OSM: {"path": (str, "", None), "style": (str, "urban", Style)},
+    WorldKind.OSM: {"path": (str, "", None), "style": (str, "urban", Style),
+                    "fill": (int, 0, (0, 1))},  # 1: also synthesise buildings and street trees
     WorldKind.HIGHWAY: {"layout": (str, "highway", HIGHWAY_LAYOUTS), "length_m": (float, 1500.0, (200.0, 10000.0)),
                         "style": (str, "rural", Style)},
 }

@@ -394,8 +394,9 @@ class _Occ:
 
 
 def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: SolidsBuilder, paint: _Painter,
-                       sat_cars: list, trees_frac: float, counts: dict) -> None:
-    """Buildings, parking lots, street trees, lamps and parked cars along every edge's right side."""
+                       sat_cars: list, trees_frac: float, counts: dict, synthesise: bool = True) -> None:
+    """Lamps and parked cars along every edge's right side; with ``synthesise`` also street trees,
+    buildings and parking lots (OSM worlds take buildings and trees from the file instead)."""
     p = _STYLES[style]
     for e in sorted(net.edges.values(), key=lambda e: e.id):
         right = e.lanes[0]
@@ -422,7 +423,7 @@ def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: Sol
         # Street trees and lamps in the sidewalk, near the kerb.
         if inf["sidewalk_m"] > 0:
             kerb_line = g2.offset_polyline(right.shape, -(kerb_off + 0.8))
-            if inf["trees"] < trees_frac:
+            if synthesise and inf["trees"] < trees_frac:
                 pts, tans, _ = g2.resample(kerb_line, rng.uniform(8.0, 13.0), rng.uniform(3, 8), g2.polyline_length(kerb_line) - 5)
                 for c in pts:
                     if rng.random() < 0.85:
@@ -434,7 +435,7 @@ def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: Sol
                 _lamp(sb, c, t, rng)
                 counts["poles"] += 1
         # Buildings and lots facing the street; dense styles get a second row behind the first.
-        for row in range(p.rows):
+        for row in range(p.rows if synthesise else 0):
             _frontage(outer, length, row * (p.depth_m[1] + 3.0), p, occ, rng, heights, sb, paint, sat_cars, counts,
                       lots=row == 0)
 
@@ -512,8 +513,8 @@ def _parking_lot(rect, centre, t, front, depth, paint: _Painter, sb, sat_cars, r
             del b
 
 
-def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts) -> None:
-    """Background: grass / soil / dry-grass / gravel patches and yard or park trees on unoccupied ground."""
+def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts, trees: bool = True) -> None:
+    """Background: grass / soil / dry-grass / gravel patches and (``trees``) yard or park trees."""
     from sim.materials import upsample_rows
 
     h, w = paint.mats.shape
@@ -533,7 +534,7 @@ def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts)
         m[bg] = base[bg]
     # Yard / park trees on free ground.
     area_ha = (w * h) * paint.raster.m_per_px ** 2 / 1e4
-    n = rng.poisson(_STYLES[style].yard_tree_per_ha * area_ha)
+    n = rng.poisson(_STYLES[style].yard_tree_per_ha * area_ha) if trees else 0
     for _ in range(n):
         uv = rng.uniform([0, 0], [occ.occ.shape[1], occ.occ.shape[0]])
         xy = occ.geo.xy_from_uv(uv)
@@ -584,9 +585,10 @@ def build_world(spec: str | WorldSpec, progress=None) -> World:
     if spec.kind is WorldKind.OSM:
         feats = read_osm_features(spec.get("path"), net_file, np.random.default_rng([spec.seed, 3]), heights)
         _osm_objects(feats, sb, paint, occ, np.random.default_rng([spec.seed, 4]), counts)
+    synthesise = spec.kind is not WorldKind.OSM or bool(spec.get("fill"))
     _place_along_roads(net, info, occ, np.random.default_rng([spec.seed, 2]), style, heights, sb, paint, sat_cars,
-                       float(spec.get("trees")), counts)
-    _fill_open_ground(paint, occ, np.random.default_rng([spec.seed, 5]), style, sb, counts)
+                       float(spec.get("trees")), counts, synthesise)
+    _fill_open_ground(paint, occ, np.random.default_rng([spec.seed, 5]), style, sb, counts, trees=synthesise)
     solids = sb.build()
     sat = np.array([c for c, _ in sat_cars], float).reshape(-1, 5)
     sat_col = np.array([col for _, col in sat_cars], np.float32).reshape(-1, 3)

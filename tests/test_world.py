@@ -80,8 +80,10 @@ def test_osm_import_of_a_small_file(tmp_path):
     w = build_world(f"osm:{osm}")
     assert len(w.network.edges) >= 8
     heights = sorted(float(h) for h, k in zip(w.solids.z1, w.solids.kind) if k == SolidKind.FACADE)
-    assert 12.0 in heights and 10.0 in heights  # height tag; 3 levels * 3 m + 1 m
-    assert w.stats["trees"] >= 2
+    assert heights == [10.0, 12.0]  # 3 levels * 3 m + 1 m; the height tag. Nothing synthesised
+    assert w.stats["trees"] == 2 and len(w.solids.ell) == 2
+    filled = build_world(f"osm:{osm},fill=1")
+    assert filled.stats["buildings"] > 2 and filled.stats["trees"] > 2
     # The tagged tree lies where its lon/lat projects (between the first and second row of streets).
     import sumolib
 
