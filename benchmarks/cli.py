@@ -18,9 +18,48 @@ def _render(args) -> int:
     return render_command(args)
 
 
+def _run(args) -> int:
+    from benchmarks.run import run_command
+
+    return run_command(args)
+
+
+def _regress(args) -> int:
+    from benchmarks.regress import regress_command
+
+    return regress_command(args)
+
+
+def _bench(args) -> int:
+    from benchmarks.bench import bench_command
+
+    return bench_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="the main job: one closed-loop episode per scenario route")
+    r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
+    r.add_argument("--world", default=None, help="world spec overriding the scenario's")
+    r.add_argument("--localizer", default=None, help="odometry | oracle | classical (default: the scenario's)")
+    r.add_argument("--seed", type=int, default=None, help="episode seed (default: the scenario's)")
+    r.add_argument("--route-m", type=float, default=None, help="route length [m] (default: the scenario's)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--out", default="runs/run", help="output folder (default: runs/run)")
+    r.set_defaults(func=_run)
+    g = sub.add_parser("regress", help="small fixed benchmark vs the committed baseline (exit 1 on a regression)")
+    g.add_argument("--baseline", default=None, help="baseline JSON (default: benchmarks/baselines/regress.json)")
+    g.add_argument("--update", action="store_true", help="rewrite the baseline's values from this run")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=_regress)
+    b = sub.add_parser("bench", help="speed of renderer, env step and localizers -> speed.json")
+    b.add_argument("--out", default="runs/bench")
+    b.add_argument("--scenario", default="default")
+    b.add_argument("--world", default=None)
+    b.add_argument("--threads", type=int, default=1, help="numba / OpenCV threads (default 1: one core)")
+    b.add_argument("--n", type=int, default=100, help="repetitions per timing")
+    b.set_defaults(func=_bench)
     r = sub.add_parser("render", help="one ground image and one satellite tile (or the whole map with --map)")
     r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
     r.add_argument("--world", default=None, help="world spec overriding the scenario's, e.g. grid:seed=3")

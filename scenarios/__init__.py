@@ -7,6 +7,7 @@ type or an out-of-range value is a :class:`ScenarioError` naming the field (``ro
 from __future__ import annotations
 
 import dataclasses
+import enum
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,75 @@ class TrafficConfig:
         _range("traffic.density_per_lane_km", self.density_per_lane_km, 0.0, 60.0)
 
 
+class ControlMode(str, enum.Enum):
+    """Who drives the ego: SUMO along the route (``open``: localization does not change the motion)."""
+
+    OPEN = "open"
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    preset: str = "consumer"  # sim.odometry.PRESETS
+
+    def __post_init__(self):
+        from sim.odometry import PRESETS
+
+        if self.preset not in PRESETS:
+            raise ScenarioError(f"odometry.preset={self.preset!r} is not one of {sorted(PRESETS)}")
+
+
+@dataclass(frozen=True)
+class LocalizationConfig:
+    """When fixes happen and which are accepted."""
+
+    localizer: str = "classical"  # default localizer of `cvloop run` (--localizer overrides)
+    every_m: float = 10.0  # a fix every this many metres of odometry distance (0: off)
+    every_s: float = 0.0  # ... or every this many seconds (0: off)
+    confidence_threshold: float = 0.2  # fixes below this confidence are rejected
+
+    def __post_init__(self):
+        _range("localization.every_m", self.every_m, 0.0, 10_000.0)
+        _range("localization.every_s", self.every_s, 0.0, 10_000.0)
+        _range("localization.confidence_threshold", self.confidence_threshold, 0.0, 1.0)
+        if self.every_m == 0.0 and self.every_s == 0.0:
+            raise ScenarioError("localization: set every_m or every_s (both are 0)")
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """What each fix is told about the prior's uncertainty (full widths, as in the paper's sweeps)."""
+
+    rotation_noise_deg: float = 20.0  # the heading lies within prior +- rotation_noise_deg / 2
+    search_range_m: float = 40.0  # the position lies within prior +- search_range_m / 2 (east and north)
+
+    def __post_init__(self):
+        _range("prior.rotation_noise_deg", self.rotation_noise_deg, 0.0, 360.0)
+        _range("prior.search_range_m", self.search_range_m, 1.0, 200.0)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    camera: str = "default"  # "default" (128 x 512) or "paper" (256 x 1024)
+    tile_px: int = 512
+    tile_m_per_px: float = 0.2
+
+    def __post_init__(self):
+        if self.camera not in ("default", "paper"):
+            raise ScenarioError(f"sensors.camera={self.camera!r} is not one of ['default', 'paper']")
+        _range("sensors.tile_px", self.tile_px, 64, 2048)
+        _range("sensors.tile_m_per_px", self.tile_m_per_px, 0.05, 2.0)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    mode: str = "open"
+
+    def __post_init__(self):
+        allowed = [m.value for m in ControlMode]
+        if self.mode not in allowed:
+            raise ScenarioError(f"control.mode={self.mode!r} is not one of {allowed}")
+
+
 @dataclass(frozen=True)
 class Scenario:
     name: str
@@ -48,11 +118,24 @@ class Scenario:
     seed: int = 0
     route: RouteConfig = field(default_factory=RouteConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
     ground: GroundConditions = field(default_factory=GroundConditions)
     satellite: SatelliteCapture = field(default_factory=SatelliteCapture)
 
     def with_world(self, world: str | None) -> "Scenario":
         return self if world is None else dataclasses.replace(self, world=str(parse_world_spec(world)))
+
+    def replace(self, **sections) -> "Scenario":
+        """A copy with fields of sections replaced: ``s.replace(route={"length_m": 300.0})``."""
+        kw = {}
+        for key, value in sections.items():
+            cur = getattr(self, key)
+            kw[key] = dataclasses.replace(cur, **value) if isinstance(value, dict) else value
+        return dataclasses.replace(self, **kw)
 
 
 def _range(name: str, value: float, lo: float, hi: float) -> None:

@@ -130,8 +130,10 @@ def shadow_mask(solids: Solids, geo: frames.TileGeoref, sun: np.ndarray, cars: n
     return mask
 
 
-def _noise_fields(world: World, seed: int):
-    rng = np.random.default_rng([world.spec.seed, seed])
+def _noise_fields(world: World):
+    """The ground surface's own texture (grain and wear): a property of the world, the same for both
+    sensors (only light, season, optics and noise differ between the captures)."""
+    rng = np.random.default_rng([world.spec.seed, 11])
     h, w = world.mats.shape
     fine = periodic_noise(rng, 1024)
     coarse = smooth_noise(rng, (h // COARSE_STEP + 2, w // COARSE_STEP + 2), 6.0)
@@ -154,7 +156,7 @@ class SatelliteCamera:
     def _bake(self) -> tuple[frames.TileGeoref, np.ndarray]:
         w, cap = self.world, self.capture
         scale = w.raster.m_per_px / cap.m_per_px
-        fine, coarse = _noise_fields(w, 11)
+        fine, coarse = _noise_fields(w)
         img = colorize(w.mats, palette(cap.season), grain_amplitudes(), fine, coarse, out_scale=scale)
         geo = frames.TileGeoref(w.raster.center_xy, cap.m_per_px, img.shape[1], img.shape[0])
         sun = sun_vector(cap.sun_azimuth_deg, cap.sun_elevation_deg)
@@ -359,7 +361,7 @@ class GroundCamera:
 
     def _texture(self) -> None:
         w = self.world
-        fine, coarse = _noise_fields(w, 21)
+        fine, coarse = _noise_fields(w)
         lit = shadow_mask(w.solids, w.raster, self.sun, darkness=120)
         tex = colorize(w.mats, palette(self.cond.season), grain_amplitudes(), fine, coarse, shade=lit)
         del lit

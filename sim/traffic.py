@@ -80,7 +80,7 @@ class EgoState:
     yaw_rad: float
     speed_mps: float
     edge: str
-    distance_m: float  # along the route
+    distance_m: float  # driven since departure (SUMO's odometer)
 
 
 class TrafficSim:
@@ -135,11 +135,6 @@ class TrafficSim:
         if EGO not in libsumo.vehicle.getIDList():
             raise SimulationError("SUMO could not insert the ego vehicle at the route's start")
         self._ego_len = libsumo.vehicle.getLength(EGO)
-        self._edge_start = {}
-        acc = 0.0
-        for e in self.route.edges:
-            self._edge_start.setdefault(e, acc)
-            acc += self.net.edges[e].length_m
 
     def close(self) -> None:
         global _ACTIVE
@@ -216,9 +211,8 @@ class TrafficSim:
         yaw = float(frames.yaw_from_sumo_angle(libsumo.vehicle.getAngle(EGO)))
         xy = frames.centre_from_front_bumper((x, y), yaw, self._ego_len)
         edge = libsumo.vehicle.getRoadID(EGO)
-        dist = self._edge_start.get(edge, np.nan) + libsumo.vehicle.getLanePosition(EGO) - self._ego_len / 2 \
-            if edge in self._edge_start else float(libsumo.vehicle.getDistance(EGO))
-        return EgoState(self.time_s, xy, yaw, float(libsumo.vehicle.getSpeed(EGO)), edge, float(dist))
+        return EgoState(self.time_s, xy, yaw, float(libsumo.vehicle.getSpeed(EGO)), edge,
+                        float(libsumo.vehicle.getDistance(EGO)))
 
     def move_ego(self, xy, yaw_rad: float, speed_mps: float | None = None) -> None:
         """Place the ego's centre at ``xy`` with ``yaw_rad`` (external driving; exact position)."""

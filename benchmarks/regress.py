@@ -1,0 +1,109 @@
+"""``cvloop regress``: a small fixed closed-loop benchmark compared with a committed baseline.
+
+The baseline file (``benchmarks/baselines/regress.json``) holds the benchmark's configuration and,
+per metric, the baseline value, the direction that is better and a tolerance
+(``abs + rel * |baseline|``). A metric that is worse than its baseline by more than its tolerance
+is a regression: the command prints a table of every metric and exits 1. ``--update`` rewrites the
+baseline's values from the current run (tolerances and configuration are kept).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from sim.errors import CvloopError
+
+DEFAULT_BASELINE = Path(__file__).resolve().parent / "baselines" / "regress.json"
+
+# metric key -> summary path; direction "lower" or "higher" is better.
+METRICS = {
+    "position_median_m": (("errors", "position_m", "median"), "lower"),
+    "position_p95_m": (("errors", "position_m", "p95"), "lower"),
+    "lateral_median_m": (("errors", "lateral_m", "median"), "lower"),
+    "longitudinal_median_m": (("errors", "longitudinal_m", "median"), "lower"),
+    "heading_median_deg": (("errors", "heading_deg", "median"), "lower"),
+    "accepted_fixes": (("fixes", "accepted"), "higher"),
+}
+
+
+def _get(d: dict, path):
+    for k in path:
+        d = d[k]
+    return float(d)
+
+
+def load_baseline(path: Path) -> dict:
+    try:
+        base = json.loads(Path(path).read_text())
+        base["config"], base["metrics"]  # noqa: B018 - both required
+    except FileNotFoundError:
+        raise CvloopError(f"baseline file not found: {path}") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise CvloopError(f"baseline file {path} is not a regress baseline ({exc})") from None
+    return base
+
+
+def measure(config: dict, progress: bool = False) -> dict[str, float]:
+    """Run the benchmark of ``config``; metrics keyed ``<localizer>.<metric>``."""
+    from benchmarks.run import run_episode
+
+    out = {}
+    for name in config["localizers"]:
+        s = run_episode(config["scenario"], name, seed=int(config["seed"]), out=None, progress=progress,
+                        world=config["world"], overrides={"route": {"length_m": float(config["route_m"])}})
+        for key, (path, _direction) in METRICS.items():
+            out[f"{name}.{key}"] = _get(s, path)
+    return out
+
+
+def compare(baseline: dict, current: dict[str, float]) -> tuple[list[str], list[dict]]:
+    """(regressed metric names, rows for the table)."""
+    rows, bad = [], []
+    for key, spec in sorted(baseline["metrics"].items()):
+        base, direction = float(spec["value"]), spec["better"]
+        tol = float(spec.get("abs", 0.0)) + float(spec.get("rel", 0.0)) * abs(base)
+        cur = current.get(key)
+        if cur is None:
+            bad.append(key)
+            rows.append({"metric": key, "baseline": base, "current": None, "tolerance": tol, "verdict": "MISSING"})
+            continue
+        worse = (cur - base) if direction == "lower" else (base - cur)
+        verdict = "REGRESSED" if worse > tol else ("better" if worse < 0 else "ok")
+        if verdict == "REGRESSED":
+            bad.append(key)
+        rows.append({"metric": key, "baseline": base, "current": cur, "tolerance": tol, "verdict": verdict,
+                     "better": direction})
+    return bad, rows
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'metric':38s} {'baseline':>10s} {'current':>10s} {'tolerance':>10s}  verdict",
+             "-" * 82]
+    for r in rows:
+        cur = "-" if r["current"] is None else f"{r['current']:.3f}"
+        lines.append(f"{r['metric']:38s} {r['baseline']:10.3f} {cur:>10s} {r['tolerance']:10.3f}  {r['verdict']}")
+    return "\n".join(lines)
+
+
+def regress_command(args) -> int:
+    path = Path(args.baseline) if args.baseline else DEFAULT_BASELINE
+    baseline = load_baseline(path)
+    t0 = time.perf_counter()
+    current = measure(baseline["config"], progress=not args.quiet)
+    elapsed = time.perf_counter() - t0
+    if args.update:
+        for key in baseline["metrics"]:
+            baseline["metrics"][key]["value"] = round(current[key], 4)
+        for key in current:
+            if key not in baseline["metrics"]:
+                direction = METRICS[key.split(".", 1)[1]][1]
+                baseline["metrics"][key] = {"value": round(current[key], 4), "better": direction, "abs": 0.0, "rel": 0.0}
+        path.write_text(json.dumps(baseline, indent=2) + "\n")
+        print(f"updated {path} ({elapsed:.0f} s)")
+        return 0
+    bad, rows = compare(baseline, current)
+    print(format_table(rows))
+    print(f"regress: {len(rows) - len(bad)} ok, {len(bad)} regressed ({elapsed:.0f} s, baseline {path.name})")
+    return 1 if bad else 0

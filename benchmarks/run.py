@@ -1,0 +1,235 @@
+"""``cvloop run``: one closed-loop episode per scenario route, recorded and summarised.
+
+Writes into ``--out``: ``summary.json`` (the contract's schema, plus ``complete``), ``run.rrd``
+(rerun), ``report.md`` and ``errors.png``, ``groundtruth.tum`` / ``estimate.tum`` (TUM trajectories
+for evo). The odometry-only baseline is the fix-free track of the same odometry in the same run.
+An interrupted or failed run still writes what it has, with ``"complete": false``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+import frames
+from benchmarks.metrics import drift_reduction, error_block
+from benchmarks.render import out_dir
+from localizer.base import Query
+from localizer.registry import make_localizer
+from sim.errors import CvloopError, SimulationError
+
+
+def _query(env, obs, info) -> Query:
+    sc = env.scenario
+    prior = obs["prior"]
+    truth = info["true_pose"]
+    return Query(obs["ground"], obs["tile"], info["tile_geo"], prior[:2].copy(), float(prior[2]), env.core.camera.K,
+                 env.core.camera.mount, sc.prior.search_range_m, sc.prior.rotation_noise_deg,
+                 truth=(np.array(truth[:2]), float(truth[2])))
+
+
+def run_episode(scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
+                progress: bool = True, world: str | None = None, overrides: dict | None = None) -> dict:
+    """Run one episode and write its outputs into ``out`` (if given); returns the summary.
+
+    ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol.
+    """
+    from sim.env import CrossViewLoopEnv
+
+    env = CrossViewLoopEnv(scenario, world=world, images="on_fix", overrides=overrides)
+    sc = env.scenario
+    seed = sc.seed if seed is None else seed
+    loc = make_localizer(localizer, seed=seed) if isinstance(localizer, str) else localizer
+    localizer = loc.name
+    recorder = None
+    rows: list[dict] = []
+    loc_ms: list[float] = []
+    step_ms: list[float] = []
+    status = {"complete": False, "error": None}
+    bar = None
+    try:
+        obs, info = env.reset(seed=seed)
+        rows.append(info)
+        if out is not None:
+            from benchmarks.rrlog import RunRecorder
+
+            sat = env.core.satellite
+            recorder = RunRecorder(out / "run.rrd", sat.map, sat.map_georef)
+        bar = tqdm(total=round(env.core.route.length_m), unit="m", disable=not progress, desc=f"{sc.name}/{localizer}")
+        i = 0
+        while True:
+            action = np.zeros(4, np.float32)
+            pending = None
+            if obs["fix_due"]:
+                q = _query(env, obs, info)
+                t0 = time.perf_counter()
+                fix = loc.localize(q)
+                loc_ms.append((time.perf_counter() - t0) * 1000.0)
+                d = fix.xy - q.prior_xy
+                action = np.array([d[0], d[1], frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), fix.confidence], np.float32)
+                pending = (q, fix)
+            t0 = time.perf_counter()
+            obs, _reward, terminated, truncated, info = env.step(action)
+            step_ms.append((time.perf_counter() - t0) * 1000.0)
+            i += 1
+            rows.append(info)
+            if recorder is not None:
+                if pending is not None:
+                    q, fix = pending
+                    recorder.fix(q.ground, q.tile, q.tile_geo, fix.prob, q.prior_xy, fix.xy, q.truth[0],
+                                 bool(info["fix_applied"]))
+                recorder.step(i, info["time_s"], (info["longitudinal_m"], info["lateral_m"], info["heading_deg"]),
+                              (info["odometry_longitudinal_m"], info["odometry_lateral_m"], info["odometry_heading_deg"]),
+                              info["true_pose"][:2], info["odometry_only"][:2], info["estimate"][:2])
+            bar.update(max(0, round(info["distance_m"]) - bar.n))
+            if terminated or truncated:
+                break
+        status["complete"] = True
+    except KeyboardInterrupt:
+        status["error"] = "interrupted"
+    except SimulationError as exc:
+        status["error"] = str(exc)
+    finally:
+        if bar is not None:
+            bar.close()
+        counts = env.core.counts
+        env.close()
+        summary = summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status)
+        if out is not None:
+            write_outputs(out, summary, rows, recorder)
+    if status["error"] == "interrupted":
+        raise KeyboardInterrupt
+    if status["error"]:
+        raise SimulationError(f"{status['error']} (partial results written, marked incomplete)")
+    return summary
+
+
+def summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status) -> dict:
+    def col(key):
+        return np.array([r[key] for r in rows], float) if rows else np.zeros(0)
+
+    errors = error_block(col("longitudinal_m"), col("lateral_m"), col("heading_deg"))
+    base = error_block(col("odometry_longitudinal_m"), col("odometry_lateral_m"), col("odometry_heading_deg"))
+    final_loc = errors["position_m"]["final"]
+    final_odo = base["position_m"]["final"]
+    return {
+        "scenario": sc.name, "localizer": localizer, "seed": seed, "world": sc.world,
+        "distance_m": float(rows[-1]["distance_m"]) if rows else 0.0,
+        "duration_s": float(rows[-1]["time_s"] - rows[0]["time_s"]) if rows else 0.0,
+        "fixes": {"attempted": counts.attempted, "accepted": counts.accepted, "rejected": counts.rejected},
+        "errors": errors, "baseline_odometry": base,
+        "drift_reduction": drift_reduction(final_odo, final_loc) if rows else float("nan"),
+        "timing": {"localizer_ms_median": float(np.median(loc_ms)) if loc_ms else None,
+                   "step_ms_median": float(np.median(step_ms)) if step_ms else None},
+        "odometry": sc.odometry.preset, "fix_every_m": sc.localization.every_m,
+        "complete": bool(status["complete"]), **({"error": status["error"]} if status["error"] else {}),
+    }
+
+
+def _tum(path: Path, rows, key: str) -> None:
+    lines = []
+    for r in rows:
+        x, y, yaw = r[key]
+        lines.append(f"{r['time_s']:.3f} {x:.4f} {y:.4f} 0.0 0.0 0.0 {math.sin(yaw / 2):.8f} {math.cos(yaw / 2):.8f}")
+    path.write_text("\n".join(lines) + ("\n" if lines else ""))
+
+
+def write_outputs(out: Path, summary: dict, rows: list[dict], recorder) -> None:
+    """summary.json first (small, always), then trajectories, plot, report and the recording."""
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _tum(out / "groundtruth.tum", rows, "true_pose")
+    _tum(out / "estimate.tum", rows, "estimate")
+    plot_errors(out / "errors.png", rows, summary)
+    (out / "report.md").write_text(report(summary))
+    if recorder is not None:
+        if rows:
+            recorder.trajectories(np.array([r["true_pose"][:2] for r in rows]),
+                                  np.array([r["odometry_only"][:2] for r in rows]),
+                                  np.array([r["estimate"][:2] for r in rows]))
+        recorder.close()
+
+
+def plot_errors(path: Path, rows: list[dict], summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = np.array([r["distance_m"] for r in rows]) / 1000.0
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    panels = [("lateral_m", "lateral [m]"), ("longitudinal_m", "longitudinal [m]"), ("heading_deg", "heading [deg]"),
+              ("position_m", "position [m]")]
+    for ax, (key, label) in zip(axes, panels):
+        odo = [r.get(f"odometry_{key}", None) for r in rows]
+        if key == "position_m":
+            odo = [math.hypot(r["odometry_longitudinal_m"], r["odometry_lateral_m"]) for r in rows]
+        ax.plot(d, odo, color="tab:orange", lw=1.0, label="odometry only")
+        ax.plot(d, [r[key] for r in rows], color="tab:purple", lw=1.0, label=summary["localizer"])
+        fixes = [(dd, r[key]) for dd, r in zip(d, rows) if r["fix_applied"]]
+        if fixes:
+            ax.plot(*zip(*fixes), ".", ms=2, color="tab:green", label="accepted fix")
+        ax.set_ylabel(label)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8, ncol=3)
+    axes[-1].set_xlabel("distance travelled [km]")
+    fig.suptitle(f"{summary['scenario']} - {summary['localizer']} (seed {summary['seed']}, "
+                 f"{summary['odometry']} odometry, fix every {summary['fix_every_m']:g} m)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def table(summary: dict) -> str:
+    """A Markdown table of the run: rows = error kinds, columns = median / p95 / max / final."""
+    lines = ["| error | track | mean | median | p95 | max | final |", "|---|---|---|---|---|---|---|"]
+    for key in ("lateral_m", "longitudinal_m", "heading_deg", "position_m"):
+        for track, block in ((summary["localizer"], summary["errors"]), ("odometry only", summary["baseline_odometry"])):
+            s = block[key]
+            lines.append(f"| {key} | {track} | {s['mean']:.2f} | {s['median']:.2f} | {s['p95']:.2f} | {s['max']:.2f} | "
+                         f"{s['final']:.2f} |")
+    return "\n".join(lines)
+
+
+def report(summary: dict) -> str:
+    f = summary["fixes"]
+    t = summary["timing"]
+    status = "complete" if summary["complete"] else f"INCOMPLETE ({summary.get('error')})"
+    loc_ms = f"{t['localizer_ms_median']:.1f}" if t["localizer_ms_median"] is not None else "-"
+    step_ms = f"{t['step_ms_median']:.2f}" if t["step_ms_median"] is not None else "-"
+    return (f"# Run: {summary['scenario']} with `{summary['localizer']}`\n\n"
+            f"World `{summary['world']}`, seed {summary['seed']}, {summary['odometry']} odometry, a fix every "
+            f"{summary['fix_every_m']:g} m. Status: {status}.\n\n"
+            f"Distance {summary['distance_m']:.0f} m in {summary['duration_s']:.0f} s of simulated time; fixes: "
+            f"{f['attempted']} attempted, {f['accepted']} accepted, {f['rejected']} rejected.\n\n"
+            f"**Drift reduction** (final position error, odometry only / with the localizer): "
+            f"{summary['drift_reduction']:.2f}\n\n"
+            f"Absolute errors (metres, degrees):\n\n{table(summary)}\n\n"
+            f"Localizer {loc_ms} ms per fix (median); env step {step_ms} ms (median).\n\n"
+            f"![errors over distance](errors.png)\n\nOpen the recording with `rerun run.rrd`.\n")
+
+
+def run_command(args) -> int:
+    from scenarios import load_scenario
+
+    sc = load_scenario(args.scenario).with_world(args.world)
+    out = out_dir(args.out)
+    name = args.localizer or sc.localization.localizer
+    make_localizer(name)  # fail early on an unknown name
+    overrides = {"route": {"length_m": args.route_m}} if args.route_m else None
+    print(f"building world {sc.world} ...", flush=True)
+    try:
+        summary = run_episode(sc, name, seed=args.seed, out=out, progress=not args.quiet, overrides=overrides)
+    except KeyboardInterrupt:
+        print(f"interrupted: partial results in {out} (summary.json marked incomplete)")
+        raise
+    print(table(summary))
+    print(f"drift reduction {summary['drift_reduction']:.2f}; fixes {summary['fixes']}; outputs in {out}")
+    if not summary["complete"]:
+        raise CvloopError("the run did not complete")
+    return 0

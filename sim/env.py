@@ -1,0 +1,134 @@
+"""The gymnasium adapter of the closed loop: ``gymnasium.make("CrossViewLoop-v0")``."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+import frames
+from sim.loop import LoopCore, Observation, StepInfo
+
+BIG = 1e6
+
+
+class CrossViewLoopEnv(gym.Env):
+    """Drive a route while odometry drifts; answer due fixes with a pose correction.
+
+    ## Description
+    SUMO drives the ego along a route of the scenario's world. Each step is 0.1 s. The ego's
+    estimate starts at the true pose and is dead-reckoned from noisy wheel-speed and gyro odometry.
+    Every ``localization.every_m`` metres (or ``every_s`` seconds) a *fix* is due: the observation
+    then carries the ground image (rendered at the true pose) and the satellite tile cut around the
+    current estimate, and the next action should be a localizer's answer. Fixes whose confidence is
+    below ``localization.confidence_threshold`` are rejected.
+
+    ## Observation Space
+    ``Dict``:
+    - ``ground``: ``Box(0, 255, (H, W, 3), uint8)`` RGB ground image (zeros when not rendered, see
+      ``images``);
+    - ``tile``: ``Box(0, 255, (S, S, 3), uint8)`` north-up satellite tile around the estimate;
+    - ``tile_center``: ``Box((2,), float64)`` [m] world point at the tile centre;
+    - ``tile_m_per_px``: ``Box((1,), float64)`` [m/px];
+    - ``prior``: ``Box((3,), float64)`` current estimate (x [m], y [m], yaw [rad]);
+    - ``odometry``: ``Box((3,), float64)`` measured since the last step (forward [m], left [m],
+      yaw [rad]) in the vehicle frame;
+    - ``fix_due``: ``Discrete(2)``.
+
+    ## Action Space
+    ``Box((4,), float32)``: (dx [m], dy [m], dyaw [rad], confidence [0, 1]) — the fix as a
+    correction of ``prior`` in the world frame. Ignored when no fix is due.
+
+    ## Rewards
+    Minus the position error of the estimate [m] after the step.
+
+    ## Starting State
+    A route of ``route.length_m`` planned from the seed; SUMO (and its traffic) seeded from it too.
+
+    ## Episode End
+    Terminated when the ego reaches the end of its route; truncated after ``max_steps`` (if given).
+
+    ## Info
+    ``true_pose``, ``estimate``, ``odometry_only`` (x, y, yaw), ``longitudinal_m``, ``lateral_m``,
+    ``heading_deg`` (errors of the estimate in the true vehicle frame; lateral > 0 when the estimate
+    lies left of the truth), the same prefixed ``odometry_`` for the fix-free track, ``position_m``,
+    ``distance_m``, ``time_s``, ``fix_applied`` and the ``tile_geo`` of the observation.
+
+    ## Arguments
+    ``scenario`` (name, path or Scenario), ``world`` (spec overriding the scenario's), ``images``
+    ("always" or "on_fix": render only when a fix is due, for speed), ``max_steps``,
+    ``overrides`` (dict of scenario sections, e.g. ``{"route": {"length_m": 300.0}}``).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario="default", world: str | None = None, images: str = "always",
+                 max_steps: int | None = None, overrides: dict | None = None, render_mode: str | None = None):
+        from scenarios import Scenario, load_scenario
+
+        sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        sc = sc.with_world(world)
+        if overrides:
+            sc = sc.replace(**overrides)
+        if images not in ("always", "on_fix"):
+            raise ValueError(f"images={images!r} must be 'always' or 'on_fix'")
+        self.scenario = sc
+        self.core = LoopCore(sc, images=images)
+        self.max_steps = max_steps
+        self.render_mode = render_mode
+        K = self.core.camera.K
+        S = sc.sensors.tile_px
+        box = lambda n: spaces.Box(-BIG, BIG, (n,), np.float64)  # noqa: E731
+        self.observation_space = spaces.Dict({
+            "ground": spaces.Box(0, 255, (K.height, K.width, 3), np.uint8),
+            "tile": spaces.Box(0, 255, (S, S, 3), np.uint8),
+            "tile_center": box(2), "tile_m_per_px": spaces.Box(0.0, 10.0, (1,), np.float64),
+            "prior": box(3), "odometry": box(3), "fix_due": spaces.Discrete(2)})
+        self.action_space = spaces.Box(np.array([-1000, -1000, -math.pi, 0], np.float32),
+                                       np.array([1000, 1000, math.pi, 1], np.float32))
+        self._last: Observation | None = None
+        self._steps = 0
+
+    def _obs(self, o: Observation) -> dict:
+        sp = self.observation_space
+        ground = o.ground.image if o.ground is not None else np.zeros(sp["ground"].shape, np.uint8)
+        tile = o.tile if o.tile is not None else np.zeros(sp["tile"].shape, np.uint8)
+        geo = o.tile_geo
+        centre = np.asarray(geo.center_xy if geo else o.prior.xy, np.float64)
+        return {"ground": ground, "tile": tile, "tile_center": centre,
+                "tile_m_per_px": np.array([geo.m_per_px if geo else self.scenario.sensors.tile_m_per_px]),
+                "prior": np.array([o.prior.xy[0], o.prior.xy[1], o.prior.yaw_rad]),
+                "odometry": o.odometry.as_array(), "fix_due": int(o.fix_due)}
+
+    def _info(self, o: Observation, info: StepInfo) -> dict:
+        d = info.as_dict()
+        d["tile_geo"] = o.tile_geo
+        return d
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        o, info = self.core.reset(self.np_random)
+        self._last, self._steps = o, 0
+        return self._obs(o), self._info(o, info)
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        fix = None
+        if self._last is not None and self._last.fix_due:
+            p = self._last.prior
+            fix = (p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]))
+        o, info, done = self.core.step(fix)
+        self._last = o
+        self._steps += 1
+        truncated = self.max_steps is not None and self._steps >= self.max_steps and not done
+        return self._obs(o), -info.position_error_m, bool(done), bool(truncated), self._info(o, info)
+
+    def render(self):
+        if self._last is None or self._last.ground is None:
+            return np.zeros(self.observation_space["ground"].shape, np.uint8)
+        return self._last.ground.image
+
+    def close(self):
+        self.core.close()

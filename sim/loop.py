@@ -1,0 +1,179 @@
+"""The closed loop's pure core: SUMO motion -> drifting odometry -> estimate -> sensors -> fixes.
+
+:class:`LoopCore` knows nothing of gymnasium (that adapter is :mod:`sim.env`) nor of localizers
+(the benchmark runner calls one when a fix is due and hands the result back to :meth:`LoopCore.step`).
+
+Per step (0.1 s of SUMO): the previous step's fix, if one was due and is confident enough, replaces
+the estimate; SUMO advances; the odometry measures the true motion and the increment is applied to
+the estimate and to a fix-free odometry-only track (the in-run baseline); a fix becomes due every
+``every_m`` metres of odometry distance or ``every_s`` seconds; the ground camera renders at the
+true pose and the satellite tile is cut around the *estimate*.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import frames
+from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion
+from sim.sensors import GroundCamera, GroundFrame, SatelliteCamera
+from sim.traffic import EgoState, Route, TrafficSim, plan_route
+from sim.world import World, build_world
+
+
+@dataclass
+class Pose:
+    xy: np.ndarray
+    yaw_rad: float
+
+    def copy(self) -> "Pose":
+        return Pose(np.asarray(self.xy, float).copy(), float(self.yaw_rad))
+
+
+@dataclass
+class Observation:
+    ground: GroundFrame | None  # None when images are rendered on fixes only and none is due
+    tile: np.ndarray | None
+    tile_geo: frames.TileGeoref | None
+    prior: Pose  # the current estimate (what a fix starts from)
+    odometry: OdometryStep  # measured since the previous step
+    fix_due: bool
+
+
+@dataclass
+class StepInfo:
+    """Ground truth and errors after a step (errors in the true vehicle frame, see frames)."""
+
+    time_s: float
+    truth: Pose
+    estimate: Pose
+    odometry_only: Pose
+    distance_m: float  # true distance along the route
+    errors: tuple[float, float, float]  # (longitudinal m, lateral m, heading deg) of the estimate
+    odometry_errors: tuple[float, float, float]
+    fix_applied: bool | None = None  # None: no fix this step; True: accepted; False: rejected
+
+    @property
+    def position_error_m(self) -> float:
+        return float(np.hypot(self.errors[0], self.errors[1]))
+
+    def as_dict(self) -> dict:
+        lon, lat, head = self.errors
+        blon, blat, bhead = self.odometry_errors
+        return {"time_s": self.time_s, "true_pose": [*map(float, self.truth.xy), self.truth.yaw_rad],
+                "estimate": [*map(float, self.estimate.xy), self.estimate.yaw_rad],
+                "odometry_only": [*map(float, self.odometry_only.xy), self.odometry_only.yaw_rad],
+                "distance_m": self.distance_m, "longitudinal_m": lon, "lateral_m": lat, "heading_deg": head,
+                "position_m": self.position_error_m, "odometry_longitudinal_m": blon, "odometry_lateral_m": blat,
+                "odometry_heading_deg": bhead, "fix_applied": self.fix_applied}
+
+
+@dataclass
+class FixCounts:
+    attempted: int = 0
+    accepted: int = 0
+    rejected: int = 0
+
+
+@dataclass
+class LoopCore:
+    """One scenario's world, sensors and an episode at a time. ``images``: "always" or "on_fix"."""
+
+    scenario: object  # scenarios.Scenario (typed loosely: sim does not import scenarios)
+    world: World | None = None
+    images: str = "always"
+    counts: FixCounts = field(default_factory=FixCounts)
+
+    def __post_init__(self) -> None:
+        sc = self.scenario
+        if self.world is None:
+            self.world = build_world(sc.world)
+        K = frames.Intrinsics.paper() if sc.sensors.camera == "paper" else frames.Intrinsics.kitti_like()
+        self.camera = GroundCamera(self.world, K, conditions=sc.ground)
+        self.satellite = SatelliteCamera(self.world, sc.satellite)
+        self.sim: TrafficSim | None = None
+        self.route: Route | None = None
+        self.dt_s = 0.1
+
+    # -- episode -------------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator) -> tuple[Observation, StepInfo]:
+        sc = self.scenario
+        self._rng = rng
+        self.route = plan_route(self.world.network, sc.route.length_m, rng)
+        if self.sim is not None:
+            self.sim.close()
+        self.sim = TrafficSim(self.world.network, self.route, seed=int(rng.integers(2**31 - 1)),
+                              density=sc.traffic.density_per_lane_km, step_length_s=self.dt_s,
+                              ego_speed_mps=sc.route.speed_mps)
+        self.odometry = OdometrySensor(odometry_params(sc.odometry.preset), np.random.default_rng(rng.integers(2**63)))
+        self.odometry.reset()
+        ego = self.sim.ego()
+        self._ego = ego
+        self.estimate = Pose(ego.xy.copy(), ego.yaw_rad)  # the start pose is known
+        self.odometry_only = self.estimate.copy()
+        self.counts = FixCounts()
+        self._since_fix_m, self._since_fix_s = 0.0, 0.0
+        self.fix_due = False
+        zero = OdometryStep(0.0, 0.0, 0.0)
+        return self._observe(zero), self._info(None)
+
+    def step(self, fix: tuple[np.ndarray, float, float] | None) -> tuple[Observation, StepInfo, bool]:
+        """Advance one step. ``fix`` = (xy, yaw, confidence) answers the previous observation's due fix.
+
+        Returns (observation, info, done); done once the ego has reached the end of its route.
+        """
+        applied = None
+        if self.fix_due and fix is not None:
+            xy, yaw, conf = fix
+            self.counts.attempted += 1
+            if conf >= self.scenario.localization.confidence_threshold:
+                self.estimate = Pose(np.asarray(xy, float).copy(), float(frames.wrap_pi(yaw)))
+                self.counts.accepted += 1
+                applied = True
+            else:
+                self.counts.rejected += 1
+                applied = False
+        if self.fix_due:
+            self._since_fix_m, self._since_fix_s = 0.0, 0.0
+        prev = self._ego
+        alive = self.sim.step()
+        if not alive:
+            self.fix_due = False
+            return self._observe(OdometryStep(0.0, 0.0, 0.0), render=False), self._info(applied), True
+        ego = self.sim.ego()
+        self._ego = ego
+        v, w = true_motion(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s)
+        inc = self.odometry.measure(v, w, self.dt_s)
+        self.estimate = Pose(*apply_increment(self.estimate.xy, self.estimate.yaw_rad, inc))
+        self.odometry_only = Pose(*apply_increment(self.odometry_only.xy, self.odometry_only.yaw_rad, inc))
+        self._since_fix_m += abs(inc.forward_m)
+        self._since_fix_s += self.dt_s
+        loc = self.scenario.localization
+        self.fix_due = (loc.every_m > 0 and self._since_fix_m >= loc.every_m) or \
+                       (loc.every_s > 0 and self._since_fix_s >= loc.every_s - 1e-9)
+        return self._observe(inc), self._info(applied), False
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _observe(self, inc: OdometryStep, render: bool = True) -> Observation:
+        ground = tile = geo = None
+        if render and (self.images == "always" or self.fix_due):
+            ego: EgoState = self._ego
+            ground = self.camera.render(ego.xy, ego.yaw_rad, traffic=self.sim.traffic_around(), rng=self._rng)
+            s = self.scenario.sensors
+            tile, geo = self.satellite.tile(self.estimate.xy, s.tile_px, s.tile_m_per_px)
+        return Observation(ground, tile, geo, self.estimate.copy(), inc, self.fix_due)
+
+    def _info(self, applied) -> StepInfo:
+        ego = self._ego
+        truth = Pose(ego.xy.copy(), ego.yaw_rad)
+        err = frames.pose_errors(self.estimate.xy, self.estimate.yaw_rad, truth.xy, truth.yaw_rad)
+        berr = frames.pose_errors(self.odometry_only.xy, self.odometry_only.yaw_rad, truth.xy, truth.yaw_rad)
+        return StepInfo(ego.time_s, truth, self.estimate.copy(), self.odometry_only.copy(), ego.distance_m,
+                        tuple(float(e) for e in err), tuple(float(e) for e in berr), applied)
