@@ -178,6 +178,17 @@ def _build(cls, table: dict, prefix: str):
         raise ScenarioError(f"{prefix.rstrip('.') or 'scenario'}: {exc}") from None
 
 
+def _resolve_osm_path(world: str, base: Path) -> str:
+    """``osm:relative/path`` in a scenario file is relative to that file's folder."""
+    if not world.startswith("osm:"):
+        return world
+    head, sep, rest = world[4:].partition(",")
+    p = Path(head.strip())
+    if "=" in head or p.is_absolute():
+        return world
+    return f"osm:{(base / p).resolve()}{sep}{rest}"
+
+
 def scenario_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
@@ -199,6 +210,7 @@ def load_scenario(name_or_path: str | Path | None = None) -> Scenario:
     table.setdefault("name", path.stem)
     if "world" not in table:
         raise ScenarioError(f"{path}: missing field 'world'")
+    table["world"] = _resolve_osm_path(str(table["world"]), path.parent)
     try:
         parse_world_spec(table["world"])
     except CvloopError as exc:

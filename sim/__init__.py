@@ -7,7 +7,15 @@ OSM, highway-env -> SUMO networks), :mod:`sim.world` (the world builder), :mod:`
 :mod:`sim.env` (its gymnasium adapter, registered here as ``CrossViewLoop-v0``).
 """
 
+import os as _os
+
 import gymnasium as _gym
+import numba as _numba
+
+# numba's fork-safe threading layer (unless the user chose one): gymnasium's async vector env and
+# process pools fork after the parent has rendered, and GNU OpenMP aborts on such a fork.
+if "NUMBA_THREADING_LAYER" not in _os.environ:
+    _numba.config.THREADING_LAYER = "workqueue"
 
 if "CrossViewLoop-v0" not in _gym.registry:
     _gym.register(id="CrossViewLoop-v0", entry_point="sim.env:CrossViewLoopEnv")

@@ -42,3 +42,22 @@ def test_unknown_scenario_name():
 def test_world_override():
     s = load_scenario().with_world("spider:seed=4")
     assert s.world.startswith("spider:") and "seed=4" in s.world
+
+
+@pytest.mark.parametrize("name", ["suburb", "highway", "osm"])
+def test_shipped_scenarios_drive(name):
+    """Each shipped scenario builds its world, starts SUMO and drives with both sensors."""
+    import numpy as np
+
+    from sim.env import CrossViewLoopEnv
+
+    env = CrossViewLoopEnv(name, images="always")
+    try:
+        obs, info = env.reset(seed=0)
+        for _ in range(30):
+            obs, _, term, _, info = env.step(np.zeros(4, np.float32))
+            assert not term
+        assert obs["ground"].std() > 5 and obs["tile"].std() > 5
+        assert info["distance_m"] > 0
+    finally:
+        env.close()

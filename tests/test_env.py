@@ -1,0 +1,91 @@
+"""The gymnasium environment: checker, seeded rollouts, async vectorisation, error conventions."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import frames
+import sim  # noqa: F401  (registers CrossViewLoop-v0)
+from sim.env import CrossViewLoopEnv
+
+SMALL = "grid:seed=5,blocks=2,block_m=100"
+SHORT = {"route": {"length_m": 250.0}, "localization": {"every_m": 5.0}}
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = CrossViewLoopEnv("default", world=SMALL, overrides=SHORT)
+    yield e
+    e.close()
+
+
+def test_registered_and_passes_the_checker(env):
+    assert "CrossViewLoop-v0" in gym.registry
+    check_env(env, skip_render_check=True)
+
+
+def _rollout(env, seed, n=40):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace = []
+    for _ in range(n):
+        a = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-0.05, 0.05), rng.uniform(0, 1)], np.float32)
+        obs, r, term, trunc, info = env.step(a)
+        trace.append((obs["ground"].tobytes(), obs["tile"].tobytes(), obs["prior"].tobytes(), r, info["lateral_m"]))
+        if term or trunc:
+            break
+    return trace
+
+
+def test_two_envs_with_one_seed_give_identical_rollouts():
+    a = CrossViewLoopEnv("default", world=SMALL, overrides=SHORT)
+    ra = _rollout(a, 11)
+    a.close()  # libsumo: one simulation per process, so the two envs run one after the other
+    b = CrossViewLoopEnv("default", world=SMALL, overrides=SHORT)
+    rb = _rollout(b, 11)
+    rc = _rollout(b, 12)
+    b.close()
+    assert ra == rb
+    assert ra != rc
+
+
+def test_async_vector_env_runs_one_sumo_per_process():
+    envs = gym.make_vec("CrossViewLoop-v0", num_envs=2, vectorization_mode="async",
+                        world=SMALL, overrides=SHORT, images="on_fix")
+    try:
+        obs, infos = envs.reset(seed=[1, 2])
+        for _ in range(20):
+            obs, r, term, trunc, infos = envs.step(np.zeros((2, 4), np.float32))
+        assert obs["prior"].shape == (2, 3)
+        assert not np.allclose(obs["prior"][0], obs["prior"][1])  # two independent simulations
+        assert np.all(r <= 0.0)
+    finally:
+        envs.close()
+
+
+def test_a_sideways_fix_is_reported_as_lateral(env):
+    obs, info = env.reset(seed=3)
+    while not obs["fix_due"]:
+        obs, _, _, _, info = env.step(np.zeros(4, np.float32))
+    tx, ty, tyaw = info["true_pose"]
+    prior = obs["prior"]
+    left = np.array([-math.sin(tyaw), math.cos(tyaw)])
+    target = np.array([tx, ty]) + 2.0 * left  # 2 m to the left of the true heading
+    a = np.array([*(target - prior[:2]), frames.wrap_pi(tyaw - prior[2]), 1.0], np.float32)
+    obs, _, _, _, info = env.step(a)
+    assert info["fix_applied"] is True
+    assert info["lateral_m"] == pytest.approx(2.0, abs=0.05)
+    assert abs(info["longitudinal_m"]) < 0.05
+
+
+def test_a_fix_below_the_threshold_is_rejected(env):
+    obs, info = env.reset(seed=4)
+    while not obs["fix_due"]:
+        obs, _, _, _, info = env.step(np.zeros(4, np.float32))
+    before = obs["prior"].copy()
+    obs, _, _, _, info = env.step(np.array([5.0, 5.0, 0.0, 0.0], np.float32))
+    assert info["fix_applied"] is False
+    assert np.linalg.norm(obs["prior"][:2] - before[:2]) < 3.0  # moved by odometry only

@@ -1,0 +1,157 @@
+"""`cvloop run`, its files and recording, incomplete runs, bad input; `cvloop regress`."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.rrlog import read_scalars
+from benchmarks.run import run_episode
+from localizer.base import Fix, Query
+
+SMALL = "grid:seed=5,blocks=2,block_m=100"
+
+
+class LeftOfTruth:
+    """A localizer that answers the truth moved 2 m to the vehicle's left, fully confident."""
+
+    name = "left-of-truth"
+
+    def localize(self, q: Query) -> Fix:
+        xy, yaw = q.truth
+        return Fix(np.asarray(xy) + 2.0 * np.array([-math.sin(yaw), math.cos(yaw)]), yaw, 1.0)
+
+
+def test_a_pure_lateral_offset_is_lateral_in_the_summary(tmp_path):
+    s = run_episode("default", LeftOfTruth(), seed=2, out=tmp_path, progress=False, world=SMALL,
+                    overrides={"route": {"length_m": 300.0}, "odometry": {"preset": "perfect"},
+                               "localization": {"every_m": 3.0}})
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["errors"]["lateral_m"]["median"] == pytest.approx(2.0, abs=0.1)
+    assert saved["errors"]["longitudinal_m"]["median"] < 0.2
+    assert saved["complete"] is True and saved["fixes"]["accepted"] == saved["fixes"]["attempted"] > 10
+    assert s["errors"] == saved["errors"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    code = main(["run", "--world", SMALL, "--route-m", "300", "--localizer", "oracle", "--quiet", "--out", str(out)])
+    assert code == 0
+    return out
+
+
+def test_run_writes_the_contract_files(run_dir):
+    for name in ("summary.json", "run.rrd", "report.md", "errors.png", "groundtruth.tum", "estimate.tum"):
+        assert (run_dir / name).stat().st_size > 0, name
+    s = json.loads((run_dir / "summary.json").read_text())
+    for key in ("scenario", "localizer", "seed", "distance_m", "duration_s", "fixes", "errors", "baseline_odometry",
+                "drift_reduction", "timing"):
+        assert key in s
+    for block in ("errors", "baseline_odometry"):
+        for err in ("lateral_m", "longitudinal_m", "heading_deg", "position_m"):
+            assert set(s[block][err]) == {"mean", "median", "p95", "max", "final"}
+    assert s["errors"]["position_m"]["median"] < 1.0 < s["baseline_odometry"]["position_m"]["final"]
+    assert s["drift_reduction"] > 1.0
+    tum = (run_dir / "groundtruth.tum").read_text().splitlines()
+    assert len(tum[0].split()) == 8
+    assert "![errors over distance](errors.png)" in (run_dir / "report.md").read_text()
+
+
+def test_recording_holds_one_value_per_step_of_each_series(run_dir):
+    series = read_scalars(run_dir / "run.rrd")
+    n_steps = len((run_dir / "groundtruth.tum").read_text().splitlines()) - 1  # rows include the reset
+    for group in ("errors", "baseline_odometry"):
+        for name in ("lateral_m", "longitudinal_m", "heading_deg"):
+            s = series[f"/{group}/{name}"]
+            steps = [st for st, _ in s]
+            assert steps == list(range(1, n_steps + 1))
+    final = json.loads((run_dir / "summary.json").read_text())["errors"]["lateral_m"]["final"]
+    assert abs(series["/errors/lateral_m"][-1][1]) == pytest.approx(final, abs=1e-6)
+
+
+def test_sumo_failing_mid_run_leaves_an_incomplete_summary(tmp_path, monkeypatch, capsys):
+    from sim.errors import SimulationError
+    from sim.traffic import TrafficSim
+
+    real_step = TrafficSim.step
+    calls = {"n": 0}
+
+    def failing(self):
+        calls["n"] += 1
+        if calls["n"] > 60:
+            raise SimulationError("SUMO failed at t=6.0 s: injected")
+        return real_step(self)
+
+    monkeypatch.setattr(TrafficSim, "step", failing)
+    code = main(["run", "--world", SMALL, "--route-m", "300", "--localizer", "odometry", "--quiet", "--out", str(tmp_path)])
+    assert code == 2
+    assert "injected" in capsys.readouterr().err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["complete"] is False and "injected" in s["error"]
+    assert s["distance_m"] > 0 and (tmp_path / "run.rrd").stat().st_size > 0
+
+
+def test_interrupted_run_flushes_what_it_has(tmp_path, monkeypatch):
+    from sim.traffic import TrafficSim
+
+    real_step = TrafficSim.step
+    calls = {"n": 0}
+
+    def interrupted(self):
+        calls["n"] += 1
+        if calls["n"] > 40:
+            raise KeyboardInterrupt
+        return real_step(self)
+
+    monkeypatch.setattr(TrafficSim, "step", interrupted)
+    code = main(["run", "--world", SMALL, "--route-m", "300", "--localizer", "odometry", "--quiet", "--out", str(tmp_path)])
+    assert code == 130
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["complete"] is False and s["error"] == "interrupted"
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--localizer", "telepathy"], "unknown localizer"),
+    (["--scenario", "nosuch"], "unknown scenario"),
+])
+def test_run_bad_input(args, match, tmp_path, capsys):
+    code = main(["run", "--world", SMALL, "--quiet", "--out", str(tmp_path), *args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and match in err and len(err.splitlines()) == 1
+
+
+def test_run_corrupt_scenario_and_unwritable_output(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"world = \"grid\"\n[route\x00\xff")
+    assert main(["run", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "bad.toml" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["run", "--world", SMALL, "--out", str(blocker / "o")]) == 2
+    assert "cannot write to output folder" in capsys.readouterr().err
+
+
+def _baseline(tmp_path, value):
+    b = {"config": {"scenario": "default", "world": SMALL, "route_m": 200.0, "seed": 0, "localizers": ["odometry"]},
+         "metrics": {"odometry.position_median_m": {"value": value, "better": "lower", "abs": 0.01, "rel": 0.0}}}
+    p = tmp_path / f"baseline-{value}.json"
+    p.write_text(json.dumps(b))
+    return p
+
+
+def test_regress_fails_when_a_metric_gets_worse(tmp_path, capsys):
+    assert main(["regress", "--quiet", "--baseline", str(_baseline(tmp_path, 0.0))]) == 1
+    out = capsys.readouterr().out
+    assert "odometry.position_median_m" in out and "REGRESSED" in out
+    assert main(["regress", "--quiet", "--baseline", str(_baseline(tmp_path, 1e6))]) == 0
+    assert "0 regressed" in capsys.readouterr().out
+
+
+def test_regress_bad_baseline(tmp_path, capsys):
+    p = tmp_path / "b.json"
+    p.write_text("{}")
+    assert main(["regress", "--baseline", str(p)]) == 2
+    assert "not a regress baseline" in capsys.readouterr().err
