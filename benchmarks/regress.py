@@ -70,7 +70,7 @@ def compare(baseline: dict, current: dict[str, float]) -> tuple[list[str], list[
             rows.append({"metric": key, "baseline": base, "current": None, "tolerance": tol, "verdict": "MISSING"})
             continue
         worse = (cur - base) if direction == "lower" else (base - cur)
-        verdict = "REGRESSED" if worse > tol else ("better" if worse < 0 else "ok")
+        verdict = "REGRESSED" if worse > tol else ("better" if worse < -1e-9 else "ok")
         if verdict == "REGRESSED":
             bad.append(key)
         rows.append({"metric": key, "baseline": base, "current": cur, "tolerance": tol, "verdict": verdict,
@@ -95,11 +95,11 @@ def regress_command(args) -> int:
     elapsed = time.perf_counter() - t0
     if args.update:
         for key in baseline["metrics"]:
-            baseline["metrics"][key]["value"] = round(current[key], 4)
+            baseline["metrics"][key]["value"] = current[key]
         for key in current:
             if key not in baseline["metrics"]:
                 direction = METRICS[key.split(".", 1)[1]][1]
-                baseline["metrics"][key] = {"value": round(current[key], 4), "better": direction, "abs": 0.0, "rel": 0.0}
+                baseline["metrics"][key] = {"value": current[key], "better": direction, "abs": 0.0, "rel": 0.0}
         path.write_text(json.dumps(baseline, indent=2) + "\n")
         print(f"updated {path} ({elapsed:.0f} s)")
         return 0

@@ -6,8 +6,10 @@ Per step of ``dt`` seconds, from the true motion (speed v [m/s] along the headin
     b      = b + N(0, bias_walk_dps_per_sqrt_s * sqrt(dt))          (gyro bias random walk)
     w_meas = w + b + N(0, yaw_rate_noise_dps)
 
-and a pose integrates (v_meas, w_meas) as a chord at the mid-step heading (:func:`apply_increment`). Angles in the presets are in
-degrees per second for readability; the model converts once. Seeded through ``numpy`` generators.
+with v_meas = 0 while the vehicle stands still (wheel encoders do not tick; the gyro still drifts),
+and a pose integrates (v_meas, w_meas) as a chord at the mid-step heading (:func:`apply_increment`).
+Angles in the presets are in degrees per second for readability; the model converts once. Seeded
+through ``numpy`` generators.
 """
 
 from __future__ import annotations
@@ -80,6 +82,8 @@ class OdometrySensor:
         p = self.params
         self.bias_rad_s += math.radians(p.bias_walk_dps_per_sqrt_s) * math.sqrt(dt_s) * float(self.rng.standard_normal())
         v = speed_mps * (1.0 + self.scale) + p.speed_noise_mps * float(self.rng.standard_normal())
+        if abs(speed_mps) < 1e-3:  # standing still: the wheel encoders do not tick (the gyro still drifts)
+            v = 0.0
         w = yaw_rate_rad_s + self.bias_rad_s + math.radians(p.yaw_rate_noise_dps) * float(self.rng.standard_normal())
         return increment(v, w, dt_s)
 
