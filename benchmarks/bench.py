@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
-
 import numpy as np
 
 from benchmarks.render import out_dir

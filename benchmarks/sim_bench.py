@@ -79,7 +79,7 @@ def bench_sensors(spec: str, n: int) -> dict:
     for name, cam in cams.items():
         i = iter(range(10**9))
 
-        def one(cam=cam):
+        def one(cam=cam, i=i):
             xy, yaw, traffic = poses[next(i) % len(poses)]
             cam.render(xy, yaw, traffic=traffic, rng=rng)
 
@@ -88,7 +88,7 @@ def bench_sensors(spec: str, n: int) -> dict:
     for name, (px, mpp) in {"default": (512, 0.2), "paper": (512, 0.1958)}.items():
         j = iter(range(10**9))
 
-        def tile(px=px, mpp=mpp):
+        def tile(px=px, mpp=mpp, j=j):
             xy, yaw, _ = poses[next(j) % len(poses)]
             sat.tile(xy, px, mpp)
 

@@ -92,7 +92,7 @@ def shadow_mask(solids: Solids, geo: frames.TileGeoref, sun: np.ndarray, cars: n
                 darkness: int = 110, include_cars: bool = True) -> np.ndarray:
     """uint8 [H, W] lighting factor of the ground (255 lit, ``darkness`` in shadow) on raster ``geo``."""
     mask = np.full((geo.height, geo.width), 255, np.uint8)
-    sh = 4
+    sh = draw.SHIFT
     sc = float(1 << sh)
     A = geo.A_uv_from_xy
     el = math.asin(max(sun[2], 1e-3))
@@ -100,7 +100,7 @@ def shadow_mask(solids: Solids, geo: frames.TileGeoref, sun: np.ndarray, cars: n
     per_m = horiz / math.tan(el)  # ground offset of a point per metre of height
 
     def px(xy):
-        return np.round((np.asarray(xy) @ A[:, :2].T + A[:, 2]) * sc).astype(np.int32)
+        return draw.px(A, xy)
 
     def prism(poly, z1):
         d = per_m * z1

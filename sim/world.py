@@ -31,7 +31,6 @@ from sim.spec import Style, WorldKind, WorldSpec, parse_world_spec
 
 GROUND_M_PER_PX = 0.1  # material raster resolution [m/px]
 MARGIN_M = 40.0  # world extent beyond the network's bounding box [m]
-SHIFT = 4  # fixed-point bits for OpenCV drawing (sub-pixel polygon corners)
 
 
 class SolidKind(enum.IntEnum):
@@ -231,11 +230,11 @@ class _Painter:
         self.scale = 1.0 / raster.m_per_px
 
     def px(self, xy) -> np.ndarray:
-        return np.round(self.raster.uv_from_xy(np.asarray(xy, float)) * (1 << SHIFT)).astype(np.int32)
+        return draw.px(self.raster.A_uv_from_xy, xy)
 
     def line(self, poly, width_m: float, mat: Mat) -> None:
         t = max(1, int(round(width_m * self.scale)))
-        cv2.polylines(self.mats, [self.px(poly)], False, int(mat), t, cv2.LINE_8, SHIFT)
+        cv2.polylines(self.mats, [self.px(poly)], False, int(mat), t, cv2.LINE_8, draw.SHIFT)
 
     def poly(self, poly, mat: Mat) -> None:
         draw.fill_polygon(self.mats, self.raster.A_uv_from_xy, poly, int(mat), self.raster.m_per_px)
@@ -501,7 +500,7 @@ def _parking_lot(rect, centre, t, front, depth, paint: _Painter, sb, sat_cars, r
     for row_c in rows:
         for i in range(k):
             c = row_c + t * ((i - (k - 1) / 2) * stall_w)
-            a, b = c + t * stall_w / 2, c - t * stall_w / 2
+            a = c + t * stall_w / 2  # the stall's dividing line
             paint.line(np.array([a - n * stall_l / 2, a + n * stall_l / 2]), 0.12, Mat.WHITE)
             yaw = float(np.arctan2(n[1], n[0]))
             if rng.random() < 0.55:
@@ -510,7 +509,6 @@ def _parking_lot(rect, centre, t, front, depth, paint: _Painter, sb, sat_cars, r
             if rng.random() < 0.55:
                 sat_cars.append(((c[0], c[1], yaw, rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9)),
                                  CAR_COLOURS[rng.integers(len(CAR_COLOURS))]))
-            del b
 
 
 def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts, trees: bool = True) -> None:
