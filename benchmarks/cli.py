@@ -36,6 +36,12 @@ def _bench(args) -> int:
     return bench_command(args)
 
 
+def _eval(args) -> int:
+    from benchmarks.eval import eval_command
+
+    return eval_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -53,6 +59,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--update", action="store_true", help="rewrite the baseline's values from this run")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=_regress)
+    e = sub.add_parser("eval", help="the paper's single-query protocol on a stored split -> metrics.json")
+    e.add_argument("--localizer", default="classical", help="odometry | oracle | classical")
+    e.add_argument("--checkpoint", default=None, help="a trained model's checkpoint (none exists yet)")
+    e.add_argument("--split", default="test2", help="test1 | test2 | path to a split file")
+    e.add_argument("--world", default=None, help="only the split's queries on this world")
+    e.add_argument("--n", type=int, default=None, help="only the first N queries")
+    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--out", default="runs/eval")
+    e.set_defaults(func=_eval)
     b = sub.add_parser("bench", help="speed of renderer, env step and localizers -> speed.json")
     b.add_argument("--out", default="runs/bench")
     b.add_argument("--scenario", default="default")

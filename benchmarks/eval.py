@@ -1,0 +1,120 @@
+"""``cvloop eval``: the paper's single-query protocol -> ``metrics.json`` and a paper-layout table.
+
+For each stored query of the split: render the ground image at the true pose (ground capture of the
+query's time), cut the satellite tile (that time's capture, 512 px at 0.2 m/px) around the prior,
+run the localizer with the split's search range and rotation range, and measure the lateral /
+longitudinal error in the true vehicle frame and the heading error. Metrics: the percentage within
+1 / 3 / 5 m (degrees), mean and median, and milliseconds per query.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+import frames
+from benchmarks.render import out_dir
+from localizer.base import Query
+from localizer.protocol import load_split
+from localizer.registry import make_localizer
+
+THRESHOLDS = (1, 3, 5)
+
+
+def _block(abs_err: np.ndarray) -> dict:
+    a = np.abs(np.asarray(abs_err, float))
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "within": {str(t): float(100.0 * np.mean(a < t)) for t in THRESHOLDS}}
+
+
+class _Sensors:
+    """Worlds and sensors of a split, built once per (world, capture time)."""
+
+    def __init__(self, times, tile_px: int, tile_m_per_px: float) -> None:
+        self.times = times
+        self.tile_px, self.tile_mpp = tile_px, tile_m_per_px
+        self._worlds: dict = {}
+        self._cams: dict = {}
+
+    def get(self, world: str, time_idx: int):
+        from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
+        from sim.world import build_world
+
+        key = (world, time_idx)
+        if key not in self._cams:
+            if world not in self._worlds:
+                self._worlds[world] = build_world(world)
+            w = self._worlds[world]
+            (ga, ge, gs), (sa, se, ss) = self.times[time_idx]
+            self._cams[key] = (GroundCamera(w, conditions=GroundConditions(ga, ge, gs)),
+                               SatelliteCamera(w, SatelliteCapture(sa, se, ss)))
+        return self._cams[key]
+
+
+def evaluate(localizer, split: str, n: int | None = None, world: str | None = None, progress: bool = True) -> dict:
+    doc = load_split(split)
+    queries = doc["queries"]
+    if world is not None:
+        from sim.spec import parse_world_spec
+
+        want = str(parse_world_spec(world))
+        queries = [q for q in queries if q.world == want]
+        if not queries:
+            raise ValueError(f"split {split} has no query on world {want}")
+    queries = queries[:n] if n else queries
+    loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
+    sensors = _Sensors(doc["times"], 512, 0.2)
+    lon, lat, head, ms = [], [], [], []
+    for q in tqdm(queries, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
+        cam, sat = sensors.get(q.world, q.time)
+        (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
+        ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
+        tile, geo = sat.tile(pxy, sensors.tile_px, sensors.tile_mpp)
+        query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * doc["shift_m"],
+                      rotation_range_deg=2 * doc["rot_deg"], truth=(txy, tyaw))
+        t0 = time.perf_counter()
+        fix = loc.localize(query)
+        ms.append((time.perf_counter() - t0) * 1000.0)
+        e = frames.pose_errors(fix.xy, fix.yaw_rad, txy, tyaw)
+        lon.append(e[0]), lat.append(e[1]), head.append(e[2])
+    lon, lat = np.array(lon), np.array(lat)
+    return {"split": doc["split"], "world": world or "all", "localizer": loc.name, "n": len(queries),
+            "lateral_m": _block(lat), "longitudinal_m": _block(lon), "heading_deg": _block(head),
+            "position_m": _block(np.hypot(lon, lat)),
+            "ms_per_query": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))},
+            "protocol": {"shift_m": doc["shift_m"], "rot_deg": doc["rot_deg"], "split_command": doc["command"],
+                         "split_seed": doc["seed"]}}
+
+
+def paper_table(metrics: list[dict]) -> str:
+    """Rows = localizers; per split the lateral, longitudinal (d = 1/3/5 m) and heading (1/3/5 deg)."""
+    splits = sorted({m["split"] for m in metrics})
+    head = "| localizer | " + " | ".join(f"{s} {k} {t}" for s in splits for k in ("lat", "lon", "head")
+                                          for t in THRESHOLDS) + " |"
+    lines = [head, "|---|" + "---|" * (9 * len(splits))]
+    for name in sorted({m["localizer"] for m in metrics}):
+        cells = []
+        for s in splits:
+            m = next((x for x in metrics if x["localizer"] == name and x["split"] == s), None)
+            for key in ("lateral_m", "longitudinal_m", "heading_deg"):
+                cells += [f"{m[key]['within'][str(t)]:.2f}" if m else "-" for t in THRESHOLDS]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def eval_command(args) -> int:
+    out = out_dir(args.out)
+    if args.checkpoint:
+        from sim.errors import CvloopError
+
+        raise CvloopError("no trainable localizer exists yet: --checkpoint has nothing to load")
+    m = evaluate(args.localizer, args.split, args.n, args.world, progress=not args.quiet)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{paper_table([m])}\n")
+    print(paper_table([m]))
+    print(f"median {m['ms_per_query']['median']:.1f} ms per query; wrote {out / 'metrics.json'}")
+    return 0

@@ -1,0 +1,155 @@
+"""The paper's single-query protocol on simulator data: splits, stored test offsets, queries.
+
+A split is a list of queries, each a true pose on a lane of a world, a prior offset in the true
+vehicle frame (uniform within +-``shift_m`` lateral and longitudinal and +-``rot_deg`` heading, the
+paper's KITTI protocol) and the capture conditions of both sensors. Test splits are stored as JSON
+files in ``localizer/splits/`` together with the command and seed that made them, so that every
+localizer is measured on the same offsets.
+
+* ``train``: worlds of several kinds (the training worlds);
+* ``test1``: the training worlds, other places (another sampling seed) and other capture times;
+* ``test2``: worlds of seeds and kinds never seen in training (and other capture times).
+
+Imports sim only to generate the data (worlds, renderings).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+import frames
+from sim.errors import CvloopError
+
+SPLIT_DIR = Path(__file__).resolve().parent / "splits"
+
+# World specs per split. test1 reuses the training worlds; test2's seeds and kinds are unseen.
+SPLIT_WORLDS = {
+    "train": ["grid:seed=11", "grid:seed=12,style=suburban", "spider:seed=13", "random:seed=14,style=urban"],
+    "test1": ["grid:seed=11", "grid:seed=12,style=suburban", "spider:seed=13", "random:seed=14,style=urban"],
+    "test2": ["grid:seed=21,blocks=5,block_m=140", "spider:seed=22,arms=6,style=urban",
+              "random:seed=23,style=suburban", "highway:layout=merge,seed=24,length_m=1200"],
+}
+# Capture conditions: (ground: sun azimuth, elevation, season), (satellite: azimuth, elevation, season).
+SPLIT_TIMES = {
+    "train": [((220.0, 38.0, "summer"), (150.0, 55.0, "spring")), ((100.0, 30.0, "spring"), (200.0, 45.0, "summer")),
+              ((250.0, 25.0, "autumn"), (160.0, 60.0, "summer"))],
+    "test1": [((140.0, 45.0, "summer"), (230.0, 40.0, "autumn")), ((200.0, 50.0, "spring"), (120.0, 35.0, "summer"))],
+    "test2": [((140.0, 45.0, "summer"), (230.0, 40.0, "autumn")), ((200.0, 50.0, "spring"), (120.0, 35.0, "summer"))],
+}
+SPLIT_SEEDS = {"train": 1000, "test1": 2000, "test2": 3000}
+
+
+@dataclass(frozen=True)
+class QuerySpec:
+    """One query: truth, prior offset (vehicle frame of the truth) and capture conditions."""
+
+    world: str
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    d_lon_m: float  # prior = truth + R(yaw) (d_lon, d_lat)
+    d_lat_m: float
+    d_yaw_deg: float
+    time: int  # index into SPLIT_TIMES[split]
+    seed: int  # rendering noise of this query
+
+    @property
+    def truth(self) -> tuple[np.ndarray, float]:
+        return np.array([self.x_m, self.y_m]), self.yaw_rad
+
+    @property
+    def prior(self) -> tuple[np.ndarray, float]:
+        xy = np.array([self.x_m, self.y_m]) + frames.rot2(self.yaw_rad) @ np.array([self.d_lon_m, self.d_lat_m])
+        return xy, float(frames.wrap_pi(self.yaw_rad + math.radians(self.d_yaw_deg)))
+
+
+def sample_poses(world, n: int, rng: np.random.Generator) -> list[tuple[float, float, float]]:
+    """n poses on lanes (length-weighted), heading along the lane, up to 0.5 m off the centreline."""
+    from sim import geometry2d as g2
+
+    lanes = [lane for e in sorted(world.network.edges.values(), key=lambda e: e.id) for lane in e.lanes]
+    lengths = np.array([g2.polyline_length(lane.shape) for lane in lanes])
+    p = lengths / lengths.sum()
+    out = []
+    for _ in range(n):
+        lane = lanes[int(rng.choice(len(lanes), p=p))]
+        length = g2.polyline_length(lane.shape)
+        c, t = g2.point_at(lane.shape, rng.uniform(0.1, 0.9) * length)
+        c = c + np.array([-t[1], t[0]]) * rng.uniform(-0.5, 0.5)
+        out.append((float(c[0]), float(c[1]), float(math.atan2(t[1], t[0]))))
+    return out
+
+
+def make_split(split: str, n: int, seed: int | None = None, shift_m: float = 20.0, rot_deg: float = 10.0,
+               worlds: list[str] | None = None) -> list[QuerySpec]:
+    """Queries of a split, deterministic in ``seed`` (default: the split's own)."""
+    from sim.world import build_world
+
+    if split not in SPLIT_WORLDS:
+        raise CvloopError(f"unknown split {split!r}; known: {sorted(SPLIT_WORLDS)}")
+    seed = SPLIT_SEEDS[split] if seed is None else seed
+    rng = np.random.default_rng(seed)
+    worlds = worlds or SPLIT_WORLDS[split]
+    per = [n // len(worlds) + (1 if i < n % len(worlds) else 0) for i in range(len(worlds))]
+    out = []
+    for spec, k in zip(worlds, per):
+        w = build_world(spec)
+        for x, y, yaw in sample_poses(w, k, rng):
+            out.append(QuerySpec(str(w.spec), x, y, yaw, float(rng.uniform(-shift_m, shift_m)),
+                                 float(rng.uniform(-shift_m, shift_m)), float(rng.uniform(-rot_deg, rot_deg)),
+                                 int(rng.integers(len(SPLIT_TIMES[split]))), int(rng.integers(2**31 - 1))))
+    return out
+
+
+def save_split(path: Path, split: str, queries: list[QuerySpec], command: str, seed: int, shift_m: float,
+               rot_deg: float) -> Path:
+    doc = {"split": split, "n": len(queries), "command": command, "seed": seed, "shift_m": shift_m, "rot_deg": rot_deg,
+           "times": SPLIT_TIMES[split], "queries": [asdict(q) for q in queries]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
+    return path
+
+
+def load_split(split_or_path: str) -> dict:
+    """A stored split by name (``localizer/splits/<name>.json``) or path; queries as QuerySpec."""
+    path = Path(split_or_path)
+    if not path.suffix:
+        path = SPLIT_DIR / f"{split_or_path}.json"
+    try:
+        doc = json.loads(path.read_text())
+        doc["queries"] = [QuerySpec(**q) for q in doc["queries"]]
+    except FileNotFoundError:
+        raise CvloopError(f"split file not found: {path} (make it with `python -m localizer.protocol`)") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise CvloopError(f"{path} is not a split file ({exc})") from None
+    return doc
+
+
+def main(argv=None) -> int:
+    """``python -m localizer.protocol --split test1 --n 1000``: write a split file."""
+    import argparse
+    import sys
+
+    p = argparse.ArgumentParser(description=main.__doc__)
+    p.add_argument("--split", required=True, choices=sorted(SPLIT_WORLDS))
+    p.add_argument("--n", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--shift-m", type=float, default=20.0)
+    p.add_argument("--rot-deg", type=float, default=10.0)
+    p.add_argument("--out", default=None, help="default: localizer/splits/<split>.json")
+    args = p.parse_args(argv)
+    seed = SPLIT_SEEDS[args.split] if args.seed is None else args.seed
+    queries = make_split(args.split, args.n, seed, args.shift_m, args.rot_deg)
+    out = Path(args.out) if args.out else SPLIT_DIR / f"{args.split}.json"
+    command = "python -m localizer.protocol " + " ".join(sys.argv[1:] if argv is None else argv)
+    print(save_split(out, args.split, queries, command, seed, args.shift_m, args.rot_deg))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,71 @@
+"""The single-query protocol: stored splits, offsets in the true vehicle frame, metrics."""
+
+import json
+
+import numpy as np
+import pytest
+
+import frames
+from benchmarks.cli import main
+from benchmarks.eval import evaluate, paper_table
+from localizer.protocol import SPLIT_WORLDS, load_split, make_split, save_split
+from sim.errors import CvloopError
+from sim.spec import parse_world_spec
+
+SMALL = "grid:seed=5,blocks=2,block_m=100"
+
+
+@pytest.fixture(scope="module")
+def split_file(tmp_path_factory):
+    q = make_split("test2", 8, seed=4, worlds=[SMALL])
+    return save_split(tmp_path_factory.mktemp("split") / "tiny.json", "test2", q, "make_split(test2, 8, seed=4)", 4,
+                      20.0, 10.0)
+
+
+def test_split_is_deterministic_and_offsets_are_in_the_vehicle_frame(split_file):
+    a = make_split("test2", 8, seed=4, worlds=[SMALL])
+    b = make_split("test2", 8, seed=5, worlds=[SMALL])
+    doc = load_split(str(split_file))
+    assert doc["queries"] == a and a != b
+    for q in a:
+        assert abs(q.d_lat_m) <= 20 and abs(q.d_lon_m) <= 20 and abs(q.d_yaw_deg) <= 10
+        (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
+        lon, lat, head = frames.pose_errors(pxy, pyaw, txy, tyaw)
+        assert lon == pytest.approx(q.d_lon_m) and lat == pytest.approx(q.d_lat_m)
+        assert head == pytest.approx(q.d_yaw_deg)
+
+
+def test_stored_test_splits_name_their_command_and_seed():
+    for split in ("test1", "test2"):
+        doc = load_split(split)
+        assert doc["n"] == len(doc["queries"]) == 1000
+        assert doc["command"].startswith("python -m localizer.protocol") and isinstance(doc["seed"], int)
+        assert {q.world for q in doc["queries"]} <= {str(parse_world_spec(w)) for w in SPLIT_WORLDS[split]}
+    # test2's worlds are never seen in training
+    assert not set(SPLIT_WORLDS["test2"]) & set(SPLIT_WORLDS["train"])
+
+
+def test_oracle_and_odometry_metrics(split_file):
+    m = evaluate("oracle", str(split_file), progress=False)
+    assert m["n"] == 8 and m["lateral_m"]["within"]["1"] == 100.0 and m["heading_deg"]["within"]["1"] == 100.0
+    o = evaluate("odometry", str(split_file), progress=False)  # answers the prior: the offsets themselves
+    doc = load_split(str(split_file))
+    assert o["lateral_m"]["median"] == pytest.approx(np.median([abs(q.d_lat_m) for q in doc["queries"]]), abs=1e-6)
+    table = paper_table([m, o])
+    assert "oracle" in table and "test2 lat 1" in table
+
+
+def test_eval_command_writes_metrics(split_file, tmp_path):
+    assert main(["eval", "--localizer", "oracle", "--split", str(split_file), "--quiet", "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for key in ("split", "world", "localizer", "n", "lateral_m", "longitudinal_m", "heading_deg", "position_m",
+                "ms_per_query"):
+        assert key in m
+    assert set(m["lateral_m"]["within"]) == {"1", "3", "5"}
+
+
+def test_bad_split():
+    with pytest.raises(CvloopError, match="split file not found"):
+        load_split("test9")
+    with pytest.raises(CvloopError, match="unknown split"):
+        make_split("validation", 3)
