@@ -1,0 +1,45 @@
+"""The seed model's parts: backbone levels, geometry-guided cross-attention locality."""
+
+import torch
+
+from localizer.attention import GeometryGuidedCrossAttention
+from localizer.backbone import VGGUNet
+
+
+def test_backbone_levels_are_l2_normalised_with_uncertainty():
+    net = VGGUNet(width=8, with_uncertainty=True)
+    with torch.no_grad():
+        feats, unc = net(torch.rand(2, 3, 64, 128))
+    assert [tuple(f.shape) for f in feats] == [(2, 32, 8, 16), (2, 16, 16, 32), (2, 8, 32, 64)]
+    for f in feats:
+        assert torch.allclose(f.norm(dim=1), torch.ones_like(f[:, 0]), atol=1e-5)
+    for u, f in zip(unc, feats):
+        assert u.shape[1] == 1 and u.shape[-2:] == f.shape[-2:] and float(u.min()) > 0 and float(u.max()) < 1
+
+
+def test_cross_attention_reads_only_the_projected_columns():
+    torch.manual_seed(0)
+    att = GeometryGuidedCrossAttention(dim=16, heads=2, radius=1).eval()
+    gp = torch.randn(1, 16, 4, 4)
+    ground = torch.randn(1, 16, 6, 20)
+    u = torch.full((1, 4, 4), 3.4)  # every cell projects to column 3: keys from columns 2, 3, 4
+    mask = torch.ones(1, 1, 4, 4)
+    with torch.no_grad():
+        a = att(gp, ground, u, mask)
+        far = ground.clone()
+        far[..., 10:] = torch.randn_like(far[..., 10:])  # columns nobody projects to
+        b = att(gp, far, u, mask)
+        near = ground.clone()
+        near[..., 3] = torch.randn_like(near[..., 3])
+        c = att(gp, near, u, mask)
+    assert torch.allclose(a, b, atol=1e-6)
+    assert not torch.allclose(a, c, atol=1e-3)
+    assert att.gather_columns(ground, u.reshape(1, -1)).shape == (1, 16, 3 * 6, 16)
+
+
+def test_masked_cells_are_zero():
+    att = GeometryGuidedCrossAttention(dim=8, heads=2)
+    mask = torch.zeros(1, 1, 3, 3)
+    mask[..., 1, 1] = 1
+    out = att(torch.randn(1, 8, 3, 3), torch.randn(1, 8, 4, 10), torch.rand(1, 3, 3) * 9, mask)
+    assert float(out[..., 0, 0].abs().sum()) == 0.0 and float(out[..., 1, 1].abs().sum()) > 0
