@@ -32,7 +32,8 @@ def _block(abs_err: np.ndarray) -> dict:
 
 
 class _Sensors:
-    """Worlds and sensors of a split, built once per (world, capture time)."""
+    """The world and sensors of the current (world, capture time); queries come grouped by them, so
+    only one world's sensors are held at a time."""
 
     def __init__(self, times, tile_px: int, tile_m_per_px: float) -> None:
         self.times = times
@@ -47,7 +48,8 @@ class _Sensors:
         key = (world, time_idx)
         if key not in self._cams:
             if world not in self._worlds:
-                self._worlds[world] = build_world(world)
+                self._worlds = {world: build_world(world)}
+            self._cams = {}
             w = self._worlds[world]
             (ga, ge, gs), (sa, se, ss) = self.times[time_idx]
             self._cams[key] = (GroundCamera(w, conditions=GroundConditions(ga, ge, gs)),
@@ -66,6 +68,7 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
         if not queries:
             raise ValueError(f"split {split} has no query on world {want}")
     queries = queries[:n] if n else queries
+    queries = sorted(queries, key=lambda q: (q.world, q.time))  # one world's sensors at a time
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = _Sensors(doc["times"], 512, 0.2)
     lon, lat, head, ms = [], [], [], []

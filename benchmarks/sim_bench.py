@@ -112,10 +112,10 @@ def main(argv=None) -> int:
 
     from benchmarks.machine import machine
 
-    numba_threads = numba.config.NUMBA_NUM_THREADS
+    numba_threads = numba.get_num_threads()
     child = subprocess.run([sys.executable, "-m", "benchmarks.sim_bench", "--part", "build", "--build-world",
                             args.build_world], capture_output=True, text=True, check=True)
-    result = {"machine": machine(), "numba_threads": numba_threads, "renderer_threads": 1,
+    result = {"machine": machine(), "numba_threads": numba_threads,
               "build": json.loads(child.stdout.strip().splitlines()[-1]), "sensors": bench_sensors(args.world, args.n)}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

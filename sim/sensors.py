@@ -25,9 +25,10 @@ import frames
 from sim import geometry2d as g2
 from sim import draw, raycast
 from sim.materials import CANOPY_COLOUR, COARSE_STEP, colorize, grain_amplitudes, palette, periodic_noise, smooth_noise
-from sim.world import SolidKind, Solids, World, SolidsBuilder
+from sim.world import CAR_CABIN_TOP_M, SolidKind, Solids, World, car_outlines, car_solids
 
 SAT_M_PER_PX = 0.2  # resolution of the baked satellite map [m/px]
+HAZE_RGB = np.array([200.0, 205.0, 212.0], np.float32)  # colour far objects and ground fade to
 SEASONS = tuple(CANOPY_COLOUR)
 
 
@@ -114,9 +115,9 @@ def shadow_mask(solids: Solids, geo: frames.TileGeoref, sun: np.ndarray, cars: n
         if not include_cars and solids.kind[i] in (SolidKind.CAR_BODY, SolidKind.CAR_CABIN):
             continue
         prism(solids.prism(i), float(solids.z1[i]))
-    if cars is not None:
-        for x, y, yaw, length, width in cars:
-            prism(g2.oriented_rect((x, y), frames.heading_vector(yaw), length, width), 1.45)
+    if cars is not None and len(cars):
+        for body in car_outlines(cars)[0]:
+            prism(body, CAR_CABIN_TOP_M)
     m_px = 1.0 / geo.m_per_px
     for x, y, r, _z0, z1 in solids.cyl:
         a, b = px([(x, y)])[0], px([np.array([x, y]) + per_m * z1])[0]
@@ -221,13 +222,13 @@ class SatelliteCamera:
                     else:
                         fill(poly, col)
             elif what == "car":
-                x, y, yaw, length, width = self.world.sat_cars[i]
-                t = frames.heading_vector(yaw)
+                box = self.world.sat_cars[i]
                 col = tuple(float(c) for c in self.world.sat_car_colour[i])
-                fill(g2.oriented_rect((x, y), t, length, width), col)
-                fill(g2.oriented_rect(np.array([x, y]) - t * 0.06 * length, t, 0.55 * length, 0.9 * width),
-                     (50.0, 55.0, 65.0))
-                fill(g2.oriented_rect(np.array([x, y]) - t * 0.06 * length, t, 0.3 * length, 0.8 * width), col)
+                body, cabin = car_outlines(box)
+                fill(body[0], col)
+                fill(cabin[0], (50.0, 55.0, 65.0))  # windows around the roof
+                roof = cabin[0].mean(axis=0) + 0.6 * (cabin[0] - cabin[0].mean(axis=0))
+                fill(roof, col)
             else:
                 x, y, zc, rxy, rz = s.ell[i]
                 tint = s.ell_tint[i]
@@ -357,7 +358,7 @@ class GroundCamera:
         s = world.solids
         self._p_centre, self._p_radius = s.prism_bounds()
         self._canopy = (np.array(CANOPY_COLOUR[conditions.season], np.float32) * s.ell_tint).astype(np.float32)
-        self._haze = np.array([200.0, 205.0, 212.0])
+        self._haze = HAZE_RGB.astype(np.float64)
 
     def _texture(self) -> None:
         w = self.world
@@ -396,7 +397,9 @@ class GroundCamera:
         self._fwd = (np.broadcast_to(z[:, None], left.shape) + self.mount.forward_m).astype(np.float32)
         self._left = (left + self.mount.left_m).astype(np.float32)
         dist = np.sqrt(z[:, None] ** 2 + left ** 2)
-        self._ground_mix = (1.0 - np.exp(-dist / self.cond.haze_m)).astype(np.float32)[..., None]
+        mix = (1.0 - np.exp(-dist / self.cond.haze_m)).astype(np.float32)[..., None]
+        self._ground_keep = np.repeat(1.0 - mix, 3, axis=2)  # ground = ground * keep + haze * mix
+        self._ground_haze = (mix * HAZE_RGB).astype(np.float32)
         self._ground_depth = np.broadcast_to(z[:, None], left.shape).astype(np.float32)
         # Texture level per row: geometric mean of the lateral and depth footprint.
         foot = np.sqrt((z / K.fx) * (z * z / (K.fy * h)))
@@ -459,23 +462,24 @@ class GroundCamera:
         return frame
 
     def _ground(self, img, depth, xy, yaw) -> None:
+        # Texture pixel of each ground pixel: uv = A (xy + R(yaw) (fwd, left)), an affine map of the
+        # per-pixel (fwd, left) offsets; cv2.pyrDown centres output pixel i on input pixel 2i.
         c, s = math.cos(yaw), math.sin(yaw)
-        xy = [float(xy[0]), float(xy[1])]
-        X = xy[0] + c * self._fwd - s * self._left
-        Y = xy[1] + s * self._fwd + c * self._left
-        A = self.world.raster.A_uv_from_xy.tolist()
-        U = A[0][0] * X + A[0][1] * Y + A[0][2]
-        V = A[1][0] * X + A[1][1] * Y + A[1][2]
+        A = self.world.raster.A_uv_from_xy
+        M = A[:, :2] @ np.array([[c, -s], [s, c]])  # uv per (fwd, left)
+        off = A[:, :2] @ np.asarray(xy, float) + A[:, 2]
         g0 = self._g0
         for r0, r1, lvl in self._bands:
-            k = 0.5 ** lvl  # cv2.pyrDown centres output pixel i on input pixel 2i
-            mu = U[r0:r1] * k
-            mv = V[r0:r1] * k
+            k = 0.5 ** lvl
+            f, lt = self._fwd[r0:r1], self._left[r0:r1]
+            mu = cv2.addWeighted(f, float(M[0, 0] * k), lt, float(M[0, 1] * k), float(off[0] * k))
+            mv = cv2.addWeighted(f, float(M[1, 0] * k), lt, float(M[1, 1] * k), float(off[1] * k))
             band = cv2.remap(self.levels[lvl], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                              borderValue=(110, 100, 80))
             img[g0 + r0:g0 + r1] = band
-        gm = self._ground_mix
-        img[g0:] += (self._haze - img[g0:]) * gm
+        ground = img[g0:]
+        ground *= self._ground_keep
+        ground += self._ground_haze
         depth[g0:] = self._ground_depth
 
     def _solids(self, img, depth, ids, xy, yaw, traffic: TrafficBoxes | None) -> None:
@@ -490,10 +494,7 @@ class GroundCamera:
         verts, z0, z1 = s.verts[gather], s.z0[pk], s.z1[pk]
         colour, roof, kind, pid = s.colour[pk], s.roof_colour[pk], s.kind[pk], pk.astype(np.int64)
         if traffic is not None and len(traffic.boxes):
-            sb = SolidsBuilder()
-            for (x, y, yw, length, width), col in zip(traffic.boxes, traffic.colours):
-                sb.car((x, y), yw, length, width, col)
-            d = sb.build()
+            d = car_solids(traffic.boxes, traffic.colours)
             new_start = np.concatenate([new_start, d.start + len(verts)]).astype(np.int32)
             counts = np.concatenate([counts, d.count]).astype(np.int32)
             verts = np.concatenate([verts, d.verts])

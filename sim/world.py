@@ -86,6 +86,39 @@ class Solids:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
+CAR_BODY_TOP_M = 0.95
+CAR_CABIN_TOP_M = 1.45
+_CABIN = (-0.06, 0.55, 0.9)  # cabin centre offset along the car, length and width (fractions of the car's)
+
+
+def _rects(c: np.ndarray, t: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Counter-clockwise corners [N, 4, 2] of rectangles (centres, unit tangents, sizes)."""
+    n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+    hl, hw = (0.5 * length)[:, None], (0.5 * width)[:, None]
+    return np.stack([c - t * hl - n * hw, c + t * hl - n * hw, c + t * hl + n * hw, c - t * hl + n * hw], axis=1)
+
+
+def car_outlines(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body and cabin outlines [N, 4, 2] of cars given as rows (x, y, yaw, length, width) at their centres."""
+    boxes = np.asarray(boxes, float).reshape(-1, 5)
+    c, yaw, length, width = boxes[:, :2], boxes[:, 2], boxes[:, 3], boxes[:, 4]
+    t = frames.heading_vector(yaw).reshape(-1, 2)
+    off, fl, fw = _CABIN
+    return _rects(c, t, length, width), _rects(c + t * (off * length)[:, None], t, fl * length, fw * width)
+
+
+def car_solids(boxes: np.ndarray, colours: np.ndarray) -> "Solids":
+    """Cars (rows x, y, yaw, length, width) as prisms, body and cabin interleaved, in one vectorised step."""
+    body, cabin = car_outlines(boxes)
+    n = len(body)
+    verts = np.stack([body, cabin], axis=1).reshape(-1, 2)
+    col = np.repeat(np.asarray(colours, np.float32).reshape(-1, 3), 2, axis=0)
+    return Solids(verts=verts, start=np.arange(0, 8 * n, 4, dtype=np.int32), count=np.full(2 * n, 4, np.int32),
+                  z0=np.tile(np.array([0.0, CAR_BODY_TOP_M], np.float32), n),
+                  z1=np.tile(np.array([CAR_BODY_TOP_M, CAR_CABIN_TOP_M], np.float32), n), colour=col, roof_colour=col,
+                  kind=np.tile(np.array([SolidKind.CAR_BODY, SolidKind.CAR_CABIN], np.int8), n))
+
+
 class SolidsBuilder:
     def __init__(self) -> None:
         self.polys: list[np.ndarray] = []
@@ -106,10 +139,9 @@ class SolidsBuilder:
         self.pkind.append(int(kind))
 
     def car(self, centre, yaw, length, width, colour) -> None:
-        t = frames.heading_vector(yaw)
-        self.prism(g2.oriented_rect(centre, t, length, width), 0.0, 0.95, colour, SolidKind.CAR_BODY)
-        cab_c = np.asarray(centre) - t * 0.06 * length
-        self.prism(g2.oriented_rect(cab_c, t, 0.55 * length, 0.9 * width), 0.95, 1.45, colour, SolidKind.CAR_CABIN)
+        body, cabin = car_outlines(np.array([[centre[0], centre[1], yaw, length, width]]))
+        self.prism(body[0], 0.0, CAR_BODY_TOP_M, colour, SolidKind.CAR_BODY)
+        self.prism(cabin[0], CAR_BODY_TOP_M, CAR_CABIN_TOP_M, colour, SolidKind.CAR_CABIN)
 
     def build(self) -> Solids:
         count = np.array([len(p) for p in self.polys], np.int32)

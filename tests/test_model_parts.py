@@ -41,5 +41,6 @@ def test_masked_cells_are_zero():
     att = GeometryGuidedCrossAttention(dim=8, heads=2)
     mask = torch.zeros(1, 1, 3, 3)
     mask[..., 1, 1] = 1
-    out = att(torch.randn(1, 8, 3, 3), torch.randn(1, 8, 4, 10), torch.rand(1, 3, 3) * 9, mask)
+    with torch.no_grad():
+        out = att(torch.randn(1, 8, 3, 3), torch.randn(1, 8, 4, 10), torch.rand(1, 3, 3) * 9, mask)
     assert float(out[..., 0, 0].abs().sum()) == 0.0 and float(out[..., 1, 1].abs().sum()) > 0
