@@ -35,6 +35,22 @@ def camera_matrices(mount: frames.CameraMount, device=None, dtype=torch.float32)
     return (torch.as_tensor(R_vc.T, device=device, dtype=dtype), torch.as_tensor(t_vc, device=device, dtype=dtype))
 
 
+def project_cells(K: torch.Tensor, R_cv: torch.Tensor, t_vc: torch.Tensor, yaw: torch.Tensor, t: torch.Tensor,
+                  grid_xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Pixel (u, v) and depth z [B, H, W] of the overhead cells' ground points in the camera (Eq. 1)."""
+    c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
+    d = grid_xy[None] - t[:, None, None, :]  # [B, H, W, 2] world offset from the vehicle
+    fwd = c * d[..., 0] + s * d[..., 1]
+    left = -s * d[..., 0] + c * d[..., 1]
+    rel = torch.stack([fwd, left, torch.zeros_like(fwd)], dim=-1) - t_vc  # point minus camera, vehicle frame
+    cam = rel @ R_cv.T  # [B, H, W, 3]
+    z = cam[..., 2]
+    zc = z.clamp(min=1e-3)
+    u = K[:, 0, 0, None, None] * cam[..., 0] / zc + K[:, 0, 2, None, None]
+    v = K[:, 1, 1, None, None] * cam[..., 1] / zc + K[:, 1, 2, None, None]
+    return u, v, z
+
+
 def project_to_overhead(feat: torch.Tensor, K: torch.Tensor, R_cv: torch.Tensor, t_vc: torch.Tensor,
                         yaw: torch.Tensor, t: torch.Tensor, grid_xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ground features at the projections of the overhead cells.
@@ -48,16 +64,7 @@ def project_to_overhead(feat: torch.Tensor, K: torch.Tensor, R_cv: torch.Tensor,
         (features [B, C, H, W], mask [B, 1, H, W] with 1 where the cell is seen by the camera).
     """
     B, _, Hg, Wg = feat.shape
-    c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
-    d = grid_xy[None] - t[:, None, None, :]  # [B, H, W, 2] world offset from the vehicle
-    fwd = c * d[..., 0] + s * d[..., 1]
-    left = -s * d[..., 0] + c * d[..., 1]
-    rel = torch.stack([fwd, left, torch.zeros_like(fwd)], dim=-1) - t_vc  # point minus camera, vehicle frame
-    cam = rel @ R_cv.T  # [B, H, W, 3]
-    z = cam[..., 2]
-    zc = z.clamp(min=1e-3)
-    u = K[:, 0, 0, None, None] * cam[..., 0] / zc + K[:, 0, 2, None, None]
-    v = K[:, 1, 1, None, None] * cam[..., 1] / zc + K[:, 1, 2, None, None]
+    u, v, z = project_cells(K, R_cv, t_vc, yaw, t, grid_xy)
     inside = (z > 0.1) & (u >= 0) & (u <= Wg - 1) & (v >= 0) & (v <= Hg - 1)
     norm = torch.stack([2.0 * u / (Wg - 1) - 1.0, 2.0 * v / (Hg - 1) - 1.0], dim=-1)
     out = F.grid_sample(feat, norm, mode="bilinear", padding_mode="zeros", align_corners=True)

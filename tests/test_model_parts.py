@@ -75,3 +75,33 @@ def test_shifted_window_mask_blocks_wrapped_neighbours():
     m = _shift_mask(8, 8, 4, 2, "cpu")
     assert m.shape == (4, 16, 16)
     assert torch.isinf(m[-1]).any() and not torch.isinf(m[0]).any()  # the corner window mixes regions
+
+
+def test_seed_model_end_to_end_tiny():
+    import dataclasses
+    import math
+
+    import frames
+    from localizer.losses import KendallWeights, pose_l1, triplet
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices, scale_intrinsics
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=8, optimizer_dim=16,
+                              window=4, search_m=16.0)
+    model = SeedModel(cfg)
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None]
+    K = K.repeat(2, 1, 1)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    yaw0 = torch.tensor([0.3, -1.2])
+    out = model(torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), K, R_cv, t_vc, yaw0)
+    assert len(out["poses"]) == 2 * 3 and out["poses"][0].shape == (2, 3)
+    n = 2 * math.ceil(16.0 / 1.6) + 1
+    assert out["scores"].shape == (2, n, n) and out["t"].shape == (2, 2)
+    assert torch.allclose(out["prob"].sum(dim=(1, 2)), torch.ones(2))
+    target = torch.tensor([[2.0, 3.0, -4.0], [-1.0, 0.0, 5.0]])
+    gt_uv = torch.tensor([[n // 2 + 2, n // 2 - 2], [n // 2, n // 2 + 3]])
+    loss = KendallWeights()(pose_l1(out["poses"], target), triplet(out["scores"], gt_uv))
+    loss.backward()
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    assert len(grads) > 10 and all(torch.isfinite(g).all() for g in grads)
