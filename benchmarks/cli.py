@@ -42,6 +42,12 @@ def _eval(args) -> int:
     return eval_command(args)
 
 
+def _train(args) -> int:
+    from localizer.train import train_command
+
+    return train_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -59,6 +65,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--update", action="store_true", help="rewrite the baseline's values from this run")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=_regress)
+    t = sub.add_parser("train", help="train the seed model on simulator data (torchrun for DDP)")
+    t.add_argument("--config", default="cpu", help="cpu | paper | a TOML file with [model] and [train]")
+    t.add_argument("--out", required=True)
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument("--until", type=int, default=None, help="stop (with a checkpoint) after this step")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="the paper's single-query protocol on a stored split -> metrics.json")
     e.add_argument("--localizer", default="classical", help="odometry | oracle | classical")
     e.add_argument("--checkpoint", default=None, help="a trained model's checkpoint (none exists yet)")

@@ -2,7 +2,8 @@
 
 Trained from scratch (no ImageNet weights are reachable here). Feature levels 1/8, 1/4, 1/2 with
 4w / 2w / w channels (the paper: w = 64, i.e. 256 / 128 / 64), each L2-normalised per pixel. The
-satellite branch (``with_uncertainty=True``) adds an uncertainty head per level, U in (0, 1).
+satellite branch (``with_uncertainty=True``) adds an uncertainty head, U in (0, 1), at the finest
+level (1/2), the one the correlation reads out.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ def _convs(c_in: int, c_out: int, n: int) -> nn.Sequential:
 
 
 class VGGUNet(nn.Module):
-    """Images [B, 3, H, W] (0..1) -> features per level [(B, 4w, H/8, W/8), (B, 2w, H/4, W/4), (B, w, H/2, W/2)]."""
+    """Images [B, 3, H, W] (0..1) -> features per level [(B, 4w, H/8, W/8), (B, 2w, H/4, W/4), (B, w, H/2, W/2)]
+    (and, with uncertainty, U [B, 1, H/2, W/2])."""
 
     def __init__(self, width: int = 64, with_uncertainty: bool = False) -> None:
         super().__init__()
@@ -32,7 +34,7 @@ class VGGUNet(nn.Module):
         self.up1 = _convs(4 * w + 4 * w, 2 * w, 2)  # 1/4, skip from conv3
         self.up2 = _convs(2 * w + 2 * w, w, 2)  # 1/2, skip from conv2
         self.out = nn.ModuleList([nn.Conv2d(4 * w, 4 * w, 1), nn.Conv2d(2 * w, 2 * w, 1), nn.Conv2d(w, w, 1)])
-        self.unc = nn.ModuleList([nn.Conv2d(c, 1, 3, padding=1) for c in (4 * w, 2 * w, w)]) if with_uncertainty else None
+        self.unc = nn.Conv2d(w, 1, 3, padding=1) if with_uncertainty else None
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
@@ -48,4 +50,4 @@ class VGGUNet(nn.Module):
         feats = [F.normalize(head(x), dim=1) for head, x in zip(self.out, levels)]
         if self.unc is None:
             return feats
-        return feats, [torch.sigmoid(head(x)) for head, x in zip(self.unc, levels)]
+        return feats, torch.sigmoid(self.unc(d2))

@@ -137,7 +137,7 @@ class SeedModel(nn.Module):
         tmpl, tm = f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h]
         scores = masked_ncc(fs[-1], tmpl, tm, radius)
         if self.cfg.use_uncertainty:
-            scores = uncertainty_guided(scores, us[-1], radius)
+            scores = uncertainty_guided(scores, us, radius)
         best = subpixel_argmax(scores.detach())  # (du, dv) px
         t_hat = torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
         return scores, probability(scores.detach()), t_hat

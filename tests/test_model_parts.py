@@ -13,8 +13,7 @@ def test_backbone_levels_are_l2_normalised_with_uncertainty():
     assert [tuple(f.shape) for f in feats] == [(2, 32, 8, 16), (2, 16, 16, 32), (2, 8, 32, 64)]
     for f in feats:
         assert torch.allclose(f.norm(dim=1), torch.ones_like(f[:, 0]), atol=1e-5)
-    for u, f in zip(unc, feats):
-        assert u.shape[1] == 1 and u.shape[-2:] == f.shape[-2:] and float(u.min()) > 0 and float(u.max()) < 1
+    assert unc.shape == (2, 1, 32, 64) and float(unc.min()) > 0 and float(unc.max()) < 1
 
 
 def test_cross_attention_reads_only_the_projected_columns():

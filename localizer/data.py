@@ -1,0 +1,100 @@
+"""Training pairs generated on the fly from simulator worlds, deterministic in a seed.
+
+Each sample: a true pose on a lane of one of the worlds, a prior offset uniform within
++-``shift_m`` (lateral and longitudinal, true vehicle frame) and +-``rot_deg``, the ground image at
+the truth (that sample's capture time), the satellite tile around the prior (the same time's
+satellite capture), both resized to the model's input sizes. Samples come in runs of ``run`` from one
+(world, time) so that only one world's sensors are held at a time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+import frames
+from localizer.model import SeedConfig
+from localizer.projection import scale_intrinsics
+from localizer.protocol import SPLIT_TIMES, sample_poses
+
+
+@dataclass
+class Batch:
+    ground: torch.Tensor  # [B, 3, h, w] 0..1
+    sat: torch.Tensor  # [B, 3, S, S] 0..1
+    K: torch.Tensor  # [B, 3, 3] ground intrinsics at the model's input size
+    yaw0: torch.Tensor  # [B] prior yaw [rad]
+    target: torch.Tensor  # [B, 3] (true yaw - prior yaw [deg], tx, ty [m] from the tile centre = prior)
+    gt_uv: torch.Tensor  # [B, 2] integer index of the truth in the correlation window
+
+
+class PairGenerator:
+    def __init__(self, cfg: SeedConfig, worlds: list[str], times=None, seed: int = 0, shift_m: float = 20.0,
+                 rot_deg: float = 10.0, run: int = 32) -> None:
+        self.cfg, self.worlds = cfg, list(worlds)
+        self.times = times or SPLIT_TIMES["train"]
+        self.rng = np.random.default_rng(seed)
+        self.shift_m, self.rot_deg, self.run = shift_m, rot_deg, run
+        self._key = None
+        self._left = 0
+        self._built: dict = {}
+
+    def _sensors(self):
+        from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
+        from sim.world import build_world
+
+        if self._left <= 0:
+            self._key = (int(self.rng.integers(len(self.worlds))), int(self.rng.integers(len(self.times))))
+            self._left = self.run
+        if self._built.get("key") != self._key:
+            w_i, t_i = self._key
+            spec = self.worlds[w_i]
+            world = self._built["world"] if self._built.get("spec") == spec else build_world(spec)
+            (ga, ge, gs), (sa, se, ss) = self.times[t_i]
+            self._built = {"spec": spec, "key": self._key, "world": world,
+                           "cams": (GroundCamera(world, conditions=GroundConditions(ga, ge, gs)),
+                                    SatelliteCamera(world, SatelliteCapture(sa, se, ss)))}
+        self._left -= 1
+        return self._built["world"], self._built["cams"]
+
+    def state(self) -> dict:
+        """Everything needed to continue the same stream of samples (for checkpoints)."""
+        return {"rng": self.rng.bit_generator.state, "key": list(self._key) if self._key else None, "left": self._left}
+
+    def restore(self, state: dict) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self._key = tuple(state["key"]) if state["key"] is not None else None
+        self._left = int(state["left"])
+
+    def sample(self):
+        cfg = self.cfg
+        world, (cam, sat) = self._sensors()
+        (x, y, yaw), = sample_poses(world, 1, self.rng)
+        d_lon, d_lat = self.rng.uniform(-self.shift_m, self.shift_m, 2)
+        d_yaw = float(self.rng.uniform(-self.rot_deg, self.rot_deg))
+        truth = np.array([x, y])
+        prior = truth + frames.rot2(yaw) @ np.array([d_lon, d_lat])
+        ground = cam.render(truth, yaw, rng=self.rng).image
+        tile, _ = sat.tile(prior, cfg.sat_px, cfg.sat_m_per_px)
+        h, w = cfg.ground_hw
+        ground = cv2.resize(ground, (w, h), interpolation=cv2.INTER_AREA)
+        t = truth - prior  # east, north [m]
+        mpp = cfg.sat_m_per_px * 2  # the correlation's level (1/2)
+        radius = int(math.ceil(cfg.search_m / mpp))
+        uv = np.clip(np.round([t[0] / mpp + radius, -t[1] / mpp + radius]), 0, 2 * radius).astype(np.int64)
+        return ground, tile, cam.K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), \
+            np.array([-d_yaw, t[0], t[1]], np.float32), uv
+
+    def batch(self, n: int) -> Batch:
+        items = [self.sample() for _ in range(n)]
+        h, w = self.cfg.ground_hw
+        K0 = torch.as_tensor(items[0][2].K, dtype=torch.float32)
+        K = scale_intrinsics(K0, w / items[0][2].width)
+        to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
+        return Batch(to([i[0] for i in items]), to([i[1] for i in items]), K[None].repeat(n, 1, 1),
+                     torch.tensor([i[3] for i in items], dtype=torch.float32),
+                     torch.as_tensor(np.stack([i[4] for i in items])), torch.as_tensor(np.stack([i[5] for i in items])))

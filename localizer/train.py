@@ -1,0 +1,207 @@
+"""Training the seed model: ``cvloop train --config C --out DIR [--resume]``; DDP under torchrun.
+
+``C`` is ``cpu`` / ``paper`` or a TOML file with a ``[model]`` table (SeedConfig fields) and a
+``[train]`` table (TrainConfig fields). The resolved configuration is saved beside the checkpoint as
+``config.json``; ``train_log.csv`` gets a row per logged step; ``checkpoint.pt`` (model, optimizer,
+Kendall weights, step, generator state) is written atomically every ``checkpoint_every`` steps and
+at the end. ``--resume`` continues from it. Under ``torchrun`` (WORLD_SIZE > 1) every rank draws its
+own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+import frames
+from localizer.losses import KendallWeights, pose_l1, triplet
+from localizer.model import CPU, PAPER, SeedConfig, SeedModel
+from localizer.projection import camera_matrices
+from localizer.protocol import SPLIT_WORLDS
+from sim.errors import CvloopError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 20000
+    batch: int = 4
+    lr: float = 1e-4  # decays linearly to lr_end
+    lr_end: float = 1e-5
+    checkpoint_every: int = 200
+    log_every: int = 10
+    seed: int = 0
+    threads: int = 2
+    worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
+    run: int = 32  # samples drawn per (world, capture time) before switching
+
+
+@dataclass(frozen=True)
+class Config:
+    model: SeedConfig = CPU
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        return {"model": dataclasses.asdict(self.model), "train": dataclasses.asdict(self.train)}
+
+
+def _typed(cls, table: dict, where: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    out = {}
+    for k, v in table.items():
+        if k not in fields:
+            raise CvloopError(f"{where}: unknown field {k!r}; known: {sorted(fields)}")
+        out[k] = tuple(v) if isinstance(v, list) else v
+    return out
+
+
+def load_config(name_or_path: str) -> Config:
+    if name_or_path in ("cpu", "paper"):
+        return Config(CPU if name_or_path == "cpu" else PAPER)
+    path = Path(name_or_path)
+    try:
+        table = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise CvloopError(f"training config not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CvloopError(f"{path}: not valid TOML ({exc})") from None
+    base = PAPER if table.get("model", {}).get("name") == "paper" else CPU
+    model = dataclasses.replace(base, **_typed(SeedConfig, table.get("model", {}), f"{path} [model]"))
+    train = TrainConfig(**_typed(TrainConfig, table.get("train", {}), f"{path} [train]"))
+    return Config(model, train)
+
+
+def save_checkpoint(path: Path, model, kendall, optim, step: int, cfg: Config, data_state: dict | None = None) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "kendall": kendall.state_dict(), "optim": optim.state_dict(),
+                "step": step, "config": cfg.to_dict(), "data": data_state, "format": "crossview-loop seed v1"}, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Load a checkpoint with ``weights_only=True``; errors name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CvloopError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a damaged file
+        raise CvloopError(f"checkpoint {path} is not readable ({type(exc).__name__}: {str(exc)[:120]})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != "crossview-loop seed v1":
+        raise CvloopError(f"checkpoint {path} is not a crossview-loop seed checkpoint")
+    return ckpt
+
+
+def model_from_checkpoint(path: str | Path) -> SeedModel:
+    """A SeedModel with the checkpoint's configuration and weights, loaded strictly."""
+    ckpt = load_checkpoint(path)
+    cfg = SeedConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"]["model"].items()})
+    model = SeedModel(cfg)
+    try:
+        model.load_state_dict(ckpt["model"], strict=True)
+    except RuntimeError as exc:
+        raise CvloopError(f"checkpoint {path} does not match the model: {str(exc).splitlines()[0]}") from None
+    return model.eval()
+
+
+def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, until: int | None = None):
+    """Train (up to step ``until`` if given, e.g. to time-box a session); returns (last log row, model).
+
+    DDP when WORLD_SIZE > 1 (launched by torchrun). An interrupt saves a checkpoint before it propagates.
+    """
+    from localizer.data import PairGenerator
+
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if world_size > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
+    tc = cfg.train
+    torch.manual_seed(tc.seed)
+    torch.set_num_threads(tc.threads)
+    model, kendall = SeedModel(cfg.model), KendallWeights()
+    params = list(model.parameters()) + list(kendall.parameters())
+    optim = torch.optim.Adam(params, lr=tc.lr)
+    step = 0
+    ckpt_path = out / "checkpoint.pt"
+    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run)
+    if resume:
+        ckpt = load_checkpoint(ckpt_path)
+        model.load_state_dict(ckpt["model"], strict=True)
+        kendall.load_state_dict(ckpt["kendall"], strict=True)
+        optim.load_state_dict(ckpt["optim"])
+        step = int(ckpt["step"])
+        if ckpt.get("data") and world_size == 1:
+            gen.restore(ckpt["data"])  # the same sample stream as an uninterrupted run
+    net = torch.nn.parallel.DistributedDataParallel(model) if world_size > 1 else model
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    log = out / "train_log.csv"
+    if rank == 0 and not log.exists():
+        log.write_text("step,loss,pose_l1,triplet,lr,samples_per_s,wall_s\n")
+    bar = tqdm(total=tc.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step")
+    row = {}
+    t0 = time.perf_counter()
+    n_seen = 0
+    last = min(tc.steps, until) if until is not None else tc.steps
+    try:
+        while step < last:
+            step, row, n_seen = _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log,
+                                      ckpt_path, t0, n_seen, row)
+            bar.update(1)
+    except KeyboardInterrupt:
+        if rank == 0:
+            save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
+        raise
+    if rank == 0:
+        save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
+    bar.close()
+    return row, model
+
+
+def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):
+    """One optimisation step (+ its log row and periodic checkpoint)."""
+    tc = cfg.train
+    b = gen.batch(tc.batch)
+    lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
+    for g in optim.param_groups:
+        g["lr"] = lr
+    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0)
+    lp = pose_l1(outp["poses"], b.target)
+    lt = triplet(outp["scores"], b.gt_uv)
+    loss = kendall(lp, lt)
+    optim.zero_grad()
+    loss.backward()
+    optim.step()
+    step += 1
+    n_seen += tc.batch
+    if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):
+        el = time.perf_counter() - t0
+        row = {"step": step, "loss": float(loss.detach()), "pose_l1": float(lp.detach()), "triplet": float(lt.detach()),
+               "lr": lr, "samples_per_s": n_seen * world_size / el, "wall_s": el}
+        with log.open("a") as fh:
+            fh.write(",".join(f"{row[k]:.6g}" for k in ("step", "loss", "pose_l1", "triplet", "lr",
+                                                        "samples_per_s", "wall_s")) + "\n")
+    if rank == 0 and step % tc.checkpoint_every == 0:
+        save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
+    return step, row, n_seen
+
+
+def train_command(args) -> int:
+    cfg = load_config(args.config)
+    out = Path(args.out)
+    if args.resume and not (out / "checkpoint.pt").exists():
+        raise CvloopError(f"--resume: no checkpoint in {out}")
+    row, _ = train(cfg, out, resume=args.resume, progress=not args.quiet, until=args.until)
+    if row:
+        print(f"step {row['step']}: loss {row['loss']:.4f} ({row['samples_per_s']:.2f} samples/s); "
+              f"checkpoint {out / 'checkpoint.pt'}")
+    return 0

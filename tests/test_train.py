@@ -1,0 +1,98 @@
+"""Training: a tiny configuration trains, checkpoints, resumes to the same weights; DDP on gloo."""
+
+import os
+import socket
+
+import pytest
+import torch
+
+from benchmarks.cli import main
+from localizer.train import load_checkpoint, model_from_checkpoint
+from sim.errors import CvloopError
+
+TINY = """
+[model]
+ground_hw = [32, 128]
+sat_px = 128
+sat_m_per_px = 0.8
+width = 4
+heads = 2
+optimizer_dim = 8
+window = 4
+search_m = 16.0
+
+[train]
+steps = STEPS
+batch = 2
+checkpoint_every = 2
+log_every = 1
+threads = 1
+run = 4
+worlds = ["grid:seed=5,blocks=2,block_m=100"]
+"""
+
+
+def _config(tmp_path, steps):
+    p = tmp_path / f"tiny{steps}.toml"
+    p.write_text(TINY.replace("STEPS", str(steps)))
+    return str(p)
+
+
+def test_train_checkpoint_and_resume_match_an_uninterrupted_run(tmp_path):
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert main(["train", "--config", _config(tmp_path, 4), "--out", str(straight), "--quiet"]) == 0
+    assert main(["train", "--config", _config(tmp_path, 4), "--out", str(split), "--until", "2", "--quiet"]) == 0
+    assert load_checkpoint(split / "checkpoint.pt")["step"] == 2
+    assert main(["train", "--config", _config(tmp_path, 4), "--out", str(split), "--resume", "--quiet"]) == 0
+    a, b = load_checkpoint(straight / "checkpoint.pt"), load_checkpoint(split / "checkpoint.pt")
+    assert a["step"] == b["step"] == 4
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    log = (straight / "train_log.csv").read_text().splitlines()
+    assert log[0].startswith("step,loss") and len(log) == 5
+    assert (straight / "config.json").exists()
+    model = model_from_checkpoint(straight / "checkpoint.pt")
+    assert model.cfg.width == 4
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    with pytest.raises(CvloopError, match="checkpoint not found"):
+        load_checkpoint(tmp_path / "none.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CvloopError, match="bad.pt is not readable"):
+        load_checkpoint(bad)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(2)}, other)
+    with pytest.raises(CvloopError, match="not a crossview-loop seed checkpoint"):
+        load_checkpoint(other)
+
+
+def _ddp_worker(rank, world_size, port, cfg_path, out):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world_size))
+    from localizer.train import load_config, train
+
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=world_size)
+    from pathlib import Path
+
+    _, model = train(load_config(cfg_path), Path(out), progress=False)
+    torch.save(model.state_dict(), Path(out) / f"weights-rank{rank}.pt")  # for the test to compare ranks
+    torch.distributed.barrier()
+    torch.distributed.destroy_process_group()
+
+
+def test_ddp_two_cpu_processes_on_gloo(tmp_path):
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "ddp"
+    mp.spawn(_ddp_worker, args=(2, port, _config(tmp_path, 2), str(out)), nprocs=2, join=True)
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    assert ckpt["step"] == 2
+    w0 = torch.load(out / "weights-rank0.pt", weights_only=True)
+    w1 = torch.load(out / "weights-rank1.pt", weights_only=True)
+    # Each rank drew its own samples; with the gradients averaged their weights stay identical.
+    assert all(torch.equal(w0[k], w1[k]) for k in w0)
+    assert all(torch.equal(w0[k], ckpt["model"][k]) for k in w0)
