@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
-
 import numpy as np
 from tqdm import tqdm
 
@@ -111,11 +109,7 @@ def paper_table(metrics: list[dict]) -> str:
 
 def eval_command(args) -> int:
     out = out_dir(args.out)
-    if args.checkpoint:
-        from sim.errors import CvloopError
-
-        raise CvloopError("no trainable localizer exists yet: --checkpoint has nothing to load")
-    m = evaluate(args.localizer, args.split, args.n, args.world, progress=not args.quiet)
+    m = evaluate(args.checkpoint or args.localizer, args.split, args.n, args.world, progress=not args.quiet)
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{paper_table([m])}\n")
     print(paper_table([m]))

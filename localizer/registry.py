@@ -5,7 +5,7 @@ from __future__ import annotations
 from localizer.base import Localizer, OdometryOnly, Oracle
 from sim.errors import CvloopError
 
-NAMES = ("odometry", "oracle", "classical")
+NAMES = ("odometry", "oracle", "classical")  # the baselines; "seed", "seed-gp", "seed-nounc" or a .pt path load a model
 
 
 def make_localizer(name: str, seed: int = 0) -> Localizer:
@@ -17,4 +17,9 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
         from localizer.classical import ClassicalMatcher
 
         return ClassicalMatcher()
-    raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES)}")
+    if name in ("seed", "seed-gp", "seed-nounc") or name.endswith(".pt"):
+        from localizer.seed import make_seed
+
+        return make_seed(name)
+    raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES) + ['seed', 'seed-gp', 'seed-nounc']} "
+                      "or a checkpoint path (.pt)")

@@ -96,3 +96,24 @@ def test_ddp_two_cpu_processes_on_gloo(tmp_path):
     # Each rank drew its own samples; with the gradients averaged their weights stay identical.
     assert all(torch.equal(w0[k], w1[k]) for k in w0)
     assert all(torch.equal(w0[k], ckpt["model"][k]) for k in w0)
+
+
+def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
+    """The wiring: cvloop train -> checkpoint -> cvloop eval --checkpoint (a tiny, barely trained model)."""
+    import json
+
+    from localizer.protocol import make_split, save_split
+
+    out = tmp_path / "model"
+    assert main(["train", "--config", _config(tmp_path, 1), "--out", str(out), "--quiet"]) == 0
+    split = save_split(tmp_path / "s.json", "test2", make_split("test2", 2, seed=1, worlds=["grid:seed=5,blocks=2,block_m=100"]),
+                       "test", 1, 20.0, 10.0)
+    ev = tmp_path / "eval"
+    assert main(["eval", "--checkpoint", str(out / "checkpoint.pt"), "--split", str(split), "--quiet", "--out", str(ev)]) == 0
+    m = json.loads((ev / "metrics.json").read_text())
+    assert m["n"] == 2 and m["localizer"] == "seed"
+
+
+def test_seed_without_a_shipped_checkpoint_says_so(tmp_path, capsys):
+    assert main(["eval", "--localizer", "seed", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
+    assert "no shipped checkpoint" in capsys.readouterr().err

@@ -1,0 +1,75 @@
+"""The seed model behind the localizer protocol (``seed``, ``seed-gp``, ``seed-nounc`` or a checkpoint path)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+import frames
+from localizer.base import Fix, Query
+from localizer.model import SeedModel
+from localizer.projection import camera_matrices, scale_intrinsics
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+SHIPPED = {"seed": "seed-cpu.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "seed-nounc-cpu.pt"}
+
+
+class SeedLocalizer:
+    def __init__(self, model: SeedModel, name: str = "seed") -> None:
+        self.model = model.eval()
+        self.name = name
+
+    def _inputs(self, q: Query):
+        cfg = self.model.cfg
+        h, w = cfg.ground_hw
+        ground = cv2.resize(q.ground, (w, h), interpolation=cv2.INTER_AREA)
+        K = scale_intrinsics(torch.as_tensor(q.intrinsics.K, dtype=torch.float32), w / q.intrinsics.width)[None]
+        # The model's tile: same centre, the model's size and scale (affine resampling of the query's tile).
+        geo = frames.TileGeoref(q.tile_geo.center_xy, cfg.sat_m_per_px, cfg.sat_px, cfg.sat_px)
+        A_m = np.vstack([geo.A_uv_from_xy, [0, 0, 1]])
+        A_q = np.vstack([q.tile_geo.A_uv_from_xy, [0, 0, 1]])
+        M = (A_m @ np.linalg.inv(A_q))[:2]
+        tile = cv2.warpAffine(q.tile, M, (cfg.sat_px, cfg.sat_px), flags=cv2.INTER_AREA if M[0, 0] < 1 else cv2.INTER_LINEAR)
+        to = lambda a: torch.as_tensor(a, dtype=torch.float32).permute(2, 0, 1)[None] / 255.0  # noqa: E731
+        return to(ground), to(tile), K, geo
+
+    @torch.no_grad()
+    def localize(self, q: Query) -> Fix:
+        ground, sat, K, geo = self._inputs(q)
+        R_cv, t_vc = camera_matrices(q.mount)
+        out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([q.prior_yaw_rad], dtype=torch.float32))
+        t = out["t"][0].numpy().astype(float)
+        xy = np.asarray(q.tile_geo.center_xy, float) + t
+        p = out["prob"][0].numpy()
+        n = p.shape[0]
+        iy, ix = np.unravel_index(int(np.argmax(p)), p.shape)
+        mpp = self.model.cfg.sat_m_per_px * 2
+        r = max(1, int(round(2.0 / mpp)))
+        conf = float(p[max(0, iy - r):iy + r + 1, max(0, ix - r):ix + r + 1].sum())
+        # The search window's probabilities on the query tile's grid.
+        prob = np.zeros(q.tile.shape[:2], np.float32)
+        offs = (np.arange(n) - (n - 1) / 2) * mpp
+        ee, nn = np.meshgrid(offs, -offs)
+        uv = q.tile_geo.uv_from_xy(np.stack([ee.ravel(), nn.ravel()], 1) + np.asarray(q.tile_geo.center_xy))
+        ui, vi = np.round(uv).astype(int).T
+        ok = (ui >= 0) & (vi >= 0) & (ui < prob.shape[1]) & (vi < prob.shape[0])
+        np.add.at(prob, (vi[ok], ui[ok]), p.ravel()[ok])
+        if prob.sum() > 0:
+            prob /= prob.sum()
+        return Fix(xy, float(frames.wrap_pi(float(out["yaw"][0]))), conf, prob)
+
+
+def make_seed(name_or_path: str) -> SeedLocalizer:
+    from localizer.train import model_from_checkpoint
+    from sim.errors import CvloopError
+
+    if name_or_path in SHIPPED:
+        path = CHECKPOINT_DIR / SHIPPED[name_or_path]
+        if not path.exists():
+            raise CvloopError(f"no shipped checkpoint for {name_or_path!r} yet (localizer/checkpoints/{path.name} is "
+                              "missing): train one with `cvloop train` and pass it with --checkpoint")
+        return SeedLocalizer(model_from_checkpoint(path), name_or_path)
+    return SeedLocalizer(model_from_checkpoint(name_or_path), "seed")
