@@ -16,11 +16,16 @@ from torch import nn
 class GeometryGuidedCrossAttention(nn.Module):
     def __init__(self, dim: int, heads: int = 4, radius: int = 1, mlp_ratio: float = 2.0) -> None:
         super().__init__()
-        self.radius = radius
+        if dim % heads:
+            raise ValueError(f"dim {dim} is not divisible by heads {heads}")
+        self.radius, self.heads = radius, heads
         self.norm_q = nn.LayerNorm(dim)
         self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
         self.norm_kv = nn.LayerNorm(dim)
-        self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.q_proj = nn.Linear(dim, dim)
+        self.k_proj = nn.Linear(dim, dim)
+        self.v_proj = nn.Linear(dim, dim)
+        self.out_proj = nn.Linear(dim, dim)
         self.norm_mlp = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, int(dim * mlp_ratio)), nn.GELU(), nn.Linear(int(dim * mlp_ratio), dim))
 
@@ -41,15 +46,20 @@ class GeometryGuidedCrossAttention(nn.Module):
     def forward(self, gp: torch.Tensor, ground: torch.Tensor, u: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """gp [B, C, H, W], ground [B, C, Hg, Wg], u [B, H, W] projected columns, mask [B, 1, H, W]."""
         B, C, H, W = gp.shape
+        heads, d = self.heads, C // self.heads
         tokens = gp.flatten(2).transpose(1, 2)  # [B, N, C]
         q = self.norm_q(tokens)
         q = tokens + self.self_attn(q, q, q, need_weights=False)[0]
-        kv = self.norm_kv(self.gather_columns(ground, u.reshape(B, -1)))  # [B, N, M, C]
-        M = kv.shape[2]
-        qq = q.reshape(B * H * W, 1, C)
-        kk = kv.reshape(B * H * W, M, C)
-        cross = self.cross_attn(qq, kk, kk, need_weights=False)[0].reshape(B, H * W, C)
-        x = q + cross
+        # Keys and values are projected once per ground pixel, then gathered per cell (cheaper than
+        # projecting the (2r + 1) Hg gathered copies; the same result, as both maps act per pixel).
+        g = self.norm_kv(ground.flatten(2).transpose(1, 2))  # [B, Hg Wg, C]
+        to_map = lambda x: x.transpose(1, 2).reshape(ground.shape)  # noqa: E731
+        k = self.gather_columns(to_map(self.k_proj(g)), u.reshape(B, -1))  # [B, N, M, C]
+        v = self.gather_columns(to_map(self.v_proj(g)), u.reshape(B, -1))
+        N, M = k.shape[1], k.shape[2]
+        qh = self.q_proj(q).reshape(B, N, heads, d)
+        logits = torch.einsum("bnhd,bnmhd->bnhm", qh, k.reshape(B, N, M, heads, d)) / d ** 0.5
+        att = torch.einsum("bnhm,bnmhd->bnhd", logits.softmax(dim=-1), v.reshape(B, N, M, heads, d))
+        x = q + self.out_proj(att.reshape(B, N, C))
         x = x + self.mlp(self.norm_mlp(x))
-        out = x.transpose(1, 2).reshape(B, C, H, W)
-        return out * mask
+        return x.transpose(1, 2).reshape(B, C, H, W) * mask

@@ -2,8 +2,7 @@
 
 The ground features synthesised overhead at the estimated heading and zero translation are a
 template (with its visibility mask); it slides over the satellite features of the search window as
-a normalised cross-correlation computed with one batched (grouped) convolution for the numerator and
-one for the masked normaliser. Each score is divided by the satellite branch's uncertainty
+a normalised cross-correlation, numerator and masked normaliser each one FFT correlation. Each score is divided by the satellite branch's uncertainty
 U in (0, 1) at that location, the argmax is refined to sub-pixel by a quadratic fit, and the offset
 of the argmax from the window centre is the translation. Only the requested level is correlated.
 """
@@ -11,7 +10,6 @@ of the argmax from the window centre is the translation. Only the requested leve
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
 
 def masked_ncc(sat: torch.Tensor, template: torch.Tensor, mask: torch.Tensor, radius: int) -> torch.Tensor:
@@ -32,11 +30,24 @@ def masked_ncc(sat: torch.Tensor, template: torch.Tensor, mask: torch.Tensor, ra
         raise ValueError("the search window does not fit in the satellite feature map")
     win = sat[:, :, y0:y0 + h + 2 * radius, x0:x0 + w + 2 * radius]
     t = template * mask
-    num = F.conv2d(win.reshape(1, B * C, *win.shape[-2:]), t, groups=B)  # [1, B, 2r+1, 2r+1]
-    energy = (win * win).sum(dim=1, keepdim=True)  # [B, 1, ...]
-    den = F.conv2d(energy.reshape(1, B, *win.shape[-2:]), mask, groups=B)
+    n = 2 * radius + 1
+    num = _xcorr(win, t, n)  # [B, n, n]
+    den = _xcorr((win * win).sum(dim=1, keepdim=True), mask, n)
     t_norm = t.flatten(1).norm(dim=1).clamp(min=1e-6)
-    return (num / (den.clamp(min=1e-6).sqrt() * t_norm[None, :, None, None]))[0]
+    return num / (den.clamp(min=1e-6).sqrt() * t_norm[:, None, None])
+
+
+def _xcorr(win: torch.Tensor, t: torch.Tensor, n: int) -> torch.Tensor:
+    """Valid cross-correlation summed over channels, by FFT: out[b, dy, dx] = sum win[b, :, y + dy, x + dx] t[b, :, y, x].
+
+    The window is exactly template + n - 1 in each dimension, so the circular correlation has no wrap
+    in the n x n valid part.
+    """
+    Hw, Ww = win.shape[-2:]
+    Wf = torch.fft.rfft2(win, s=(Hw, Ww))
+    Tf = torch.fft.rfft2(t, s=(Hw, Ww))
+    out = torch.fft.irfft2((Wf * Tf.conj()).sum(dim=1), s=(Hw, Ww))
+    return out[:, :n, :n]
 
 
 def subpixel_argmax(scores: torch.Tensor) -> torch.Tensor:

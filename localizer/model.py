@@ -66,8 +66,10 @@ class SeedModel(nn.Module):
         self.lift = nn.ModuleDict({str(lv): nn.Sequential(nn.Conv2d(chans[lv * 2] + chans[lv], chans[lv], 3, padding=1),
                                                           nn.ReLU(inplace=True), nn.Conv2d(chans[lv], chans[lv], 3, padding=1))
                                    for lv in (4, 2)})
+        # The optimizer at 1/2 embeds with stride 2 (its map is 4x the 1/4 level's).
         self.optimizers = nn.ModuleDict({str(lv): NeuralPoseOptimizer(chans[lv], cfg.optimizer_dim, 2, cfg.heads // 2 or 1,
-                                                                      cfg.window) for lv in LEVELS})
+                                                                      cfg.window, stride=2 if lv == 2 else 1)
+                                         for lv in LEVELS})
 
     # -- synthesis -------------------------------------------------------------------------------
     def _grid(self, level: int, device) -> torch.Tensor:

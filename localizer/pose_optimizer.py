@@ -78,10 +78,11 @@ class NeuralPoseOptimizer(nn.Module):
     """Residual features [B, C, H, W] -> pose update [B, 3] = (d_yaw [deg], dx [m], dy [m])."""
 
     def __init__(self, in_dim: int, dim: int = 64, depth: int = 2, heads: int = 4, window: int = 8,
-                 max_step: tuple[float, float, float] = (10.0, 20.0, 20.0)) -> None:
+                 max_step: tuple[float, float, float] = (10.0, 20.0, 20.0), stride: int = 1) -> None:
         super().__init__()
         self.window = window
-        self.embed = nn.Conv2d(in_dim, dim, 3, padding=1)
+        self.embed = nn.Conv2d(in_dim, dim, 3, padding=1, stride=stride)  # stride > 1 for the large fine levels
+        self.stride = stride
         self.blocks = nn.ModuleList([SwinBlock(dim, heads, window, shifted=i % 2 == 1) for i in range(depth)])
         self.head = nn.Sequential(nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, 3))
         nn.init.zeros_(self.head[-1].weight)
@@ -90,6 +91,8 @@ class NeuralPoseOptimizer(nn.Module):
 
     def forward(self, residual: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         x = self.embed(residual)
+        if mask is not None and self.stride > 1:
+            mask = F.max_pool2d(mask, self.stride, ceil_mode=True)[..., :x.shape[-2], :x.shape[-1]]
         B, C, H, W = x.shape
         w = self.window
         ph, pw = (-H) % w, (-W) % w
