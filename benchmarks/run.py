@@ -94,6 +94,9 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
         status["error"] = "interrupted"
     except SimulationError as exc:
         status["error"] = str(exc)
+    except CvloopError as exc:  # e.g. a route the network cannot provide: recorded, then raised as it is
+        status["error"] = str(exc)
+        raise
     finally:
         if bar is not None:
             bar.close()
