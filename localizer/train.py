@@ -5,7 +5,7 @@
 ``config.json``; ``train_log.csv`` gets a row per logged step; ``checkpoint.pt`` (model, optimizer,
 Kendall weights, step, generator state) is written atomically every ``checkpoint_every`` steps and
 at the end. ``--resume`` continues from it. Under ``torchrun`` (WORLD_SIZE > 1) every rank draws its
-own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes.
+own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes. An interrupt or SIGTERM writes a checkpoint before stopping.
 """
 
 from __future__ import annotations
@@ -152,6 +152,7 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     t0 = time.perf_counter()
     n_seen = 0
     last = min(tc.steps, until) if until is not None else tc.steps
+    _terminate_as_interrupt()
     try:
         while step < last:
             step, row, n_seen = _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log,
@@ -165,6 +166,19 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
         save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
     bar.close()
     return row, model
+
+
+def _terminate_as_interrupt() -> None:
+    """SIGTERM (a scheduler's or `kill`'s stop; background jobs do not receive SIGINT) raises
+    KeyboardInterrupt, so that the interrupt path writes a checkpoint."""
+    import signal
+    import threading
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
 
 
 def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):

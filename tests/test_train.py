@@ -114,6 +114,53 @@ def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
     assert m["n"] == 2 and m["localizer"] == "seed"
 
 
-def test_seed_without_a_shipped_checkpoint_says_so(tmp_path, capsys):
-    assert main(["eval", "--localizer", "seed", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
+def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys):
+    assert main(["eval", "--localizer", "seed-gp", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
     assert "no shipped checkpoint" in capsys.readouterr().err
+
+
+def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
+    import numpy as np
+
+    from localizer.base import Query
+    from localizer.registry import make_localizer
+    from localizer.seed import CHECKPOINT_DIR
+
+    path = CHECKPOINT_DIR / "seed-cpu.pt"
+    assert path.stat().st_size < 20 * 2**20
+    ckpt = load_checkpoint(path)
+    assert ckpt["config"]["model"]["name"] == "cpu" and ckpt["step"] > 0
+    loc = make_localizer("seed")
+    import frames
+
+    K = frames.Intrinsics.kitti_like()
+    geo = frames.TileGeoref((0.0, 0.0), 0.2, 512, 512)
+    rng = np.random.default_rng(0)
+    q = Query(rng.integers(0, 255, (128, 512, 3), dtype=np.uint8), rng.integers(0, 255, (512, 512, 3), dtype=np.uint8),
+              geo, np.zeros(2), 0.3, K, frames.CameraMount())
+    fix = loc.localize(q)
+    assert np.all(np.abs(fix.xy) <= 20.5) and 0.0 <= fix.confidence <= 1.0
+    assert fix.prob.shape == (512, 512) and abs(float(fix.prob.sum()) - 1.0) < 1e-4
+
+
+def test_sigterm_writes_a_checkpoint(tmp_path):
+    """A stopped background job (SIGTERM) leaves a checkpoint of the step it reached."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "term"
+    cfg = _config(tmp_path, 1000)
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.cli", "train", "--config", cfg, "--out", str(out),
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    log = out / "train_log.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 4):
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    assert proc.returncode != 0
+    step = load_checkpoint(out / "checkpoint.pt")["step"]
+    logged = int((out / "train_log.csv").read_text().splitlines()[-1].split(",")[0])
+    assert step >= logged >= 3  # the step it had reached when stopped, at least the last logged one
