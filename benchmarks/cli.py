@@ -12,40 +12,23 @@ import sys
 from sim.errors import CvloopError
 
 
-def _render(args) -> int:
-    from benchmarks.render import render_command
+def _lazy(module: str, function: str):
+    """A subcommand handler that imports its module only when it runs (fast ``--help``)."""
 
-    return render_command(args)
+    def handler(args) -> int:
+        import importlib
 
+        return getattr(importlib.import_module(module), function)(args)
 
-def _run(args) -> int:
-    from benchmarks.run import run_command
-
-    return run_command(args)
-
-
-def _regress(args) -> int:
-    from benchmarks.regress import regress_command
-
-    return regress_command(args)
+    return handler
 
 
-def _bench(args) -> int:
-    from benchmarks.bench import bench_command
-
-    return bench_command(args)
-
-
-def _eval(args) -> int:
-    from benchmarks.eval import eval_command
-
-    return eval_command(args)
-
-
-def _train(args) -> int:
-    from localizer.train import train_command
-
-    return train_command(args)
+_render = _lazy("benchmarks.render", "render_command")
+_run = _lazy("benchmarks.run", "run_command")
+_regress = _lazy("benchmarks.regress", "regress_command")
+_bench = _lazy("benchmarks.bench", "bench_command")
+_eval = _lazy("benchmarks.eval", "eval_command")
+_train = _lazy("localizer.train", "train_command")
 
 
 def build_parser() -> argparse.ArgumentParser:
