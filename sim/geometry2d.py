@@ -47,9 +47,14 @@ def resample(poly: np.ndarray, step: float, start: float = 0.0, end: float | Non
 
 
 def point_at(poly: np.ndarray, s: float):
-    """Point and unit tangent at arc length ``s`` (clamped)."""
-    pts, tan, _ = resample(poly, 1.0, start=min(max(s, 0.0), polyline_length(poly)), end=None)
-    return pts[0], tan[0]
+    """Point and unit tangent at arc length ``s`` (clamped); the same point as ``resample`` gives at ``s``."""
+    seg = np.diff(poly, axis=0)
+    lens = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(lens)])
+    s = min(max(s, 0.0), cum[-1])
+    i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+    tan = seg[i] / max(lens[i], 1e-9)
+    return poly[i] + seg[i] * ((s - cum[i]) / max(lens[i], 1e-9)), tan
 
 
 def oriented_rect(centre, tangent, length: float, width: float) -> np.ndarray:
