@@ -66,6 +66,14 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
         if not queries:
             raise ValueError(f"split {split} has no query on world {want}")
     queries = queries[:n] if n else queries
+    m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress)
+    m["world"] = world or "all"
+    m["protocol"].update({"split_command": doc["command"], "split_seed": doc["seed"]})
+    return m
+
+
+def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: float, progress: bool = True) -> dict:
+    """Metrics of ``localizer`` on ``queries`` (QuerySpec) under a prior of +-shift_m, +-rot_deg."""
     queries = sorted(queries, key=lambda q: (q.world, q.time))  # one world's sensors at a time
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = _Sensors(doc["times"], 512, 0.2)
@@ -75,20 +83,19 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
         (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
         ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
         tile, geo = sat.tile(pxy, sensors.tile_px, sensors.tile_mpp)
-        query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * doc["shift_m"],
-                      rotation_range_deg=2 * doc["rot_deg"], truth=(txy, tyaw))
+        query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m,
+                      rotation_range_deg=2 * rot_deg, truth=(txy, tyaw))
         t0 = time.perf_counter()
         fix = loc.localize(query)
         ms.append((time.perf_counter() - t0) * 1000.0)
         e = frames.pose_errors(fix.xy, fix.yaw_rad, txy, tyaw)
         lon.append(e[0]), lat.append(e[1]), head.append(e[2])
     lon, lat = np.array(lon), np.array(lat)
-    return {"split": doc["split"], "world": world or "all", "localizer": loc.name, "n": len(queries),
+    return {"split": doc["split"], "localizer": loc.name, "n": len(queries),
             "lateral_m": _block(lat), "longitudinal_m": _block(lon), "heading_deg": _block(head),
             "position_m": _block(np.hypot(lon, lat)),
             "ms_per_query": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))},
-            "protocol": {"shift_m": doc["shift_m"], "rot_deg": doc["rot_deg"], "split_command": doc["command"],
-                         "split_seed": doc["seed"]}}
+            "protocol": {"shift_m": shift_m, "rot_deg": rot_deg}}
 
 
 def paper_table(metrics: list[dict]) -> str:

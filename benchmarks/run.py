@@ -63,7 +63,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
         bar = tqdm(total=round(env.core.route.length_m), unit="m", disable=not progress, desc=f"{sc.name}/{localizer}")
         i = 0
         while True:
-            action = np.zeros(4, np.float32)
+            action = env.make_action(np.zeros(4, np.float32))
             pending = None
             if obs["fix_due"]:
                 q = _query(env, obs, info)
@@ -71,7 +71,8 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
                 fix = loc.localize(q)
                 loc_ms.append((time.perf_counter() - t0) * 1000.0)
                 d = fix.xy - q.prior_xy
-                action = np.array([d[0], d[1], frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), fix.confidence], np.float32)
+                action = env.make_action([d[0], d[1], frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), fix.confidence],
+                                         fix.prob)
                 pending = (q, fix)
             t0 = time.perf_counter()
             obs, _reward, terminated, truncated, info = env.step(action)
@@ -101,8 +102,12 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
         if bar is not None:
             bar.close()
         counts = env.core.counts
+        events = getattr(env.core, "events", None)
         env.close()
         summary = summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status)
+        summary["control_mode"] = sc.control.mode
+        if events is not None:
+            summary["control"] = events.as_dict()
         if out is not None:
             write_outputs(out, summary, rows, recorder)
     if status["error"] == "interrupted":
@@ -129,7 +134,7 @@ def summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status) -> dic
         "drift_reduction": drift_reduction(final_odo, final_loc) if rows else float("nan"),
         "timing": {"localizer_ms_median": float(np.median(loc_ms)) if loc_ms else None,
                    "step_ms_median": float(np.median(step_ms)) if step_ms else None},
-        "odometry": sc.odometry.preset, "fix_every_m": sc.localization.every_m,
+        "odometry": sc.odometry.preset, "fix_every_m": sc.localization.every_m, "fusion": sc.localization.fusion,
         "complete": bool(status["complete"]), **({"error": status["error"]} if status["error"] else {}),
     }
 
@@ -199,6 +204,17 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _control_line(summary: dict) -> str:
+    c = summary.get("control")
+    if not c:
+        return ""
+    off = "left the road (episode ended)" if c["off_road"] else "stayed on the road"
+    return (f"Closed control: {c['lane_departures']} lane departures ({c['departed_steps']} steps), "
+            f"{c['collisions']} collisions, {off}; offset from the lane centre median "
+            f"{c['lane_offset_m']['median']:.2f} m, p95 {c['lane_offset_m']['p95']:.2f} m, max "
+            f"{c['lane_offset_m']['max']:.2f} m.\n\n")
+
+
 def report(summary: dict) -> str:
     f = summary["fixes"]
     t = summary["timing"]
@@ -207,12 +223,13 @@ def report(summary: dict) -> str:
     step_ms = f"{t['step_ms_median']:.2f}" if t["step_ms_median"] is not None else "-"
     return (f"# Run: {summary['scenario']} with `{summary['localizer']}`\n\n"
             f"World `{summary['world']}`, seed {summary['seed']}, {summary['odometry']} odometry, a fix every "
-            f"{summary['fix_every_m']:g} m. Status: {status}.\n\n"
+            f"{summary['fix_every_m']:g} m, fusion `{summary.get('fusion', 'replace')}`. Status: {status}.\n\n"
             f"Distance {summary['distance_m']:.0f} m in {summary['duration_s']:.0f} s of simulated time; fixes: "
             f"{f['attempted']} attempted, {f['accepted']} accepted, {f['rejected']} rejected.\n\n"
             f"**Drift reduction** (final position error, odometry only / with the localizer): "
             f"{summary['drift_reduction']:.2f}\n\n"
             f"Absolute errors (metres, degrees):\n\n{table(summary)}\n\n"
+            f"{_control_line(summary)}"
             f"Localizer {loc_ms} ms per fix (median); env step {step_ms} ms (median).\n\n"
             f"![errors over distance](errors.png)\n\nOpen the recording with `rerun run.rrd`.\n")
 

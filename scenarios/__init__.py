@@ -43,9 +43,11 @@ class TrafficConfig:
 
 
 class ControlMode(str, enum.Enum):
-    """Who drives the ego: SUMO along the route (``open``: localization does not change the motion)."""
+    """Who drives the ego: SUMO along the route (``open``: localization does not change the motion), or
+    highway-env's controllers steering by the *estimate* (``closed``: sim.control; errors have consequences)."""
 
     OPEN = "open"
+    CLOSED = "closed"
 
 
 @dataclass(frozen=True)
@@ -67,8 +69,16 @@ class LocalizationConfig:
     every_m: float = 10.0  # a fix every this many metres of odometry distance (0: off)
     every_s: float = 0.0  # ... or every this many seconds (0: off)
     confidence_threshold: float = 0.2  # fixes below this confidence are rejected
+    fusion: str = "replace"  # sim.fusion.FusionMode: "replace" (each fix replaces the estimate) or "filter"
+    particles: int = 1000  # particles of the "filter" fusion
 
     def __post_init__(self):
+        from sim.fusion import FusionMode
+
+        allowed = [m.value for m in FusionMode]
+        if self.fusion not in allowed:
+            raise ScenarioError(f"localization.fusion={self.fusion!r} is not one of {allowed}")
+        _range("localization.particles", self.particles, 10, 100_000)
         _range("localization.every_m", self.every_m, 0.0, 10_000.0)
         _range("localization.every_s", self.every_s, 0.0, 10_000.0)
         _range("localization.confidence_threshold", self.confidence_threshold, 0.0, 1.0)

@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 import frames
+from sim.fusion import FixReport
 from sim.loop import LoopCore, Observation, StepInfo
 
 BIG = 1e6
@@ -40,6 +41,9 @@ class CrossViewLoopEnv(gym.Env):
     ## Action Space
     ``Box((4,), float32)``: (dx [m], dy [m], dyaw [rad], confidence [0, 1]) — the fix as a
     correction of ``prior`` in the world frame. Ignored when no fix is due.
+    With ``localization.fusion = "filter"`` the action is a ``Dict``: ``fix`` (that ``Box``) and
+    ``prob``, ``Box(0, 1, (S, S), float32)``, the localizer's probability map on the observation's
+    tile grid (all zeros: no map, the filter then weighs a Gaussian around the fix).
 
     ## Rewards
     Minus the position error of the estimate [m] after the step.
@@ -86,8 +90,11 @@ class CrossViewLoopEnv(gym.Env):
             "tile": spaces.Box(0, 255, (S, S, 3), np.uint8),
             "tile_center": box(2), "tile_m_per_px": spaces.Box(0.0, 10.0, (1,), np.float64),
             "prior": box(3), "odometry": box(3), "fix_due": spaces.Discrete(2)})
-        self.action_space = spaces.Box(np.array([-1000, -1000, -math.pi, 0], np.float32),
-                                       np.array([1000, 1000, math.pi, 1], np.float32))
+        fix_box = spaces.Box(np.array([-1000, -1000, -math.pi, 0], np.float32),
+                             np.array([1000, 1000, math.pi, 1], np.float32))
+        self.with_map = sc.localization.fusion == "filter"
+        self.action_space = spaces.Dict({"fix": fix_box, "prob": spaces.Box(0.0, 1.0, (S, S), np.float32)}) \
+            if self.with_map else fix_box
         self._last: Observation | None = None
         self._steps = 0
 
@@ -113,12 +120,27 @@ class CrossViewLoopEnv(gym.Env):
         self._last, self._steps = o, 0
         return self._obs(o), self._info(o, info)
 
+    def make_action(self, correction, prob: np.ndarray | None = None):
+        """The action for a fix: ``correction`` (dx, dy, dyaw, confidence), plus the map where the
+        action space takes one."""
+        a = np.asarray(correction, np.float32)
+        if not self.with_map:
+            return a
+        S = self.scenario.sensors.tile_px
+        m = np.zeros((S, S), np.float32) if prob is None else np.clip(np.asarray(prob, np.float32), 0.0, 1.0)
+        return {"fix": a, "prob": m}
+
     def step(self, action):
+        prob = None
+        if self.with_map:
+            prob = np.asarray(action["prob"], np.float32)
+            prob = prob if prob.any() else None
+            action = action["fix"]
         a = np.asarray(action, dtype=np.float64)
         fix = None
         if self._last is not None and self._last.fix_due:
             p = self._last.prior
-            fix = (p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]))
+            fix = FixReport(p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]), prob, self._last.tile_geo)
         o, info, done = self.core.step(fix)
         self._last = o
         self._steps += 1

@@ -3,9 +3,10 @@
 :class:`LoopCore` knows nothing of gymnasium (that adapter is :mod:`sim.env`) nor of localizers
 (the benchmark runner calls one when a fix is due and hands the result back to :meth:`LoopCore.step`).
 
-Per step (0.1 s of SUMO): the previous step's fix, if one was due and is confident enough, replaces
-the estimate; SUMO advances; the odometry measures the true motion and the increment is applied to
-the estimate and to a fix-free odometry-only track (the in-run baseline); a fix becomes due every
+Per step (0.1 s of SUMO): the previous step's fix, if one was due and is confident enough, updates
+the estimate through the scenario's fusion (:mod:`sim.fusion`: replace it, or weigh a particle
+filter with the fix's probability map); SUMO advances; the odometry measures the true motion and
+the increment predicts the estimate and moves a fix-free odometry-only track (the in-run baseline); a fix becomes due every
 ``every_m`` metres of odometry distance or ``every_s`` seconds; the ground camera renders at the
 true pose and the satellite tile is cut around the *estimate*.
 """
@@ -17,19 +18,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import frames
-from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion
+from sim.fusion import FixReport, Pose, make_fusion
+from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion, true_sideslip_mps
 from sim.sensors import GroundCamera, GroundFrame, SatelliteCamera
 from sim.traffic import EgoState, Route, TrafficSim, plan_route
 from sim.world import World, build_world
-
-
-@dataclass
-class Pose:
-    xy: np.ndarray
-    yaw_rad: float
-
-    def copy(self) -> "Pose":
-        return Pose(np.asarray(self.xy, float).copy(), float(self.yaw_rad))
 
 
 @dataclass
@@ -54,6 +47,7 @@ class StepInfo:
     errors: tuple[float, float, float]  # (longitudinal m, lateral m, heading deg) of the estimate
     odometry_errors: tuple[float, float, float]
     fix_applied: bool | None = None  # None: no fix this step; True: accepted; False: rejected
+    control: dict | None = None  # closed-control mode: lane_offset_m, lane_departure, off_road, collision
 
     @property
     def position_error_m(self) -> float:
@@ -67,7 +61,8 @@ class StepInfo:
                 "odometry_only": [*map(float, self.odometry_only.xy), self.odometry_only.yaw_rad],
                 "distance_m": self.distance_m, "longitudinal_m": lon, "lateral_m": lat, "heading_deg": head,
                 "position_m": self.position_error_m, "odometry_longitudinal_m": blon, "odometry_lateral_m": blat,
-                "odometry_heading_deg": bhead, "fix_applied": self.fix_applied}
+                "odometry_heading_deg": bhead, "fix_applied": self.fix_applied,
+                **({"control": self.control} if self.control is not None else {})}
 
 
 @dataclass
@@ -107,29 +102,48 @@ class LoopCore:
         self.sim = TrafficSim(self.world.network, self.route, seed=int(rng.integers(2**31 - 1)),
                               density=sc.traffic.density_per_lane_km, step_length_s=self.dt_s,
                               ego_speed_mps=sc.route.speed_mps)
-        self.odometry = OdometrySensor(odometry_params(sc.odometry.preset), np.random.default_rng(rng.integers(2**63)))
+        params = odometry_params(sc.odometry.preset)
+        self.odometry = OdometrySensor(params, np.random.default_rng(rng.integers(2**63)))
         self.odometry.reset()
         ego = self.sim.ego()
         self._ego = ego
-        self.estimate = Pose(ego.xy.copy(), ego.yaw_rad)  # the start pose is known
+        self.closed = sc.control.mode == "closed"
+        self.follower, self.events, self._departed, self._colliding = None, None, False, False
+        if self.closed:
+            from sim.control import ControlEvents, RouteFollower, route_lane_pieces
+
+            pieces, internal, width = route_lane_pieces(self.world.network, self.route)
+            self.follower = RouteFollower(pieces, width, self.dt_s, internal)
+            self.follower.reset(ego.xy, ego.yaw_rad, 0.0, sc.route.speed_mps)
+            self.events = ControlEvents()
+            self._distance_m = 0.0
+        self.fusion = make_fusion(sc.localization.fusion, params, sc.localization.particles)
+        # Only the filter draws from the episode's stream (replace-mode episodes stay as they were).
+        frng = np.random.default_rng(rng.integers(2**63)) if sc.localization.fusion == "filter" else None
+        self.fusion.reset(Pose(ego.xy.copy(), ego.yaw_rad), frng)
+        self.estimate = self.fusion.pose  # the start pose is known
         self.odometry_only = self.estimate.copy()
         self.counts = FixCounts()
+        self._tile_geo, self._last_inc, self._control = None, None, None
         self._since_fix_m, self._since_fix_s = 0.0, 0.0
         self.fix_due = False
         zero = OdometryStep(0.0, 0.0, 0.0)
         return self._observe(zero), self._info(None)
 
-    def step(self, fix: tuple[np.ndarray, float, float] | None) -> tuple[Observation, StepInfo, bool]:
-        """Advance one step. ``fix`` = (xy, yaw, confidence) answers the previous observation's due fix.
+    def step(self, fix: FixReport | None) -> tuple[Observation, StepInfo, bool]:
+        """Advance one step. ``fix`` answers the previous observation's due fix (its map, if any, on
+        that observation's tile grid).
 
         Returns (observation, info, done); done once the ego has reached the end of its route.
         """
         applied = None
         if self.fix_due and fix is not None:
-            xy, yaw, conf = fix
             self.counts.attempted += 1
-            if conf >= self.scenario.localization.confidence_threshold:
-                self.estimate = Pose(np.asarray(xy, float).copy(), float(frames.wrap_pi(yaw)))
+            if fix.confidence >= self.scenario.localization.confidence_threshold:
+                if fix.prob is not None and fix.tile_geo is None:
+                    fix = FixReport(fix.xy, fix.yaw_rad, fix.confidence, fix.prob, self._tile_geo)
+                self.fusion.update(fix)
+                self.estimate = self.fusion.pose
                 self.counts.accepted += 1
                 applied = True
             else:
@@ -138,22 +152,56 @@ class LoopCore:
         if self.fix_due:
             self._since_fix_m, self._since_fix_s = 0.0, 0.0
         prev = self._ego
-        alive = self.sim.step()
-        if not alive:
+        ego, done = self._drive(prev) if self.closed else self._follow_sumo()
+        if ego is None:
             self.fix_due = False
             return self._observe(OdometryStep(0.0, 0.0, 0.0), render=False), self._info(applied), True
-        ego = self.sim.ego()
         self._ego = ego
         v, w = true_motion(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s)
-        inc = self.odometry.measure(v, w, self.dt_s)
-        self.estimate = Pose(*apply_increment(self.estimate.xy, self.estimate.yaw_rad, inc))
+        side = true_sideslip_mps(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s) if self.closed else 0.0
+        inc = self.odometry.measure(v, w, self.dt_s, side)
+        self._last_inc = inc
+        self.fusion.predict(inc, self.dt_s)
+        self.estimate = self.fusion.pose
         self.odometry_only = Pose(*apply_increment(self.odometry_only.xy, self.odometry_only.yaw_rad, inc))
         self._since_fix_m += abs(inc.forward_m)
         self._since_fix_s += self.dt_s
         loc = self.scenario.localization
         self.fix_due = (loc.every_m > 0 and self._since_fix_m >= loc.every_m) or \
                        (loc.every_s > 0 and self._since_fix_s >= loc.every_s - 1e-9)
-        return self._observe(inc), self._info(applied), False
+        return self._observe(inc), self._info(applied), done
+
+    def _follow_sumo(self) -> tuple[EgoState | None, bool]:
+        """Open control: SUMO drives the ego along its route."""
+        return (self.sim.ego(), False) if self.sim.step() else (None, True)
+
+    def _drive(self, prev: EgoState) -> tuple[EgoState | None, bool]:
+        """Closed control: steer by the estimate, move the truth, place SUMO's ego there; record events.
+        Done at the route's end or when the ego leaves the road."""
+        from sim.control import collides, on_road
+
+        inc = getattr(self, "_last_inc", None)
+        v_meas = inc.forward_m / self.dt_s if inc is not None else prev.speed_mps
+        xy, yaw, v = self.follower.step(self.estimate.xy, self.estimate.yaw_rad, v_meas, self.sim.ego_stop_distance())
+        self.sim.move_ego(xy, yaw, v)
+        if not self.sim.step():
+            return None, True
+        s, lat = self.follower.truth_on_route()
+        self._distance_m += float(np.hypot(*(xy - prev.xy)))
+        departed = self.follower.departed(lat)
+        colliding = collides(xy, yaw, self.sim.traffic_around(15.0).boxes)
+        off = not on_road(self.world, xy)
+        ev = self.events
+        ev.lateral_m.append(lat)
+        ev.lane_departures += int(departed and not self._departed)
+        ev.departed_steps += int(departed)
+        ev.collisions += int(colliding and not self._colliding)
+        ev.off_road = ev.off_road or off
+        self._departed, self._colliding = departed, colliding
+        self._control = {"lane_offset_m": lat, "lane_departure": departed, "off_road": off, "collision": colliding,
+                         "route_progress_m": s}
+        ego = EgoState(self.sim.time_s, xy, yaw, v, self.sim.ego().edge, self._distance_m)
+        return ego, off or self.follower.finished
 
     def close(self) -> None:
         if self.sim is not None:
@@ -168,6 +216,7 @@ class LoopCore:
             ground = self.camera.render(ego.xy, ego.yaw_rad, traffic=self.sim.traffic_around(), rng=self._rng)
             s = self.scenario.sensors
             tile, geo = self.satellite.tile(self.estimate.xy, s.tile_px, s.tile_m_per_px)
+            self._tile_geo = geo
         return Observation(ground, tile, geo, self.estimate.copy(), inc, self.fix_due)
 
     def _info(self, applied) -> StepInfo:
@@ -176,4 +225,5 @@ class LoopCore:
         err = frames.pose_errors(self.estimate.xy, self.estimate.yaw_rad, truth.xy, truth.yaw_rad)
         berr = frames.pose_errors(self.odometry_only.xy, self.odometry_only.yaw_rad, truth.xy, truth.yaw_rad)
         return StepInfo(ego.time_s, truth, self.estimate.copy(), self.odometry_only.copy(), ego.distance_m,
-                        tuple(float(e) for e in err), tuple(float(e) for e in berr), applied)
+                        tuple(float(e) for e in err), tuple(float(e) for e in berr), applied,
+                        getattr(self, "_control", None) if self.closed else None)

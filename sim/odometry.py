@@ -77,15 +77,23 @@ class OdometrySensor:
         self.scale = p.scale_error * (1.0 if self.rng.random() < 0.5 else -1.0)
         self.bias_rad_s = math.radians(p.gyro_bias_dps) * (1.0 if self.rng.random() < 0.5 else -1.0)
 
-    def measure(self, speed_mps: float, yaw_rate_rad_s: float, dt_s: float) -> OdometryStep:
-        """The measured increment over ``dt_s`` of a true motion; advances the bias random walk."""
+    def measure(self, speed_mps: float, yaw_rate_rad_s: float, dt_s: float, sideslip_mps: float = 0.0) -> OdometryStep:
+        """The measured increment over ``dt_s`` of a true motion; advances the bias random walk.
+
+        ``sideslip_mps``: the reference point's sideways speed (the vehicle centre slides in tight
+        turns of a bicycle model; the car knows it from its steering angle), scaled like the speed."""
         p = self.params
         self.bias_rad_s += math.radians(p.bias_walk_dps_per_sqrt_s) * math.sqrt(dt_s) * float(self.rng.standard_normal())
         v = speed_mps * (1.0 + self.scale) + p.speed_noise_mps * float(self.rng.standard_normal())
         if abs(speed_mps) < 1e-3:  # standing still: the wheel encoders do not tick (the gyro still drifts)
             v = 0.0
         w = yaw_rate_rad_s + self.bias_rad_s + math.radians(p.yaw_rate_noise_dps) * float(self.rng.standard_normal())
-        return increment(v, w, dt_s)
+        inc = increment(v, w, dt_s)
+        if sideslip_mps and v != 0.0:
+            side = sideslip_mps * (1.0 + self.scale) * dt_s
+            half = 0.5 * inc.yaw_rad
+            inc = OdometryStep(inc.forward_m - side * math.sin(half), inc.left_m + side * math.cos(half), inc.yaw_rad)
+        return inc
 
 
 def increment(speed_mps: float, yaw_rate_rad_s: float, dt_s: float) -> OdometryStep:
@@ -101,6 +109,13 @@ def true_motion(xy0, yaw0: float, xy1, yaw1: float, dt_s: float) -> tuple[float,
     d = np.asarray(xy1, float) - np.asarray(xy0, float)
     along = float(d @ frames.heading_vector(yaw0 + 0.5 * dyaw))
     return along / dt_s, dyaw / dt_s
+
+
+def true_sideslip_mps(xy0, yaw0: float, xy1, yaw1: float, dt_s: float) -> float:
+    """Sideways speed [m/s] (left +) of the motion between two true poses, across the mid heading."""
+    dyaw = float(frames.wrap_pi(yaw1 - yaw0))
+    d = np.asarray(xy1, float) - np.asarray(xy0, float)
+    return float(d @ frames.heading_vector(yaw0 + 0.5 * dyaw + 0.5 * math.pi)) / dt_s
 
 
 def apply_increment(xy, yaw_rad: float, inc: OdometryStep) -> tuple[np.ndarray, float]:

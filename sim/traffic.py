@@ -227,6 +227,22 @@ class TrafficSim:
         if speed_mps is not None:
             libsumo.vehicle.setSpeed(EGO, float(speed_mps))
 
+    def ego_stop_distance(self, horizon_m: float = 60.0) -> float | None:
+        """Distance [m] within which the ego must stop, by SUMO's view of its lane: behind the leader
+        (2 m gap kept) or at a red / yellow traffic light ahead; None when nothing is within ``horizon_m``."""
+        import libsumo
+
+        self._check()
+        out = []
+        leader = libsumo.vehicle.getLeader(EGO, horizon_m)
+        if leader and leader[0]:
+            out.append(leader[1] - 2.0)
+        for _tls, _link, dist, state in libsumo.vehicle.getNextTLS(EGO):
+            if dist <= horizon_m and state in "rRyY":
+                out.append(dist - 1.0)
+                break
+        return min(out) if out else None
+
     def traffic_around(self, radius_m: float = 150.0) -> TrafficBoxes:
         """Other vehicles within ``radius_m`` of the ego as centre boxes for the ground renderer."""
         import libsumo

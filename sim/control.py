@@ -1,0 +1,201 @@
+"""Closed-control mode: the ego steers by its *estimated* pose; the true vehicle moves accordingly.
+
+The route's lane centreline (one rightmost-possible lane per edge, joined through SUMO's internal
+junction lanes) becomes a chain of highway-env lanes (``PolyLaneFixedWidth``, one per piece, in
+highway-env's mirrored frame through :mod:`frames`). Each step:
+
+1. highway-env's ``ControlledVehicle`` is placed at the estimate (with the wheel-odometry speed) and
+   its lateral controller (``steering_control``) and speed controller (``speed_control``) give a
+   steering angle and an acceleration; the target speed is the route's speed, limited in curves
+   (lateral acceleration) and by SUMO's view ahead (leader gap, red traffic lights);
+2. highway-env's kinematic bicycle model (``Vehicle.step``) moves the *true* vehicle with them;
+3. the caller places SUMO's ego at the true pose (``moveToXY``), so that traffic reacts to it.
+
+Events are measured on the truth: lateral offset from the lane centre, lane departures (a wheel
+over the lane's edge), leaving the road (the vehicle's centre over a non-road material of the
+world raster: ends the episode) and collisions with traffic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import frames
+from sim.materials import Mat
+from sim.network import RoadNetwork
+from sim.traffic import Route
+
+ROAD_MATERIALS = (Mat.ASPHALT, Mat.PATCH, Mat.CRACK, Mat.WHITE, Mat.YELLOW)
+CAR_LENGTH_M, CAR_WIDTH_M = 5.0, 1.8  # SUMO's default passenger car
+
+
+def route_lane_pieces(net: RoadNetwork, route: Route) -> tuple[list[np.ndarray], list[bool], float]:
+    """The route's lane centreline as pieces (lane, junction lane, lane, ...) in world metres, whether
+    each piece lies inside a junction, and the lane width. Per edge the lowest-index (rightmost) lane
+    that connects to the next edge."""
+    import sumolib
+
+    sn = sumolib.net.readNet(str(net.net_file), withInternal=True)
+    edges = [sn.getEdge(e) for e in route.edges]
+    pieces: list[tuple[np.ndarray, bool]] = []
+    width = 3.2
+    for i, e in enumerate(edges):
+        nxt = edges[i + 1] if i + 1 < len(edges) else None
+        conns = sorted(e.getConnections(nxt), key=lambda c: c.getFromLane().getIndex()) if nxt is not None else []
+        lane = conns[0].getFromLane() if conns else e.getLane(0)
+        width = float(lane.getWidth())
+        pieces.append((np.asarray(lane.getShape(), float)[:, :2], False))
+        if conns:
+            via = conns[0].getViaLaneID()
+            while via:
+                vl = sn.getLane(via)
+                pieces.append((np.asarray(vl.getShape(), float)[:, :2], True))
+                out = [c for c in vl.getOutgoing() if c.getViaLaneID()]
+                via = out[0].getViaLaneID() if out else ""
+    cleaned, internal = [], []
+    for p, junction in pieces:
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 0.05])
+        p = p[keep]
+        if len(p) >= 2:
+            cleaned.append(p)
+            internal.append(junction)
+    return cleaned, internal, width
+
+
+@dataclass
+class ControlEvents:
+    lane_departures: int = 0  # times a wheel went over the lane edge outside junctions (counted on entry)
+    departed_steps: int = 0  # steps spent so
+    collisions: int = 0  # times the ego's box started to overlap another vehicle's
+    off_road: bool = False
+    lateral_m: list = field(default_factory=list)  # per step, truth's offset from the lane centre (+ left)
+
+    def as_dict(self) -> dict:
+        lat = np.abs(np.asarray(self.lateral_m, float))
+        return {"lane_departures": self.lane_departures, "departed_steps": self.departed_steps,
+                "collisions": self.collisions, "off_road": self.off_road,
+                "lane_offset_m": {"median": float(np.median(lat)) if lat.size else float("nan"),
+                                  "p95": float(np.percentile(lat, 95)) if lat.size else float("nan"),
+                                  "max": float(lat.max()) if lat.size else float("nan")}}
+
+
+class RouteFollower:
+    """highway-env's controllers and bicycle model on the route's lane chain (see the module doc)."""
+
+    A_LAT_MPS2 = 2.0  # lateral acceleration allowed in curves
+    DECEL_MPS2 = 3.0  # comfortable braking for leaders and red lights
+
+    def __init__(self, pieces: list[np.ndarray], lane_width_m: float, dt_s: float = 0.1,
+                 internal: list[bool] | None = None) -> None:
+        from highway_env.road.lane import PolyLaneFixedWidth
+        from highway_env.road.road import Road, RoadNetwork as HwNetwork
+
+        self.dt_s, self.lane_width_m = dt_s, lane_width_m
+        self.internal = list(internal) if internal is not None else [False] * len(pieces)
+        hw = HwNetwork()
+        self.lanes = []
+        for i, p in enumerate(pieces):
+            lane = PolyLaneFixedWidth([tuple(q) for q in frames.xy_world_from_highway_env(p)], width=lane_width_m)
+            hw.add_lane(f"n{i}", f"n{i + 1}", lane)
+            self.lanes.append(lane)
+        self.road = Road(network=hw)
+        self.offsets = np.concatenate([[0.0], np.cumsum([ln.length for ln in self.lanes])])  # piece starts [m]
+        self.length_m = float(self.offsets[-1])
+
+    def _index(self, k: int) -> tuple[str, str, int]:
+        return (f"n{k}", f"n{k + 1}", 0)
+
+    def _advance(self, k: int, pos_hw: np.ndarray) -> int:
+        while k < len(self.lanes) - 1 and self.lanes[k].local_coordinates(pos_hw)[0] >= self.lanes[k].length:
+            k += 1
+        return k
+
+    def reset(self, xy, yaw_rad: float, speed_mps: float, target_speed_mps: float) -> None:
+        from highway_env.vehicle.controller import ControlledVehicle
+        from highway_env.vehicle.kinematics import Vehicle
+
+        pos = frames.xy_world_from_highway_env(np.asarray(xy, float))
+        heading = float(frames.yaw_from_highway_env(yaw_rad))  # the mirror is its own inverse
+        self.truth = Vehicle(None, pos, heading, speed_mps)  # no road: its lane is tracked here
+        self.truth.LENGTH = CAR_LENGTH_M
+        self.ctrl = ControlledVehicle(self.road, pos.copy(), heading, speed_mps, target_lane_index=self._index(0),
+                                      target_speed=target_speed_mps)
+        self.k_est = self.k_true = 0
+        self.target_speed_mps = target_speed_mps
+
+    # -- one step ----------------------------------------------------------------------------------
+    def curve_speed(self, k: int, lon: float) -> float:
+        """Speed that keeps the lateral acceleration under A_LAT over the next 30 m of the chain."""
+        s0 = self.offsets[k] + lon
+        heads = [self._heading_at(s0 + d) for d in (0.0, 10.0, 20.0, 30.0)]
+        kappa = max(abs(frames.wrap_pi(b - a)) / 10.0 for a, b in zip(heads, heads[1:]))
+        return math.sqrt(self.A_LAT_MPS2 / max(kappa, 1e-4))
+
+    def _heading_at(self, s: float) -> float:
+        k = int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lanes) - 1))
+        return float(self.lanes[k].heading_at(float(np.clip(s - self.offsets[k], 0.0, self.lanes[k].length))))
+
+    def step(self, est_xy, est_yaw_rad: float, measured_speed_mps: float, stop_in_m: float | None = None):
+        """Control on the estimate, move the truth; returns the true (xy, yaw [rad], speed [m/s])."""
+        c = self.ctrl
+        c.position = frames.xy_world_from_highway_env(np.asarray(est_xy, float))
+        c.heading = float(frames.yaw_from_highway_env(est_yaw_rad))
+        c.speed = float(measured_speed_mps)
+        self.k_est = self._advance(self.k_est, c.position)
+        lon = self.lanes[self.k_est].local_coordinates(c.position)[0]
+        v = min(self.target_speed_mps, self.curve_speed(self.k_est, lon))
+        if stop_in_m is not None:
+            v = min(v, math.sqrt(2.0 * self.DECEL_MPS2 * max(stop_in_m, 0.0)))
+        action = {"steering": float(np.clip(c.steering_control(self._index(self.k_est)), -c.MAX_STEERING_ANGLE,
+                                            c.MAX_STEERING_ANGLE)),
+                  "acceleration": float(np.clip(c.speed_control(v), -2.0 * self.DECEL_MPS2, 2.0))}
+        t = self.truth
+        t.act(action)
+        t.step(self.dt_s)
+        t.speed = max(0.0, t.speed)
+        return self.true_pose()
+
+    def true_pose(self):
+        t = self.truth
+        return frames.xy_world_from_highway_env(np.asarray(t.position, float)), \
+            float(frames.wrap_pi(frames.yaw_from_highway_env(t.heading))), float(t.speed)
+
+    def truth_on_route(self) -> tuple[float, float]:
+        """(distance along the chain [m], offset from the lane centre [m], + left in the world)."""
+        pos = np.asarray(self.truth.position, float)
+        self.k_true = self._advance(self.k_true, pos)
+        lon, lat = self.lanes[self.k_true].local_coordinates(pos)
+        return float(self.offsets[self.k_true] + lon), -float(lat)  # highway-env's lateral is mirrored
+
+    def departed(self, lateral_m: float) -> bool:
+        """A wheel over the lane's edge, on a lane piece (junction interiors have no lane to leave)."""
+        return not self.internal[self.k_true] and abs(lateral_m) > 0.5 * (self.lane_width_m - CAR_WIDTH_M)
+
+    @property
+    def finished(self) -> bool:
+        return self.truth_on_route()[0] >= self.length_m - 1.0
+
+
+def on_road(world, xy) -> bool:
+    """True where the world's material raster under ``xy`` is road surface."""
+    u, v = np.round(world.raster.uv_from_xy(np.asarray(xy, float))).astype(int)
+    H, W = world.mats.shape
+    if not (0 <= u < W and 0 <= v < H):
+        return False
+    return int(world.mats[v, u]) in ROAD_MATERIALS
+
+
+def collides(xy, yaw_rad: float, boxes: np.ndarray) -> bool:
+    """Does the ego's box overlap any of ``boxes`` [K, 5] (x, y, yaw, length, width)?"""
+    from highway_env.utils import rotated_rectangles_intersect
+
+    ego = (np.asarray(xy, float), CAR_LENGTH_M, CAR_WIDTH_M, float(yaw_rad))
+    for x, y, yaw, length, width in boxes:
+        if (x - xy[0]) ** 2 + (y - xy[1]) ** 2 > 100.0:
+            continue
+        if rotated_rectangles_intersect(ego, (np.array([x, y]), length, width, yaw)):
+            return True
+    return False

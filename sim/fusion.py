@@ -1,0 +1,182 @@
+"""Estimate updates: replace the estimate with each accepted fix, or fuse fixes over time in a filter.
+
+Both implement :class:`Fusion`: ``reset(pose)`` at the known start, ``predict(increment)`` with each
+odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the current estimate.
+
+* :class:`Replace` — the estimate becomes the fix (the paper's single-frame setting).
+* :class:`ParticleFilter` — particles over (x, y, yaw) plus each particle's own wheel-speed scale
+  error and gyro bias. The process model is the odometry preset's noise model (what a datasheet
+  says), run per particle; the measurement model is the localizer's probability map on the tile
+  grid (smoothed, normalised to its peak), and a Gaussian on the fix's heading, both floored (a
+  wrong fix cannot annihilate the particles) and tempered by the fix's confidence (``L ** c``). A
+  map that is long along the road (the longitudinal ambiguity of single fixes) narrows to a point
+  as the road turns and as later fixes intersect it with the odometry's motion.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+import frames
+from sim.odometry import OdometryParams, OdometryStep, apply_increment
+
+
+class FusionMode(str, enum.Enum):
+    REPLACE = "replace"
+    FILTER = "filter"
+
+
+@dataclass
+class Pose:
+    xy: np.ndarray
+    yaw_rad: float
+
+    def copy(self) -> "Pose":
+        return Pose(np.asarray(self.xy, float).copy(), float(self.yaw_rad))
+
+
+@dataclass(frozen=True)
+class FixReport:
+    """A localizer's answer to one due fix, as the loop consumes it."""
+
+    xy: np.ndarray  # [2] m
+    yaw_rad: float
+    confidence: float  # [0, 1]
+    prob: np.ndarray | None = None  # [S, S] on the tile grid of ``tile_geo`` (sums to 1), or None
+    tile_geo: frames.TileGeoref | None = None
+
+
+class Replace:
+    """The estimate is dead-reckoned and replaced by every accepted fix."""
+
+    def reset(self, pose: Pose, rng: np.random.Generator | None = None) -> None:
+        self._pose = pose.copy()
+
+    @property
+    def pose(self) -> Pose:
+        return self._pose.copy()
+
+    def predict(self, inc: OdometryStep, dt_s: float) -> None:
+        self._pose = Pose(*apply_increment(self._pose.xy, self._pose.yaw_rad, inc))
+
+    def update(self, fix: FixReport) -> None:
+        self._pose = Pose(np.asarray(fix.xy, float).copy(), float(frames.wrap_pi(fix.yaw_rad)))
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    n_particles: int = 1000
+    init_sigma_m: float = 0.3  # spread of the particles around the known start pose
+    init_sigma_deg: float = 0.3
+    process_inflation: float = 2.0  # the process noise is the preset's times this (robustness)
+    map_sigma_m: float = 1.0  # the probability map is smoothed with this Gaussian before use
+    fix_sigma_m: float = 2.0  # a fix without a map is a Gaussian of this width
+    yaw_sigma_deg: float = 2.0  # the fix's heading as a Gaussian of this width
+    floor: float = 0.05  # likelihood anywhere the fix says nothing (outlier robustness)
+    resample_ess: float = 0.5  # resample when the effective sample size falls under this fraction
+    roughen_m: float = 0.05  # jitter added to resampled particles
+    roughen_deg: float = 0.05
+
+
+class ParticleFilter:
+    """Particles (x, y, yaw, scale error, gyro bias) predicted with odometry, weighted by fixes."""
+
+    def __init__(self, odometry: OdometryParams, params: FilterParams = FilterParams()) -> None:
+        self.odo, self.p = odometry, params
+
+    def reset(self, pose: Pose, rng: np.random.Generator) -> None:
+        p, n = self.p, self.p.n_particles
+        self.rng = rng
+        self.xy = np.asarray(pose.xy, float) + rng.normal(0.0, p.init_sigma_m, (n, 2))
+        self.yaw = pose.yaw_rad + rng.normal(0.0, math.radians(p.init_sigma_deg), n)
+        # Each particle's hypothesis of the episode's wheel-scale error and gyro bias (the sensor's range).
+        self.scale = rng.uniform(-1.5, 1.5, n) * self.odo.scale_error
+        self.bias = rng.uniform(-1.5, 1.5, n) * math.radians(self.odo.gyro_bias_dps)
+        self.w = np.full(n, 1.0 / n)
+        self._pose = None
+
+    # -- process ---------------------------------------------------------------------------------
+    def predict(self, inc: OdometryStep, dt_s: float) -> None:
+        o, k, n, rng = self.odo, self.p.process_inflation, self.p.n_particles, self.rng
+        self.bias += math.radians(o.bias_walk_dps_per_sqrt_s) * math.sqrt(dt_s) * k * rng.standard_normal(n)
+        moving = abs(inc.forward_m) > 0.0
+        d = np.hypot(inc.forward_m, inc.left_m)
+        if moving:
+            d = d / (1.0 + self.scale) + o.speed_noise_mps * dt_s * k * rng.standard_normal(n)
+        dyaw = inc.yaw_rad - self.bias * dt_s + math.radians(o.yaw_rate_noise_dps) * dt_s * k * rng.standard_normal(n)
+        mid = self.yaw + 0.5 * dyaw
+        chord = math.atan2(inc.left_m, inc.forward_m) - 0.5 * inc.yaw_rad if moving else 0.0
+        self.xy += np.stack([np.cos(mid + chord), np.sin(mid + chord)], 1) * np.asarray(d).reshape(-1, 1)
+        self.yaw = frames.wrap_pi(self.yaw + dyaw)
+        self._pose = None
+
+    # -- measurement -----------------------------------------------------------------------------
+    def position_likelihood(self, fix: FixReport) -> np.ndarray:
+        """[n] in [floor, 1]: the (smoothed, peak-normalised) map at each particle."""
+        p = self.p
+        if fix.prob is None or fix.tile_geo is None or not np.any(fix.prob > 0):
+            d2 = ((self.xy - np.asarray(fix.xy, float)) ** 2).sum(1)
+            lik = np.exp(-0.5 * d2 / p.fix_sigma_m ** 2)
+        else:
+            geo = fix.tile_geo
+            sig_px = p.map_sigma_m / geo.m_per_px
+            m = cv2.GaussianBlur(np.asarray(fix.prob, np.float32), (0, 0), sig_px)
+            m /= max(float(m.max()), 1e-12)
+            uv = geo.uv_from_xy(self.xy).astype(np.float32)
+            lik = cv2.remap(m, uv[:, :1].copy(), uv[:, 1:].copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=0.0).ravel().astype(float)
+        return p.floor + (1.0 - p.floor) * np.clip(lik, 0.0, 1.0)
+
+    def heading_likelihood(self, fix: FixReport) -> np.ndarray:
+        d = frames.wrap_pi(self.yaw - fix.yaw_rad)
+        return self.p.floor + (1.0 - self.p.floor) * np.exp(-0.5 * (d / math.radians(self.p.yaw_sigma_deg)) ** 2)
+
+    def update(self, fix: FixReport) -> None:
+        c = float(np.clip(fix.confidence, 0.0, 1.0))
+        lik = (self.position_likelihood(fix) * self.heading_likelihood(fix)) ** c
+        w = self.w * lik
+        self.w = w / w.sum()
+        if self.ess() < self.p.resample_ess * self.p.n_particles:
+            self._resample()
+        self._pose = None
+
+    def ess(self) -> float:
+        return float(1.0 / np.sum(self.w ** 2))
+
+    def _resample(self) -> None:
+        """Systematic resampling, then a little jitter so that copies separate."""
+        n, rng = self.p.n_particles, self.rng
+        c = np.cumsum(self.w)
+        c[-1] = 1.0
+        idx = np.searchsorted(c, (rng.random() + np.arange(n)) / n)
+        self.xy = self.xy[idx] + rng.normal(0.0, self.p.roughen_m, (n, 2))
+        self.yaw = frames.wrap_pi(self.yaw[idx] + rng.normal(0.0, math.radians(self.p.roughen_deg), n))
+        self.scale, self.bias = self.scale[idx], self.bias[idx]
+        self.w = np.full(n, 1.0 / n)
+
+    # -- read-out --------------------------------------------------------------------------------
+    @property
+    def pose(self) -> Pose:
+        if self._pose is None:
+            xy = self.w @ self.xy
+            yaw = math.atan2(float(self.w @ np.sin(self.yaw)), float(self.w @ np.cos(self.yaw)))
+            self._pose = Pose(xy, yaw)
+        return self._pose.copy()
+
+    def spread_m(self) -> float:
+        """Weighted RMS distance of the particles from the estimate [m]."""
+        d2 = ((self.xy - self.pose.xy) ** 2).sum(1)
+        return float(math.sqrt(self.w @ d2))
+
+
+def make_fusion(mode: str, odometry: OdometryParams, n_particles: int = 1000):
+    if mode == FusionMode.REPLACE.value:
+        return Replace()
+    if mode == FusionMode.FILTER.value:
+        return ParticleFilter(odometry, FilterParams(n_particles=n_particles))
+    raise ValueError(f"unknown fusion mode {mode!r}; known: {[m.value for m in FusionMode]}")

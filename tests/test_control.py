@@ -1,0 +1,88 @@
+"""Closed-control mode: the route's lane chain, highway-env's controllers on the estimate, events."""
+
+import numpy as np
+import pytest
+
+import frames
+from benchmarks.run import run_episode
+from scenarios import load_scenario
+from sim.control import RouteFollower, on_road, route_lane_pieces
+from sim.traffic import plan_route
+
+SMALL = "grid:seed=5,blocks=2,block_m=100"
+
+
+def _closed(length_m=500.0, **loc):
+    return load_scenario("default").replace(route={"length_m": length_m}, control={"mode": "closed"},
+                                            localization=loc or {})
+
+
+def test_the_route_chain_is_continuous_and_on_the_road(small_world):
+    route = plan_route(small_world.network, 600.0, np.random.default_rng(2))
+    pieces, internal, width = route_lane_pieces(small_world.network, route)
+    assert any(internal) and not all(internal)
+    gaps = [np.linalg.norm(a[-1] - b[0]) for a, b in zip(pieces, pieces[1:])]
+    assert max(gaps) < 0.5
+    pts = np.concatenate(pieces)
+    assert np.mean([on_road(small_world, p) for p in pts]) > 0.98
+    assert sum(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in pieces) >= route.length_m
+    assert 2.5 < width < 4.0
+
+
+def test_follower_lateral_is_positive_to_the_left_of_the_lane(small_world):
+    route = plan_route(small_world.network, 300.0, np.random.default_rng(3))
+    pieces, internal, width = route_lane_pieces(small_world.network, route)
+    f = RouteFollower(pieces, width, internal=internal)
+    p = pieces[0]
+    t = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    yaw = float(np.arctan2(t[1], t[0]))
+    start = p[0] + 5.0 * t
+    f.reset(start + 1.0 * frames.heading_vector(yaw + np.pi / 2), yaw, 0.0, 10.0)
+    s, lat = f.truth_on_route()
+    assert lat == pytest.approx(1.0, abs=0.05)
+    assert s == pytest.approx(5.0, abs=0.5)
+    f.reset(start - 1.0 * frames.heading_vector(yaw + np.pi / 2), yaw, 0.0, 10.0)
+    assert f.truth_on_route()[1] == pytest.approx(-1.0, abs=0.05)
+    # Steering by an estimate that sits 1 m left of the truth drives the truth to the right.
+    f.reset(start, yaw, 8.0, 8.0)
+    for _ in range(30):
+        xy, h, v = f.true_pose()
+        f.step(xy + 1.0 * frames.heading_vector(h + np.pi / 2), h, v)
+    assert f.truth_on_route()[1] < -0.5
+
+
+def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leaves_the_road():
+    class Truth:
+        name = "truth"
+
+        def localize(self, q):
+            from localizer.base import Fix
+
+            return Fix(np.asarray(q.truth[0], float), float(q.truth[1]), 1.0)
+
+    good = run_episode(_closed(), Truth(), seed=1, world=SMALL, progress=False)
+    assert good["complete"] and good["control_mode"] == "closed"
+    assert not good["control"]["off_road"]
+    assert good["distance_m"] > 480.0
+    assert good["control"]["lane_offset_m"]["p95"] < 0.7
+    poor = load_scenario("default").replace(route={"length_m": 500.0}, control={"mode": "closed"},
+                                            odometry={"preset": "poor"})
+    lost = run_episode(poor, "odometry", seed=1, world=SMALL, progress=False)
+    assert lost["control"]["off_road"]  # terminated: the episode ends where the ego left the road
+    assert lost["distance_m"] < 0.8 * good["distance_m"]
+    assert lost["control"]["lane_departures"] >= 1
+
+
+def test_sumo_ego_follows_the_true_pose_in_closed_mode():
+    from sim.env import CrossViewLoopEnv
+
+    env = CrossViewLoopEnv(_closed(300.0), world=SMALL, images="on_fix")
+    try:
+        env.reset(seed=4)
+        for _ in range(60):
+            _obs, _r, term, _trunc, info = env.step(env.make_action(np.zeros(4)))
+        sumo_xy = env.core.sim.ego().xy
+        assert np.linalg.norm(sumo_xy - np.array(info["true_pose"][:2])) < 0.05
+        assert info["control"]["route_progress_m"] > 20.0
+    finally:
+        env.close()

@@ -1,0 +1,146 @@
+"""Temporal fusion: the particle filter against dead reckoning, ambiguous fixes and outliers; env wiring."""
+
+import math
+
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+import frames
+from sim.env import CrossViewLoopEnv
+from sim.fusion import FilterParams, FixReport, ParticleFilter, Pose, Replace
+from sim.odometry import PRESETS, OdometrySensor, apply_increment, true_motion
+
+DT = 0.1
+
+
+def _l_route(speed=10.0):
+    """True poses every 0.1 s: 150 m east, a 90 deg left turn of radius 15 m, 150 m north."""
+    poses = []
+    x, y, yaw = 0.0, 0.0, 0.0
+    step = speed * DT
+    for _ in range(int(150 / step)):
+        x += step
+        poses.append((x, y, 0.0))
+    arc = 0.5 * math.pi * 15.0
+    for i in range(1, int(arc / step) + 1):
+        a = i * step / 15.0
+        poses.append((150.0 + 15.0 * math.sin(a), 15.0 - 15.0 * math.cos(a), a))
+    x, y = poses[-1][:2]
+    for _ in range(int(150 / step)):
+        y += step
+        poses.append((x, y, 0.5 * math.pi))
+    return np.array(poses)
+
+
+def _line_map(truth_xy, yaw, rng, half_len_m=15.0, sigma_lat_m=0.5, px=0.2, size=256):
+    """A probability map that knows the lateral position but not the longitudinal one (a line along
+    the road through the truth), and the argmax somewhere along it: the ambiguity of single fixes."""
+    geo = frames.TileGeoref(tuple(truth_xy + rng.uniform(-3, 3, 2)), px, size, size)
+    vv, uu = np.mgrid[0:size, 0:size]
+    xy = geo.xy_from_uv(np.stack([uu.ravel(), vv.ravel()], 1).astype(float))
+    d = xy - truth_xy
+    lon = d @ frames.heading_vector(yaw)
+    lat = d @ frames.heading_vector(yaw + math.pi / 2)
+    m = np.exp(-0.5 * (lat / sigma_lat_m) ** 2) * (np.abs(lon) < half_len_m)
+    m = (m / m.sum()).reshape(size, size).astype(np.float32)
+    peak = truth_xy + frames.heading_vector(yaw) * rng.uniform(-half_len_m, half_len_m)
+    return FixReport(peak, yaw, 1.0, m, geo)
+
+
+def _drive(fusion, poses, fix_every_m=10.0, seed=0, preset="consumer", fixes=True):
+    rng = np.random.default_rng(seed)
+    odo = OdometrySensor(PRESETS[preset], np.random.default_rng(seed + 1))
+    odo.reset()
+    fusion.reset(Pose(poses[0, :2].copy(), float(poses[0, 2])), np.random.default_rng(seed + 2))
+    since, errs = 0.0, []
+    for p0, p1 in zip(poses[:-1], poses[1:]):
+        inc = odo.measure(*true_motion(p0[:2], p0[2], p1[:2], p1[2], DT), DT)
+        fusion.predict(inc, DT)
+        since += inc.forward_m
+        if fixes and since >= fix_every_m:
+            since = 0.0
+            fusion.update(_line_map(p1[:2], p1[2], rng))
+        est = fusion.pose
+        errs.append(frames.pose_errors(est.xy, est.yaw_rad, p1[:2], p1[2]))
+    return np.array(errs)  # [N, 3] (longitudinal, lateral, heading deg)
+
+
+def test_filter_with_perfect_odometry_and_no_fixes_dead_reckons_like_replace():
+    poses = _l_route()
+    pf = _drive(ParticleFilter(PRESETS["perfect"], FilterParams(n_particles=200)), poses, preset="perfect", fixes=False)
+    rp = _drive(Replace(), poses, preset="perfect", fixes=False)
+    assert np.abs(rp[:, :2]).max() < 0.05  # dead reckoning of perfect odometry (chords of the corner)
+    # The filter's mean carries only its initial spread (0.3 m, 0.3 deg over 1000 particles).
+    assert np.abs(pf[:, :2]).max() < 0.5
+
+
+def test_filter_resolves_the_longitudinal_ambiguity_that_replace_leaves():
+    poses = _l_route()
+    n_first_leg = int(150 / 1.0)
+    second = slice(n_first_leg + 40, None)  # after the turn
+    rp = _drive(Replace(), poses)
+    pf = _drive(ParticleFilter(PRESETS["consumer"]), poses)
+    # Replace jumps to wherever each single fix's argmax lies along the road.
+    assert np.median(np.abs(rp[second, 0])) > 4.0
+    # The filter knows the lateral offset from every fix; after the turn, the first leg's lateral
+    # constraint is the second leg's longitudinal one, carried across by the odometry.
+    assert np.median(np.abs(pf[second, 0])) < 1.5
+    assert np.median(np.abs(pf[:, 1])) < 0.5  # lateral stays tight throughout
+
+
+def test_a_confident_fix_far_from_every_particle_does_not_move_the_estimate():
+    pf = ParticleFilter(PRESETS["consumer"], FilterParams(init_sigma_m=3.0))
+    pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
+    before = pf.pose
+    geo = frames.TileGeoref((0.0, 0.0), 0.2, 512, 512)
+    m = np.zeros((512, 512), np.float32)
+    u, v = np.round(geo.uv_from_xy([40.0, 40.0])).astype(int)
+    m[v, u] = 1.0
+    pf.update(FixReport(np.array([40.0, 40.0]), 0.0, 1.0, m, geo))
+    assert np.linalg.norm(pf.pose.xy - before.xy) < 0.1
+    # ... while a fix inside the cloud pulls the estimate towards it. Prior N(0, 3 m), likelihood
+    # 0.05 + 0.95 N(2 m, 1 m): the Gaussian part alone would move it 90 % of the way (1.8 m); its
+    # evidence (0.95 * 0.1 * exp(-0.2) = 0.078) against the floor's 0.05 gives 1.8 * 0.078 / 0.128 = 1.1 m.
+    target = before.xy + [2.0, 0.0]
+    u, v = np.round(geo.uv_from_xy(target)).astype(int)
+    m[:] = 0.0
+    m[v, u] = 1.0
+    pf.update(FixReport(target, 0.0, 1.0, m, geo))
+    assert 0.9 < pf.pose.xy[0] - before.xy[0] < 1.4
+
+
+def test_zero_confidence_leaves_the_weights_unchanged():
+    pf = ParticleFilter(PRESETS["consumer"])
+    pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
+    w = pf.w.copy()
+    pf.update(FixReport(np.array([0.5, 0.0]), 0.1, 0.0))
+    assert np.allclose(pf.w, w, rtol=1e-12, atol=0)
+
+
+def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
+    env = CrossViewLoopEnv("default", world="grid:seed=5,blocks=2,block_m=100",
+                           overrides={"route": {"length_m": 200.0}, "localization": {"every_m": 5.0, "fusion": "filter",
+                                                                                    "particles": 200}})
+    try:
+        check_env(env, skip_render_check=True)
+        obs, info = env.reset(seed=3)
+        moved = False
+        for _ in range(200):
+            prob = None
+            if obs["fix_due"]:
+                geo = info["tile_geo"]
+                truth = np.array(info["true_pose"][:2])
+                prob = np.zeros(obs["tile"].shape[:2], np.float32)
+                u, v = np.round(geo.uv_from_xy(truth + [0.0, 1.0])).astype(int)  # the truth + 1 m north
+                prob[v, u] = 1.0
+                moved = True
+            d = np.array(info["true_pose"][:2]) - obs["prior"][:2]
+            obs, _r, term, trunc, info = env.step(env.make_action([*d, 0.0, 1.0], prob))
+            if term or trunc:
+                break
+        assert moved
+        # The map says 1 m north of the truth; the filter sits between it and the odometry.
+        est = np.array(info["estimate"][:2])
+        assert 0.2 < est[1] - info["true_pose"][1] < 1.2
+    finally:
+        env.close()
