@@ -1,8 +1,8 @@
 """``cvloop run``: one closed-loop episode per scenario route, recorded and summarised.
 
 Writes into ``--out``: ``summary.json`` (the contract's schema, plus ``complete``), ``run.rrd``
-(rerun), ``report.md`` and ``errors.png``, ``groundtruth.tum`` / ``estimate.tum`` (TUM trajectories
-for evo). The odometry-only baseline is the fix-free track of the same odometry in the same run.
+(rerun), ``report.md`` and ``errors.png``, ``series.csv`` (per-step errors), ``groundtruth.tum`` /
+``estimate.tum`` (TUM trajectories for evo). The odometry-only baseline is the fix-free track of the same odometry in the same run.
 An interrupted or failed run still writes what it has, with ``"complete": false``.
 """
 
@@ -34,10 +34,12 @@ def _query(env, obs, info) -> Query:
 
 
 def run_episode(scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
-                progress: bool = True, world: str | None = None, overrides: dict | None = None) -> dict:
+                progress: bool = True, world: str | None = None, overrides: dict | None = None,
+                record: bool = True) -> dict:
     """Run one episode and write its outputs into ``out`` (if given); returns the summary.
 
-    ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol.
+    ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol;
+    ``record=False`` leaves out the rerun recording.
     """
     from sim.env import CrossViewLoopEnv
 
@@ -55,7 +57,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     try:
         obs, info = env.reset(seed=seed)
         rows.append(info)
-        if out is not None:
+        if out is not None and record:
             from benchmarks.rrlog import RunRecorder
 
             sat = env.core.satellite
@@ -147,9 +149,24 @@ def _tum(path: Path, rows, key: str) -> None:
     path.write_text("\n".join(lines) + ("\n" if lines else ""))
 
 
+SERIES = ("time_s", "distance_m", "longitudinal_m", "lateral_m", "heading_deg", "position_m", "odometry_longitudinal_m",
+          "odometry_lateral_m", "odometry_heading_deg")
+
+
+def _series(path: Path, rows) -> None:
+    """Per-step errors as CSV (signed; metres, degrees), plus the fix outcome and lane offset."""
+    lines = [",".join(SERIES + ("fix_applied", "lane_offset_m"))]
+    for r in rows:
+        fix = "" if r["fix_applied"] is None else str(int(r["fix_applied"]))
+        lane = f"{r['control']['lane_offset_m']:.4f}" if r.get("control") else ""
+        lines.append(",".join(f"{r[k]:.4f}" for k in SERIES) + f",{fix},{lane}")
+    path.write_text("\n".join(lines) + "\n")
+
+
 def write_outputs(out: Path, summary: dict, rows: list[dict], recorder) -> None:
     """summary.json first (small, always), then trajectories, plot, report and the recording."""
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    _series(out / "series.csv", rows)
     _tum(out / "groundtruth.tum", rows, "true_pose")
     _tum(out / "estimate.tum", rows, "estimate")
     plot_errors(out / "errors.png", rows, summary)
@@ -241,7 +258,14 @@ def run_command(args) -> int:
     out = out_dir(args.out)
     name = args.localizer or sc.localization.localizer
     make_localizer(name)  # fail early on an unknown name
-    overrides = {"route": {"length_m": args.route_m}} if args.route_m else None
+    overrides = {}
+    if args.route_m:
+        overrides["route"] = {"length_m": args.route_m}
+    if args.fusion:
+        overrides["localization"] = {"fusion": args.fusion}
+    if args.control:
+        overrides["control"] = {"mode": args.control}
+    overrides = overrides or None
     print(f"building world {sc.world} ...", flush=True)
     try:
         summary = run_episode(sc, name, seed=args.seed, out=out, progress=not args.quiet, overrides=overrides)

@@ -17,9 +17,13 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
         from localizer.classical import ClassicalMatcher
 
         return ClassicalMatcher()
+    if name == "lm":
+        from localizer.lm import make_lm
+
+        return make_lm()
     if name in ("seed", "seed-gp", "seed-nounc") or name.endswith(".pt"):
         from localizer.seed import make_seed
 
         return make_seed(name)
-    raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES) + ['seed', 'seed-gp', 'seed-nounc']} "
+    raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES) + ['seed', 'seed-gp', 'seed-nounc', 'lm']} "
                       "or a checkpoint path (.pt)")

@@ -1,3 +1,5 @@
+import dataclasses
+import math
 import os
 
 import numpy as np
@@ -17,3 +19,23 @@ def small_world():
 @pytest.fixture()
 def rng():
     return np.random.default_rng(0)
+
+
+SAME_TIME = dict(sun_azimuth_deg=220.0, sun_elevation_deg=38.0, season="summer")
+
+
+@pytest.fixture(scope="session")
+def flat_pair(small_world):
+    """The small world without solids, both sensors at one time, no noise: (camera, satellite, xy, yaw)
+    of a pose in the middle of a lane."""
+    from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
+    from sim.world import SolidsBuilder
+
+    w = dataclasses.replace(small_world, solids=SolidsBuilder().build(), sat_cars=np.zeros((0, 5)),
+                            sat_car_colour=np.zeros((0, 3), np.float32))
+    cam = GroundCamera(w, conditions=GroundConditions(noise_sigma=0.0, tilt_sigma_deg=0.0, **SAME_TIME))
+    sat = SatelliteCamera(w, SatelliteCapture(exposure=1.0, colour_gain=(1, 1, 1), blur_sigma_px=0.0, noise_sigma=0.0,
+                                              jpeg_quality=100, **SAME_TIME))
+    lane = list(w.network.edges.values())[2].lanes[0]
+    p0, p1 = lane.shape[0], lane.shape[-1]
+    return cam, sat, p0 + 0.5 * (p1 - p0), math.atan2(*(p1 - p0)[::-1])

@@ -1,6 +1,5 @@
 """Geometry projection: a flat textured world's ground image projected overhead matches the tile."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -9,22 +8,6 @@ import torch
 
 import frames
 from localizer.projection import camera_matrices, overhead_grid, project_to_overhead, scale_intrinsics
-from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
-from sim.world import SolidsBuilder
-
-SAME_TIME = dict(sun_azimuth_deg=220.0, sun_elevation_deg=38.0, season="summer")
-
-
-@pytest.fixture(scope="module")
-def flat_pair(small_world):
-    w = dataclasses.replace(small_world, solids=SolidsBuilder().build(), sat_cars=np.zeros((0, 5)),
-                            sat_car_colour=np.zeros((0, 3), np.float32))
-    cam = GroundCamera(w, conditions=GroundConditions(noise_sigma=0.0, tilt_sigma_deg=0.0, **SAME_TIME))
-    sat = SatelliteCamera(w, SatelliteCapture(exposure=1.0, colour_gain=(1, 1, 1), blur_sigma_px=0.0, noise_sigma=0.0,
-                                              jpeg_quality=100, **SAME_TIME))
-    lane = list(w.network.edges.values())[2].lanes[0]
-    p0, p1 = lane.shape[0], lane.shape[-1]
-    return cam, sat, p0 + 0.5 * (p1 - p0), math.atan2(*(p1 - p0)[::-1])
 
 
 def _project(cam, image, yaw, t_xy, size=256, mpp=0.2):

@@ -1,0 +1,189 @@
+"""``cvloop drift``: the drift benchmark — scenarios x odometry presets x localizers x fusion modes.
+
+Each combination is one ``cvloop run`` episode (its own folder under ``--out``: summary, series,
+plot, rerun recording). Episodes fan out over ``--workers`` processes (one libsumo each) or a Ray
+cluster. Writes ``drift.json`` (one row per episode), ``table.md`` (position / longitudinal /
+lateral / heading errors and drift reduction) and ``drift_<scenario>.png`` (position error against
+distance travelled, one line per localizer and fusion, per odometry preset). The odometry-only
+localizer is run once per preset (fusion does not apply to it). ``--seeds K`` runs K routes per
+combination; ``--control closed`` drives them in closed control and adds a table of lane departures,
+off-road endings and collisions.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.fanout import fan_out
+from benchmarks.render import out_dir
+
+
+def episode_dir(out: Path, t: dict) -> Path:
+    return out / t["scenario"] / f"{t['odometry']}-{t['localizer']}-{t['fusion']}" / f"seed{t['seed']}"
+
+
+def run_task(t: dict) -> dict:
+    """One episode (top level, for worker processes)."""
+    from benchmarks.run import run_episode
+    from scenarios import load_scenario
+
+    sc = load_scenario(t["scenario"])
+    ov = {"odometry": {"preset": t["odometry"]}, "localization": {"fusion": t["fusion"]},
+          "control": {"mode": t.get("control", "open")}}
+    if t.get("route_m"):
+        ov["route"] = {"length_m": t["route_m"]}
+    d = Path(t["dir"])
+    d.mkdir(parents=True, exist_ok=True)
+    try:
+        s = run_episode(sc, t["localizer"], seed=t["seed"], out=d, progress=False, overrides=ov, record=t["record"])
+    except Exception as exc:  # recorded as an incomplete row; the folder holds what was written
+        return {**_key(t), "complete": False, "error": str(exc)}
+    e = s["errors"]
+    return {**_key(t), "complete": s["complete"], "distance_m": s["distance_m"],
+            "position_median_m": e["position_m"]["median"], "position_p95_m": e["position_m"]["p95"],
+            "position_final_m": e["position_m"]["final"], "longitudinal_median_m": e["longitudinal_m"]["median"],
+            "longitudinal_p95_m": e["longitudinal_m"]["p95"], "lateral_median_m": e["lateral_m"]["median"],
+            "lateral_p95_m": e["lateral_m"]["p95"], "heading_median_deg": e["heading_deg"]["median"],
+            "odometry_position_final_m": s["baseline_odometry"]["position_m"]["final"],
+            "drift_reduction": s["drift_reduction"], "fixes": s["fixes"],
+            "localizer_ms_median": s["timing"]["localizer_ms_median"], "control": s.get("control")}
+
+
+def _key(t: dict) -> dict:
+    return {k: t.get(k, "open") for k in ("scenario", "odometry", "localizer", "fusion", "seed", "control")}
+
+
+def tasks_for(scenarios, presets, localizers, fusions, seed, route_m, out: Path, record: bool, seeds: int = 1,
+              control: str = "open") -> list[dict]:
+    """One task per combination and route seed (``seed`` .. ``seed + seeds - 1``)."""
+    tasks = []
+    for sc in scenarios:
+        for odo in presets:
+            for loc in localizers:
+                for fu in (["replace"] if loc == "odometry" else fusions):
+                    for k in range(seeds):
+                        t = {"scenario": sc, "odometry": odo, "localizer": loc, "fusion": fu, "seed": seed + k,
+                             "route_m": route_m, "record": record, "control": control}
+                        t["dir"] = str(episode_dir(out, t))
+                        tasks.append(t)
+    return tasks
+
+
+def control_table(rows: list[dict]) -> str:
+    """Closed control, per combination: routes without a lane departure, off-road endings, collisions."""
+    groups: dict = {}
+    for r in rows:
+        if r.get("control"):
+            groups.setdefault((r["scenario"], r["odometry"], r["localizer"], r["fusion"]), []).append(r)
+    if not groups:
+        return ""
+    lines = ["| scenario | odometry | localizer | fusion | routes | no lane departure | left the road | collisions | "
+             "lane offset p95 (median over routes) | distance driven (mean) |", "|---|---|---|---|" + "---|" * 6]
+    for (sc, odo, loc, fu), rs in groups.items():
+        clean = sum(r["control"]["lane_departures"] == 0 for r in rs)
+        off = sum(bool(r["control"]["off_road"]) for r in rs)
+        col = sum(r["control"]["collisions"] for r in rs)
+        p95 = float(np.median([r["control"]["lane_offset_m"]["p95"] for r in rs]))
+        lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)} | {clean} ({100.0 * clean / len(rs):.0f} %) | {off} | "
+                     f"{col} | {p95:.2f} m | {np.mean([r['distance_m'] for r in rs]):.0f} m |")
+    return "\n".join(lines)
+
+
+def table_md(rows: list[dict]) -> str:
+    lines = ["| scenario | odometry | localizer | fusion | pos median | pos p95 | pos final | lon median | lon p95 | "
+             "lat median | head median | drift reduction | fixes acc/att |", "|---|---|---|---|" + "---|" * 9]
+    for r in rows:
+        if not r.get("distance_m"):
+            lines.append(f"| {r['scenario']} | {r['odometry']} | {r['localizer']} | {r['fusion']} | failed: "
+                         f"{r.get('error', '')} |" + " |" * 8)
+            continue
+        f = r["fixes"]
+        lines.append(f"| {r['scenario']} | {r['odometry']} | {r['localizer']} | {r['fusion']} | "
+                     f"{r['position_median_m']:.2f} | {r['position_p95_m']:.2f} | {r['position_final_m']:.2f} | "
+                     f"{r['longitudinal_median_m']:.2f} | {r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} | "
+                     f"{r['heading_median_deg']:.2f} | {r['drift_reduction']:.1f} | {f['accepted']}/{f['attempted']} |"
+                     + ("" if r["complete"] else " (incomplete)"))
+    return "\n".join(lines)
+
+
+def _read_series(d: Path):
+    p = d / "series.csv"
+    if not p.exists():
+        return None
+    with p.open() as fh:
+        rows = list(csv.DictReader(fh))
+    return (np.array([float(r["distance_m"]) for r in rows]), np.array([float(r["position_m"]) for r in rows]),
+            np.hypot([float(r["odometry_longitudinal_m"]) for r in rows], [float(r["odometry_lateral_m"]) for r in rows]))
+
+
+def plot(out: Path, tasks: list[dict]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for sc in sorted({t["scenario"] for t in tasks}):
+        presets = sorted({t["odometry"] for t in tasks if t["scenario"] == sc})
+        fig, axes = plt.subplots(1, len(presets), figsize=(5.5 * len(presets), 4), squeeze=False)
+        colours: dict = {}
+        for ax, odo in zip(axes[0], presets):
+            for t in tasks:
+                if t["scenario"] != sc or t["odometry"] != odo:
+                    continue
+                s = _read_series(Path(t["dir"]))
+                if s is None:
+                    continue
+                d, pos, _odo = s
+                label = "odometry only" if t["localizer"] == "odometry" else f"{t['localizer']} / {t['fusion']}"
+                first = t["seed"] == min(x["seed"] for x in tasks)
+                ax.plot(d / 1000.0, np.maximum(pos, 1e-2), lw=1.0, color=colours.setdefault(label, f"C{len(colours)}"),
+                        label=label if first else None, alpha=1.0 if first else 0.4)
+            ax.set_yscale("log")
+            ax.set_title(f"{sc}: {odo} odometry")
+            ax.set_xlabel("distance travelled [km]")
+            ax.set_ylabel("position error [m]")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = out / f"drift_{sc}.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def drift_command(args) -> int:
+    from localizer.registry import make_localizer
+    from scenarios import load_scenario
+
+    out = out_dir(args.out)
+    split = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
+    scenarios, presets, localizers, fusions = split(args.scenarios), split(args.odometry), split(args.localizers), \
+        split(args.fusion)
+    for s in scenarios:
+        load_scenario(s)  # fail early
+    for loc in localizers:
+        make_localizer(loc)
+    from sim.odometry import odometry_params
+
+    for p in presets:
+        odometry_params(p)
+    tasks = tasks_for(scenarios, presets, localizers, fusions, args.seed, args.route_m, out, not args.no_rrd,
+                      args.seeds, args.control)
+    rows = fan_out(run_task, tasks, args.workers, args.ray, progress=not args.quiet, desc="drift")
+    (out / "drift.json").write_text(json.dumps({"rows": rows}, indent=1))
+    md = table_md(rows)
+    ct = control_table(rows)
+    if ct:
+        md += "\n\nClosed control:\n\n" + ct
+    plots = plot(out, tasks)
+    (out / "table.md").write_text("# Drift benchmark\n\n" + md + "\n\n" + "\n".join(f"![{p.stem}]({p.name})"
+                                                                                  for p in plots) + "\n")
+    print(md)
+    print(f"wrote {out / 'drift.json'}, {out / 'table.md'} and {len(plots)} plots")
+    return 0 if all(r.get("complete") for r in rows) else 1

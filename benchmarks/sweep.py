@@ -1,0 +1,165 @@
+"""``cvloop sweep``: the paper's prior stress tests on simulator data.
+
+``--kind rotation``: rotation noise 20..180 deg (full width: 20 = +-10 deg) with a 40 m x 40 m search;
+``--kind range``: search region 10..100 m (full width) with 20 deg rotation noise. For every value,
+localizer and split, the split's queries (truth poses, capture times, rendering seeds) get priors
+drawn afresh at that noise (deterministic in ``--seed``), and the single-query protocol of
+``cvloop eval`` measures them. Writes ``table.json`` (every metrics block), ``table.md`` (the paper's
+layout, with the paper's own numbers from ``benchmarks/data/paper_sweeps.json`` beside ours) and
+``recall_<kind>.png`` (recall at 1 m / 1 deg against the noise, per localizer). Tasks fan out over
+``--workers`` processes or a Ray cluster (``--ray ADDRESS``, ``local`` for a local instance).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.eval import THRESHOLDS, evaluate_queries
+from benchmarks.fanout import fan_out
+from benchmarks.render import out_dir
+from localizer.protocol import load_split
+from sim.errors import CvloopError
+
+PAPER = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
+DEFAULT_VALUES = {"rotation": [20, 40, 60, 80, 100, 120, 140, 160, 180], "range": [10, 20, 40, 60, 80, 100]}
+BASE = {"rotation": 40.0, "range": 20.0}  # the other prior's full width, held fixed (paper)
+KEYS = ("lateral_m", "longitudinal_m", "heading_deg")
+
+
+def prior_widths(kind: str, value: float) -> tuple[float, float]:
+    """(shift_m, rot_deg) half widths of the prior for a sweep point."""
+    if kind == "rotation":
+        return BASE["rotation"] / 2.0, value / 2.0
+    return value / 2.0, BASE["range"] / 2.0
+
+
+def redraw_priors(queries, shift_m: float, rot_deg: float, seed: int):
+    """The queries with prior offsets drawn uniformly within +-shift_m (vehicle frame) and +-rot_deg."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for q in queries:
+        d_lon, d_lat = rng.uniform(-shift_m, shift_m, 2)
+        out.append(dataclasses.replace(q, d_lon_m=float(d_lon), d_lat_m=float(d_lat),
+                                       d_yaw_deg=float(rng.uniform(-rot_deg, rot_deg))))
+    return out
+
+
+def run_task(task: dict) -> dict:
+    """One (kind, value, localizer, split) point; top level so that worker processes can import it."""
+    doc = load_split(task["split"])
+    queries = doc["queries"][:task["n"]]
+    shift_m, rot_deg = prior_widths(task["kind"], task["value"])
+    queries = redraw_priors(queries, shift_m, rot_deg, [task["seed"], int(task["value"]), task["kind"] == "range"])
+    m = evaluate_queries(task["localizer"], doc, queries, shift_m, rot_deg, progress=False)
+    m.update({"kind": task["kind"], "value": task["value"], "localizer_arg": task["localizer"]})
+    return m
+
+
+def sweep(kind: str, localizers: list[str], splits: list[str], values: list[float], n: int, seed: int = 0,
+          workers: int = 1, ray_address: str | None = None, progress: bool = True) -> list[dict]:
+    if kind not in DEFAULT_VALUES:
+        raise CvloopError(f"--kind {kind!r} is not one of {sorted(DEFAULT_VALUES)}")
+    if kind == "rotation" and any(not 0 < v <= 360 for v in values):
+        raise CvloopError("rotation noise values must lie in (0, 360] degrees")
+    if kind == "range" and any(not 0 < v <= 200 for v in values):
+        raise CvloopError("search range values must lie in (0, 200] metres")
+    tasks = [{"kind": kind, "value": float(v), "localizer": loc, "split": s, "n": n, "seed": seed}
+             for loc in localizers for s in splits for v in values]
+    return fan_out(run_task, tasks, workers, ray_address, progress, desc=f"sweep {kind}")
+
+
+def _cells(m: dict | None) -> list[str]:
+    if m is None:
+        return ["-"] * 9
+    return [f"{m[k]['within'][str(t)]:.2f}" for k in KEYS for t in THRESHOLDS]
+
+
+def _paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
+    if vals is None:
+        return ["-"] * 9
+    return [f"{v:.2f}" for v in vals[9 * split_index:9 * split_index + 9]]
+
+
+def table_md(kind: str, rows: list[dict]) -> str:
+    paper = json.loads(PAPER.read_text())[kind]
+    splits = sorted({r["split"] for r in rows})
+    unit = "deg rotation noise" if kind == "rotation" else "m x m search region"
+    head = ["| value | localizer | source |"] + [f" {s} {k.split('_')[0][:4]} {t} |" for s in splits for k in KEYS
+                                                  for t in THRESHOLDS]
+    lines = [f"# Prior sweep: {kind} ({unit}; {'search 40 m x 40 m' if kind == 'rotation' else 'rotation 20 deg'})",
+             "", "Percent of queries within d = 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading). "
+             "`sim`: measured here; `paper`: the seed paper's KITTI numbers for the same setting (seed and lm).", "",
+             "".join(head), "|---|---|---|" + "---|" * (9 * len(splits))]
+    for v in sorted({r["value"] for r in rows}):
+        for loc in sorted({r["localizer_arg"] for r in rows}):
+            cells = []
+            for s in splits:
+                m = next((r for r in rows if r["value"] == v and r["localizer_arg"] == loc and r["split"] == s), None)
+                cells += _cells(m)
+            lines.append(f"| {v:g} | {loc} | sim | " + " | ".join(cells) + " |")
+            ref = paper.get(loc, {}).get(str(int(v)))
+            if ref is not None:
+                cells = [c for i, s in enumerate(splits) for c in _paper_cells(ref, ["test1", "test2"].index(s))]
+                lines.append(f"| {v:g} | {loc} | paper | " + " | ".join(cells) + " |")
+    n = sorted({r["n"] for r in rows})
+    lines += ["", f"Queries per point: {', '.join(map(str, n))}."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(path: Path, kind: str, rows: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paper = json.loads(PAPER.read_text())[kind]
+    splits = sorted({r["split"] for r in rows})
+    fig, axes = plt.subplots(len(splits), 3, figsize=(13, 3.6 * len(splits)), squeeze=False)
+    col = {k: i for i, k in enumerate(KEYS)}
+    for si, s in enumerate(splits):
+        for k in KEYS:
+            ax = axes[si, col[k]]
+            for li, loc in enumerate(sorted({r["localizer_arg"] for r in rows})):
+                pts = sorted((r["value"], r[k]["within"]["1"]) for r in rows if r["localizer_arg"] == loc and r["split"] == s)
+                line, = ax.plot(*zip(*pts), "o-", label=f"{loc} (sim)")
+                ref = paper.get(loc)
+                if ref:
+                    idx = ["test1", "test2"].index(s) * 9 + col[k] * 3
+                    pv = sorted((float(v), vals[idx]) for v, vals in ref.items())
+                    ax.plot(*zip(*pv), "--", color=line.get_color(), alpha=0.7, label=f"{loc} (paper, KITTI)")
+            ax.set_title(f"{s}: {k.split('_')[0]} within 1 {'deg' if k == 'heading_deg' else 'm'}")
+            ax.set_xlabel("rotation noise [deg]" if kind == "rotation" else "search region [m]")
+            ax.set_ylabel("recall [%]")
+            ax.set_ylim(0, 100)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def sweep_command(args) -> int:
+    out = out_dir(args.out)
+    values = [float(v) for v in args.values.split(",")] if args.values else DEFAULT_VALUES[args.kind]
+    localizers = args.localizers.split(",")
+    splits = args.splits.split(",")
+    for s in splits:
+        load_split(s)  # fail early on an unknown split
+    from localizer.registry import make_localizer
+
+    for loc in localizers:
+        make_localizer(loc)  # fail early on an unknown localizer or a missing checkpoint
+    rows = sweep(args.kind, localizers, splits, values, args.n, args.seed, args.workers, args.ray,
+                 progress=not args.quiet)
+    (out / "table.json").write_text(json.dumps({"kind": args.kind, "n": args.n, "seed": args.seed, "rows": rows},
+                                               indent=1))
+    md = table_md(args.kind, rows)
+    (out / "table.md").write_text(md)
+    plot(out / f"recall_{args.kind}.png", args.kind, rows)
+    print(md)
+    print(f"wrote {out / 'table.json'}, {out / 'table.md'}, {out / f'recall_{args.kind}.png'}")
+    return 0

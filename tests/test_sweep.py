@@ -1,0 +1,109 @@
+"""Prior sweeps, the drift benchmark and the fan-out over processes and Ray."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.drift import tasks_for
+from benchmarks.fanout import fan_out
+from benchmarks.sweep import PAPER, prior_widths, redraw_priors
+from localizer.protocol import load_split
+
+
+def square(t: dict) -> dict:  # top level: worker processes import it
+    import os
+
+    return {"x": t["x"] ** 2, "pid": os.getpid()}
+
+
+def test_priors_are_redrawn_within_the_widths_and_deterministically():
+    qs = load_split("test2")["queries"][:200]
+    a = redraw_priors(qs, 5.0, 90.0, seed=3)
+    b = redraw_priors(qs, 5.0, 90.0, seed=3)
+    assert a == b and a != redraw_priors(qs, 5.0, 90.0, seed=4)
+    lon = np.array([q.d_lon_m for q in a])
+    yaw = np.array([q.d_yaw_deg for q in a])
+    assert np.abs(lon).max() <= 5.0 and np.abs(lon).max() > 4.0
+    assert np.abs(yaw).max() <= 90.0 and np.abs(yaw).max() > 70.0
+    assert [(q.x_m, q.seed, q.time) for q in a] == [(q.x_m, q.seed, q.time) for q in qs]  # same places, same renders
+    assert prior_widths("rotation", 80) == (20.0, 40.0)  # 40 m x 40 m search, +-40 deg
+    assert prior_widths("range", 100) == (50.0, 10.0)
+
+
+def test_paper_numbers_are_complete():
+    doc = json.loads(PAPER.read_text())
+    assert sorted(doc["rotation"]["seed"]) == sorted(str(v) for v in range(20, 181, 20))
+    assert sorted(doc["range"]["seed"], key=float) == ["10", "20", "40", "60", "80", "100"]
+    assert all(len(v) == 18 for kind in ("rotation", "range") for loc in doc[kind].values() for v in loc.values())
+    # The two tables share their 20 deg / 40 m point.
+    assert doc["rotation"]["lm"]["20"] == doc["range"]["lm"]["40"]
+
+
+def test_sweep_writes_tables_and_plots_and_the_odometry_error_follows_the_prior(tmp_path):
+    out = tmp_path / "sweep"
+    rc = main(["sweep", "--kind", "rotation", "--localizers", "odometry", "--splits", "test2", "--values", "20,180",
+               "--n", "6", "--quiet", "--out", str(out)])
+    assert rc == 0
+    rows = json.loads((out / "table.json").read_text())["rows"]
+    by = {r["value"]: r for r in rows}
+    # The odometry localizer answers its prior: heading errors uniform within +-10 deg / +-90 deg.
+    assert by[20.0]["heading_deg"]["mean"] <= 10.0
+    assert by[180.0]["heading_deg"]["mean"] > by[20.0]["heading_deg"]["mean"]
+    md = (out / "table.md").read_text()
+    assert "| 20 | odometry | sim |" in md and "| 180 | odometry | sim |" in md
+    assert (out / "recall_rotation.png").stat().st_size > 10_000
+
+
+def test_sweep_rejects_bad_values(tmp_path, capsys):
+    rc = main(["sweep", "--kind", "range", "--localizers", "odometry", "--values", "-5", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "range values" in capsys.readouterr().err
+
+
+def test_drift_runs_every_combination_once(tmp_path):
+    tasks = tasks_for(["default", "suburb"], ["good", "poor"], ["odometry", "oracle"], ["replace", "filter"], 0, 100.0,
+                      tmp_path, False)
+    assert len(tasks) == 2 * 2 * (1 + 2)  # odometry-only once per preset, the oracle with both fusions
+    assert len({t["dir"] for t in tasks}) == len(tasks)
+    out = tmp_path / "drift"
+    rc = main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", "odometry,oracle",
+               "--fusion", "replace,filter", "--route-m", "150", "--no-rrd", "--quiet", "--out", str(out)])
+    assert rc == 0
+    rows = json.loads((out / "drift.json").read_text())["rows"]
+    assert len(rows) == 3 and all(r["complete"] for r in rows)
+    odo = next(r for r in rows if r["localizer"] == "odometry")
+    for r in rows:
+        if r["localizer"] == "oracle":
+            assert r["position_p95_m"] < odo["position_p95_m"]
+    assert (out / "drift_default.png").stat().st_size > 10_000
+    assert (out / "default" / "consumer-oracle-filter" / "seed0" / "series.csv").exists()
+
+
+def test_drift_in_closed_control_counts_departures_per_route(tmp_path):
+    out = tmp_path / "closed"
+    rc = main(["drift", "--scenarios", "default", "--odometry", "poor", "--localizers", "odometry,oracle",
+               "--fusion", "filter", "--route-m", "300", "--seeds", "2", "--control", "closed", "--no-rrd", "--quiet",
+               "--out", str(out)])
+    rows = json.loads((out / "drift.json").read_text())["rows"]
+    assert rc == 0 and len(rows) == 4 and all(r["control"] is not None for r in rows)
+    assert {r["seed"] for r in rows} == {0, 1}
+    md = (out / "table.md").read_text()
+    assert "Closed control:" in md and "| default | poor | oracle | filter | 2 |" in md
+
+
+def test_fan_out_over_processes_keeps_the_task_order():
+    tasks = [{"x": x} for x in range(6)]
+    res = fan_out(square, tasks, workers=2, progress=False)
+    assert [r["x"] for r in res] == [x * x for x in range(6)]
+    assert len({r["pid"] for r in res}) >= 2  # really other processes
+
+
+def test_fan_out_on_a_local_ray_instance():
+    pytest.importorskip("ray")
+    tasks = [{"x": x} for x in range(4)]
+    res = fan_out(square, tasks, ray_address="local", progress=False)
+    assert [r["x"] for r in res] == [0, 1, 4, 9]
+    assert not math.isnan(res[0]["pid"])
