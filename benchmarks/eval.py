@@ -10,6 +10,7 @@ longitudinal error in the true vehicle frame and the heading error. Metrics: the
 from __future__ import annotations
 
 import json
+import math
 import time
 import numpy as np
 from tqdm import tqdm
@@ -72,11 +73,17 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
     return m
 
 
+def tile_px_for(shift_m: float, m_per_px: float = 0.2) -> int:
+    """Query tile size: the protocol's 512 px at 0.2 m/px (102 m) for +-20 m, grown with the prior so
+    that the tile still reaches 31 m beyond the search area."""
+    return max(512, 32 * int(math.ceil(2 * (shift_m + 31.2) / m_per_px / 32)))
+
+
 def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: float, progress: bool = True) -> dict:
     """Metrics of ``localizer`` on ``queries`` (QuerySpec) under a prior of +-shift_m, +-rot_deg."""
     queries = sorted(queries, key=lambda q: (q.world, q.time))  # one world's sensors at a time
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
-    sensors = _Sensors(doc["times"], 512, 0.2)
+    sensors = _Sensors(doc["times"], tile_px_for(shift_m), 0.2)
     lon, lat, head, ms = [], [], [], []
     for q in tqdm(queries, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
         cam, sat = sensors.get(q.world, q.time)

@@ -51,7 +51,8 @@ def redraw_priors(queries, shift_m: float, rot_deg: float, seed: int):
 def run_task(task: dict) -> dict:
     """One (kind, value, localizer, split) point; top level so that worker processes can import it."""
     doc = load_split(task["split"])
-    queries = doc["queries"][:task["n"]]
+    queries = doc["queries"]
+    queries = queries[::max(1, len(queries) // task["n"])][:task["n"]]  # spread over the split's worlds
     shift_m, rot_deg = prior_widths(task["kind"], task["value"])
     queries = redraw_priors(queries, shift_m, rot_deg, [task["seed"], int(task["value"]), task["kind"] == "range"])
     m = evaluate_queries(task["localizer"], doc, queries, shift_m, rot_deg, progress=False)

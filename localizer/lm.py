@@ -51,7 +51,7 @@ class LMLocalizer(SeedLocalizer):
         cost = None
         for i, lv in enumerate(LEVELS):
             Kl = scale_intrinsics(K, 1.0 / lv)
-            grid = model._grid(lv, fg[i].device)
+            grid = model._grid(lv, fg[i].device, sat.shape[-1])
             res = lambda pp: self._residual(fg[i], fs[i], Kl, R_cv, t_vc, grid, pp)  # noqa: E731
             steps = torch.tensor([math.radians(0.25), 0.1 * lv, 0.1 * lv])
             lam = self.lam0
@@ -75,7 +75,7 @@ class LMLocalizer(SeedLocalizer):
         xy = np.asarray(q.tile_geo.center_xy, float) + p[1:].numpy().astype(float)
         # Confidence: how much of the residual the fit explained at the finest level (0 = none).
         r0 = self._residual(fg[-1], fs[-1], scale_intrinsics(K, 1.0 / LEVELS[-1]), R_cv, t_vc,
-                            model._grid(LEVELS[-1], fg[-1].device), torch.tensor([yaw0, 0.0, 0.0]))
+                            model._grid(LEVELS[-1], fg[-1].device, sat.shape[-1]), torch.tensor([yaw0, 0.0, 0.0]))
         conf = float(np.clip(1.0 - cost / max(float(r0 @ r0), 1e-9), 0.0, 1.0))
         return Fix(xy, float(frames.wrap_pi(float(p[0]))), conf, None)
 

@@ -72,21 +72,23 @@ class SeedModel(nn.Module):
                                          for lv in LEVELS})
 
     # -- synthesis -------------------------------------------------------------------------------
-    def _grid(self, level: int, device) -> torch.Tensor:
-        n = self.cfg.sat_px // level
+    def _grid(self, level: int, device, sat_px: int | None = None) -> torch.Tensor:
+        """The overhead grid of a level for a satellite input of ``sat_px`` (default: the config's)."""
+        n = (sat_px or self.cfg.sat_px) // level
         return overhead_grid(n, n, self.cfg.sat_m_per_px * level, device=device)
 
-    def synthesize(self, fg, K, R_cv, t_vc, yaw, t, upto: int):
+    def synthesize(self, fg, K, R_cv, t_vc, yaw, t, upto: int, sat_px: int | None = None):
         """F_g2s at levels 8 .. ``upto`` for pose (yaw, t): dict level -> (features, mask)."""
         out = {}
         prev = None
         for lv in LEVELS:
             feat = fg[LEVELS.index(lv)]
             Kl = scale_intrinsics(K, 1.0 / lv)
-            gp, mask = project_to_overhead(feat, Kl, R_cv, t_vc, yaw, t, self._grid(lv, feat.device))
+            grid = self._grid(lv, feat.device, sat_px)
+            gp, mask = project_to_overhead(feat, Kl, R_cv, t_vc, yaw, t, grid)
             if lv == 8:
                 if self.attention is not None:
-                    u = project_cells(Kl, R_cv, t_vc, yaw, t, self._grid(lv, feat.device))[0]
+                    u = project_cells(Kl, R_cv, t_vc, yaw, t, grid)[0]
                     f = self.attention(gp, feat, u, mask)
                 else:
                     f = gp
@@ -101,36 +103,40 @@ class SeedModel(nn.Module):
         return out
 
     # -- forward -----------------------------------------------------------------------------------
-    def forward(self, ground, sat, K, R_cv, t_vc, yaw0):
+    def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
-        the read-out translation [m] (east, north), ``prob`` [B, N, N]."""
+        the read-out translation [m] (east, north), ``prob`` [B, N, N].
+
+        The network is fully convolutional: ``sat`` may be larger than ``cfg.sat_px`` (same m/px) to
+        search further; ``search_m`` (default ``cfg.search_m``) is the correlation's half range."""
         cfg = self.cfg
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
+        S = sat.shape[-1]
         B = ground.shape[0]
         yaw = yaw0.clone()
         t = torch.zeros(B, 2, dtype=ground.dtype, device=ground.device)
         poses = []
         for _ in range(cfg.iterations):
             for lv in LEVELS:
-                f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv)[lv]
+                f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=S)[lv]
                 s = fs[LEVELS.index(lv)]
                 d = self.optimizers[str(lv)]((f - s) * m, m)  # (dyaw deg, dx, dy)
                 yaw = yaw + torch.deg2rad(d[:, 0])
                 t = t + d[:, 1:]
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
-        scores, prob, t_hat = self.correlate(fg, fs, us, K, R_cv, t_vc, yaw)
+        scores, prob, t_hat = self.correlate(fg, fs, us, K, R_cv, t_vc, yaw, search_m, S)
         return {"poses": poses, "yaw": yaw, "scores": scores, "prob": prob, "t": t_hat}
 
-    def correlate(self, fg, fs, us, K, R_cv, t_vc, yaw):
+    def correlate(self, fg, fs, us, K, R_cv, t_vc, yaw, search_m: float | None = None, sat_px: int | None = None):
         """Translation read-out at the finest level with the estimated yaw and t = 0."""
         lv = LEVELS[-1]
         B = yaw.shape[0]
         zero = torch.zeros(B, 2, dtype=yaw.dtype, device=yaw.device)
-        f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, zero, upto=lv)[lv]
+        f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, zero, upto=lv, sat_px=sat_px)[lv]
         mpp = self.cfg.sat_m_per_px * lv
-        radius = int(math.ceil(self.cfg.search_m / mpp))
+        radius = max(1, int(math.ceil((self.cfg.search_m if search_m is None else search_m) / mpp)))
         n = f.shape[-1]
         h = n - 2 * radius
         if h < 4:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import math
+
 import cv2
 import numpy as np
 import torch
@@ -22,17 +24,25 @@ class SeedLocalizer:
         self.model = model.eval()
         self.name = name
 
+    def sat_px_for(self, search_half_m: float) -> int:
+        """The model's satellite input size for a search of +-``search_half_m``: the trained size, grown
+        (fully convolutional, same m/px) so that the correlation template keeps its trained size."""
+        cfg = self.model.cfg
+        extra = max(0.0, search_half_m - cfg.search_m)
+        return cfg.sat_px + 32 * int(math.ceil(2 * extra / cfg.sat_m_per_px / 32))
+
     def _inputs(self, q: Query):
         cfg = self.model.cfg
+        S = self.sat_px_for(0.5 * q.search_range_m)
         h, w = cfg.ground_hw
         ground = cv2.resize(q.ground, (w, h), interpolation=cv2.INTER_AREA)
         K = scale_intrinsics(torch.as_tensor(q.intrinsics.K, dtype=torch.float32), w / q.intrinsics.width)[None]
         # The model's tile: same centre, the model's size and scale (affine resampling of the query's tile).
-        geo = frames.TileGeoref(q.tile_geo.center_xy, cfg.sat_m_per_px, cfg.sat_px, cfg.sat_px)
+        geo = frames.TileGeoref(q.tile_geo.center_xy, cfg.sat_m_per_px, S, S)
         A_m = np.vstack([geo.A_uv_from_xy, [0, 0, 1]])
         A_q = np.vstack([q.tile_geo.A_uv_from_xy, [0, 0, 1]])
         M = (A_m @ np.linalg.inv(A_q))[:2]
-        tile = cv2.warpAffine(q.tile, M, (cfg.sat_px, cfg.sat_px), flags=cv2.INTER_AREA if M[0, 0] < 1 else cv2.INTER_LINEAR)
+        tile = cv2.warpAffine(q.tile, M, (S, S), flags=cv2.INTER_AREA if M[0, 0] < 1 else cv2.INTER_LINEAR)
         to = lambda a: torch.as_tensor(a, dtype=torch.float32).permute(2, 0, 1)[None] / 255.0  # noqa: E731
         return to(ground), to(tile), K, geo
 
@@ -40,7 +50,8 @@ class SeedLocalizer:
     def localize(self, q: Query) -> Fix:
         ground, sat, K, geo = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount)
-        out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([q.prior_yaw_rad], dtype=torch.float32))
+        out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([q.prior_yaw_rad], dtype=torch.float32),
+                         search_m=0.5 * q.search_range_m)
         t = out["t"][0].numpy().astype(float)
         xy = np.asarray(q.tile_geo.center_xy, float) + t
         p = out["prob"][0].numpy()

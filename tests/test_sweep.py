@@ -45,7 +45,7 @@ def test_paper_numbers_are_complete():
 def test_sweep_writes_tables_and_plots_and_the_odometry_error_follows_the_prior(tmp_path):
     out = tmp_path / "sweep"
     rc = main(["sweep", "--kind", "rotation", "--localizers", "odometry", "--splits", "test2", "--values", "20,180",
-               "--n", "6", "--quiet", "--out", str(out)])
+               "--n", "4", "--quiet", "--out", str(out)])
     assert rc == 0
     rows = json.loads((out / "table.json").read_text())["rows"]
     by = {r["value"]: r for r in rows}
