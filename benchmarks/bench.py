@@ -1,7 +1,9 @@
 """``cvloop bench``: speed of the renderer, the env step and the localizers -> ``speed.json``.
 
-Medians over repeated calls in one process, on ``--threads`` threads (numba and OpenCV; default 1,
-one core). ``env_steps_per_s`` renders the ground image and the tile at every step.
+Medians over repeated calls in one process, on ``--threads`` threads (numba, OpenCV and torch;
+default 1, one core). ``env_steps_per_s`` renders the ground image and the tile at every step;
+``localizer_ms`` covers the baselines and every model localizer with a shipped checkpoint (and
+``lm``); ``train_samples_per_s`` is the default CPU configuration's training throughput.
 """
 
 from __future__ import annotations
@@ -17,8 +19,11 @@ def _set_threads(n: int) -> None:
     import cv2
     import numba
 
+    import torch
+
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
     cv2.setNumThreads(n)
+    torch.set_num_threads(n)
 
 
 def env_steps_per_s(scenario: str, world: str | None, steps: int) -> float:
@@ -37,6 +42,14 @@ def env_steps_per_s(scenario: str, world: str | None, steps: int) -> float:
     rate = n / (time.perf_counter() - t0)
     env.close()
     return rate
+
+
+def _model_localizers() -> list[str]:
+    """The model-based localizers whose shipped checkpoints exist."""
+    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+
+    have = [name for name, f in SHIPPED.items() if (CHECKPOINT_DIR / f).exists()]
+    return have + (["lm"] if "seed" in have else [])
 
 
 def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, float]:
@@ -68,6 +81,39 @@ def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, f
     return out
 
 
+def train_samples_per_s(threads: int, steps: int = 6) -> float:
+    """Training throughput of the default CPU configuration: pair generation (rendering) plus forward
+    and backward, batch 4, on a small world (its build and the first step excluded)."""
+    import torch
+
+    from localizer.data import PairGenerator
+    from localizer.losses import KendallWeights, pose_l1, triplet
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices
+    import frames
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model, kendall = SeedModel(CPU), KendallWeights()
+    optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=1e-4)
+    gen = PairGenerator(CPU, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=1000)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+
+    def one() -> None:
+        b = gen.batch(4)
+        out = model(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0)
+        loss = kendall(pose_l1(out["poses"], b.target), triplet(out["scores"], b.gt_uv))
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+
+    one()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        one()
+    return 4 * steps / (time.perf_counter() - t0)
+
+
 def bench_command(args) -> int:
     from benchmarks.machine import machine
     from benchmarks.sim_bench import bench_sensors
@@ -82,8 +128,8 @@ def bench_command(args) -> int:
         "render_tile_ms": sensors["tile_default_ms"], "render_tile_paper_ms": sensors["tile_paper_ms"],
         "sumo_steps_per_s": sensors["sumo_steps_per_s_with_traffic"],
         "env_steps_per_s": round(env_steps_per_s(args.scenario, args.world, args.n * 3), 1),
-        "localizer_ms": localizer_ms(args.scenario, args.world, NAMES, max(10, args.n // 5)),
-        "train_samples_per_s": None,  # no trainable localizer yet
+        "localizer_ms": localizer_ms(args.scenario, args.world, [*NAMES, *_model_localizers()], max(10, args.n // 5)),
+        "train_samples_per_s": round(train_samples_per_s(args.threads), 2),
     }
     (out / "speed.json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))

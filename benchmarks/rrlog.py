@@ -24,15 +24,18 @@ SERIES = ("lateral_m", "longitudinal_m", "heading_deg")
 COLOURS = {"truth": (40, 220, 40), "odometry": (250, 160, 0), "estimate": (230, 40, 230)}
 
 
-def blueprint() -> rrb.Blueprint:
+def blueprint(closed: bool = False) -> rrb.Blueprint:
+    series = [rrb.TimeSeriesView(origin="errors", name="errors (localizer)"),
+              rrb.TimeSeriesView(origin="baseline_odometry", name="errors (odometry only)")]
+    if closed:
+        series.append(rrb.TimeSeriesView(origin="control", name="closed control: offset from the lane centre"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="map", name="satellite map + trajectories"),
             rrb.Vertical(
                 rrb.Spatial2DView(origin="camera", name="ground camera"),
                 rrb.Spatial2DView(origin="tile", name="tile + probability map"),
-                rrb.TimeSeriesView(origin="errors", name="errors (localizer)"),
-                rrb.TimeSeriesView(origin="baseline_odometry", name="errors (odometry only)"),
+                *series,
             ),
             column_shares=[3, 2],
         ),
@@ -44,9 +47,9 @@ class RunRecorder:
     """Writes one run's recording to ``path`` as it goes (flushed by :meth:`close`)."""
 
     def __init__(self, path: Path, map_rgb: np.ndarray, map_geo: frames.TileGeoref, app: str = "crossview-loop",
-                 max_map_px: int = 2048) -> None:
+                 max_map_px: int = 2048, closed: bool = False) -> None:
         self.rec = rr.RecordingStream(app)
-        self.rec.save(str(path), default_blueprint=blueprint())
+        self.rec.save(str(path), default_blueprint=blueprint(closed))
         scale = min(1.0, max_map_px / max(map_rgb.shape[:2]))
         small = cv2.resize(map_rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else map_rgb
         self.map_scale = scale
@@ -59,7 +62,8 @@ class RunRecorder:
     def _map_px(self, xy) -> np.ndarray:
         return self.map_geo.uv_from_xy(np.asarray(xy, float)) * self.map_scale
 
-    def step(self, i: int, time_s: float, errors, odometry_errors, truth_xy, odo_xy, est_xy) -> None:
+    def step(self, i: int, time_s: float, errors, odometry_errors, truth_xy, odo_xy, est_xy,
+             control: dict | None = None) -> None:
         r = self.rec
         r.set_time("step", sequence=i)
         r.set_time("sim_time", duration=float(time_s))
@@ -71,6 +75,16 @@ class RunRecorder:
             r.log(f"baseline_odometry/{name}", rr.Scalars(float(v)))
         pts = self._map_px(np.array([truth_xy, odo_xy, est_xy]))
         r.log("map/now", rr.Points2D(pts, colors=[COLOURS["truth"], COLOURS["odometry"], COLOURS["estimate"]], radii=4.0))
+        if control is not None:
+            r.log("control/lane_offset_m", rr.Scalars(float(control["lane_offset_m"])))
+            if control["lane_departure"] or control["off_road"] or control["collision"]:
+                what = [k for k in ("lane_departure", "off_road", "collision") if control[k]]
+                r.log("control/events", rr.TextLog(", ".join(what), level="WARN"))
+
+    def particles(self, xy: np.ndarray, max_n: int = 300) -> None:
+        """The filter's particles over the map (a subsample), at the current step."""
+        xy = np.asarray(xy, float)[:: max(1, len(xy) // max_n)]
+        self.rec.log("map/particles", rr.Points2D(self._map_px(xy), colors=[(60, 160, 255)], radii=1.5))
 
     def fix(self, ground: np.ndarray, tile: np.ndarray, geo: frames.TileGeoref, prob: np.ndarray | None,
             prior_xy, fix_xy, truth_xy, accepted: bool) -> None:

@@ -61,7 +61,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
             from benchmarks.rrlog import RunRecorder
 
             sat = env.core.satellite
-            recorder = RunRecorder(out / "run.rrd", sat.map, sat.map_georef)
+            recorder = RunRecorder(out / "run.rrd", sat.map, sat.map_georef, closed=sc.control.mode == "closed")
         bar = tqdm(total=round(env.core.route.length_m), unit="m", disable=not progress, desc=f"{sc.name}/{localizer}")
         i = 0
         while True:
@@ -88,7 +88,9 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
                                  bool(info["fix_applied"]))
                 recorder.step(i, info["time_s"], (info["longitudinal_m"], info["lateral_m"], info["heading_deg"]),
                               (info["odometry_longitudinal_m"], info["odometry_lateral_m"], info["odometry_heading_deg"]),
-                              info["true_pose"][:2], info["odometry_only"][:2], info["estimate"][:2])
+                              info["true_pose"][:2], info["odometry_only"][:2], info["estimate"][:2], info.get("control"))
+                if pending is not None and hasattr(env.core.fusion, "xy"):
+                    recorder.particles(env.core.fusion.xy)
             bar.update(max(0, round(info["distance_m"]) - bar.n))
             if terminated or truncated:
                 break

@@ -86,3 +86,15 @@ def test_sumo_ego_follows_the_true_pose_in_closed_mode():
         assert info["control"]["route_progress_m"] > 20.0
     finally:
         env.close()
+
+
+def test_closed_control_run_records_the_lane_offset_in_rerun(tmp_path):
+    from benchmarks.rrlog import read_scalars
+
+    s = run_episode(_closed(150.0, fusion="filter", particles=200), "oracle", seed=2, world=SMALL, out=tmp_path,
+                    progress=False)
+    series = read_scalars(tmp_path / "run.rrd")
+    assert len(series["/control/lane_offset_m"]) > 50
+    assert s["control"]["lane_offset_m"]["max"] == pytest.approx(max(abs(v) for _, v in series["/control/lane_offset_m"]),
+                                                                 abs=1e-3)
+    assert "lane_offset_m" in (tmp_path / "series.csv").read_text().splitlines()[0]
