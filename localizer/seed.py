@@ -21,7 +21,8 @@ SHIPPED = {"seed": "seed-cpu.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "se
 
 class SeedLocalizer:
     def __init__(self, model: SeedModel, name: str = "seed") -> None:
-        self.model = model.eval()
+        # channels_last: the convolutions' faster layout on CPU (same results; 181 -> 151 ms per query).
+        self.model = model.eval().to(memory_format=torch.channels_last)
         self.name = name
 
     def sat_px_for(self, search_half_m: float) -> int:
@@ -43,10 +44,13 @@ class SeedLocalizer:
         A_q = np.vstack([q.tile_geo.A_uv_from_xy, [0, 0, 1]])
         M = (A_m @ np.linalg.inv(A_q))[:2]
         tile = cv2.warpAffine(q.tile, M, (S, S), flags=cv2.INTER_AREA if M[0, 0] < 1 else cv2.INTER_LINEAR)
-        to = lambda a: torch.as_tensor(a, dtype=torch.float32).permute(2, 0, 1)[None] / 255.0  # noqa: E731
+        def to(a):
+            x = torch.as_tensor(a, dtype=torch.float32).permute(2, 0, 1)[None] / 255.0
+            return x.contiguous(memory_format=torch.channels_last)
+
         return to(ground), to(tile), K, geo
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def localize(self, q: Query) -> Fix:
         ground, sat, K, geo = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount)
