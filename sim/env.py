@@ -19,7 +19,8 @@ class CrossViewLoopEnv(gym.Env):
     """Drive a route while odometry drifts; answer due fixes with a pose correction.
 
     ## Description
-    SUMO drives the ego along a route of the scenario's world. Each step is 0.1 s. The ego's
+    SUMO drives the ego along a route of the scenario's world (``control.mode = "closed"``:
+    highway-env's controllers steer it by the *estimate*, see :mod:`sim.control`). Each step is 0.1 s. The ego's
     estimate starts at the true pose and is dead-reckoned from noisy wheel-speed and gyro odometry.
     Every ``localization.every_m`` metres (or ``every_s`` seconds) a *fix* is due: the observation
     then carries the ground image (rendered at the true pose) and the satellite tile cut around the
@@ -52,13 +53,16 @@ class CrossViewLoopEnv(gym.Env):
     A route of ``route.length_m`` planned from the seed; SUMO (and its traffic) seeded from it too.
 
     ## Episode End
-    Terminated when the ego reaches the end of its route; truncated after ``max_steps`` (if given).
+    Terminated when the ego reaches the end of its route, or, with ``control.mode = "closed"``, when
+    it leaves the road; truncated after ``max_steps`` (if given).
 
     ## Info
     ``true_pose``, ``estimate``, ``odometry_only`` (x, y, yaw), ``longitudinal_m``, ``lateral_m``,
     ``heading_deg`` (errors of the estimate in the true vehicle frame; lateral > 0 when the estimate
     lies left of the truth), the same prefixed ``odometry_`` for the fix-free track, ``position_m``,
-    ``distance_m``, ``time_s``, ``fix_applied`` and the ``tile_geo`` of the observation.
+    ``distance_m``, ``time_s``, ``fix_applied`` and the ``tile_geo`` of the observation; in closed
+    control also ``control``: ``lane_offset_m`` (the truth's offset from the route's lane centre, + left),
+    ``lane_departure``, ``off_road``, ``collision`` (this step) and ``route_progress_m``.
 
     ## Arguments
     ``scenario`` (name, path or Scenario), ``world`` (spec overriding the scenario's), ``images``
