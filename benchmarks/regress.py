@@ -51,8 +51,12 @@ def measure(config: dict, progress: bool = False) -> dict[str, float]:
 
     out = {}
     for name in config["localizers"]:
-        s = run_episode(config["scenario"], name, seed=int(config["seed"]), out=None, progress=progress,
-                        world=config["world"], overrides={"route": {"length_m": float(config["route_m"])}})
+        loc, _, fusion = name.partition("+")  # "classical+filter": that localizer with that fusion
+        overrides = {"route": {"length_m": float(config["route_m"])}}
+        if fusion:
+            overrides["localization"] = {"fusion": fusion}
+        s = run_episode(config["scenario"], loc, seed=int(config["seed"]), out=None, progress=progress,
+                        world=config["world"], overrides=overrides)
         for key, (path, _direction) in METRICS.items():
             out[f"{name}.{key}"] = _get(s, path)
     return out

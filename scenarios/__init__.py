@@ -68,7 +68,7 @@ class LocalizationConfig:
     localizer: str = "classical"  # default localizer of `cvloop run` (--localizer overrides)
     every_m: float = 10.0  # a fix every this many metres of odometry distance (0: off)
     every_s: float = 0.0  # ... or every this many seconds (0: off)
-    confidence_threshold: float = 0.2  # fixes below this confidence are rejected
+    confidence_threshold: float = 0.2  # fixes below this confidence are rejected (fusion "replace")
     fusion: str = "replace"  # sim.fusion.FusionMode: "replace" (each fix replaces the estimate) or "filter"
     particles: int = 1000  # particles of the "filter" fusion
 

@@ -24,8 +24,9 @@ class CrossViewLoopEnv(gym.Env):
     estimate starts at the true pose and is dead-reckoned from noisy wheel-speed and gyro odometry.
     Every ``localization.every_m`` metres (or ``every_s`` seconds) a *fix* is due: the observation
     then carries the ground image (rendered at the true pose) and the satellite tile cut around the
-    current estimate, and the next action should be a localizer's answer. Fixes whose confidence is
-    below ``localization.confidence_threshold`` are rejected.
+    current estimate, and the next action should be a localizer's answer. With ``fusion = "replace"``
+    fixes whose confidence is below ``localization.confidence_threshold`` are rejected; the filter
+    weighs every fix.
 
     ## Observation Space
     ``Dict``:

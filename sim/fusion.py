@@ -4,7 +4,8 @@ Both implement :class:`Fusion`: ``reset(pose)`` at the known start, ``predict(in
 odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the current estimate.
 
 * :class:`Replace` — the estimate becomes the fix (the paper's single-frame setting).
-* :class:`ParticleFilter` — particles over (x, y, yaw) plus each particle's own wheel-speed scale
+* :class:`ParticleFilter` — every fix is weighed (the loop's confidence gate is for Replace):
+  particles over (x, y, yaw) plus each particle's own wheel-speed scale
   error and gyro bias. The process model is the odometry preset's noise model (what a datasheet
   says), run per particle; the measurement model is the localizer's probability map on the tile
   grid (smoothed, normalised to its peak), and a Gaussian on the fix's heading, both floored (a

@@ -139,7 +139,10 @@ class LoopCore:
         applied = None
         if self.fix_due and fix is not None:
             self.counts.attempted += 1
-            if fix.confidence >= self.scenario.localization.confidence_threshold:
+            # Replace gates on the confidence; the filter weighs every fix, tempered by its confidence
+            # (a map that is long along the road carries the lateral position even when its peak is weak).
+            if self.scenario.localization.fusion == "filter" or \
+                    fix.confidence >= self.scenario.localization.confidence_threshold:
                 if fix.prob is not None and fix.tile_geo is None:
                     fix = FixReport(fix.xy, fix.yaw_rad, fix.confidence, fix.prob, self._tile_geo)
                 self.fusion.update(fix)
