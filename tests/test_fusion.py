@@ -144,3 +144,24 @@ def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
         assert 0.2 < est[1] - info["true_pose"][1] < 1.2
     finally:
         env.close()
+
+
+def test_the_filter_weighs_fixes_that_replace_would_reject():
+    counts = {}
+    for fusion in ("replace", "filter"):
+        env = CrossViewLoopEnv("default", world="grid:seed=5,blocks=2,block_m=100", images="on_fix",
+                               overrides={"route": {"length_m": 150.0},
+                                          "localization": {"every_m": 10.0, "fusion": fusion, "particles": 100,
+                                                           "confidence_threshold": 0.2}})
+        try:
+            obs, info = env.reset(seed=1)
+            for _ in range(300):
+                d = np.array(info["true_pose"][:2]) - obs["prior"][:2]
+                obs, _r, term, trunc, info = env.step(env.make_action([*d, 0.0, 0.1]))  # confidence 0.1 < 0.2
+                if term or trunc:
+                    break
+            counts[fusion] = env.core.counts
+        finally:
+            env.close()
+    assert counts["replace"].attempted > 5 and counts["replace"].accepted == 0
+    assert counts["filter"].accepted == counts["filter"].attempted > 5
