@@ -104,3 +104,30 @@ def test_seed_model_end_to_end_tiny():
     loss.backward()
     grads = [p.grad for p in model.parameters() if p.grad is not None]
     assert len(grads) > 10 and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_a_larger_satellite_input_searches_further_with_the_same_weights():
+    import math
+
+    import frames
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices
+    from localizer.seed import SeedLocalizer
+
+    torch.manual_seed(0)
+    model = SeedModel(CPU).eval()
+    K = torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32)[None] * 0.5
+    K[:, 2, 2] = 1.0
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    ground = torch.rand(1, 3, *CPU.ground_hw)
+    loc = SeedLocalizer(model)
+    assert loc.sat_px_for(20.0) == CPU.sat_px and loc.sat_px_for(5.0) == CPU.sat_px
+    S = loc.sat_px_for(50.0)
+    assert S % 32 == 0 and (S - CPU.sat_px) * CPU.sat_m_per_px >= 2 * 30.0
+    with torch.no_grad():
+        base = model(ground, torch.rand(1, 3, CPU.sat_px, CPU.sat_px), K, R_cv, t_vc, torch.zeros(1))
+        wide = model(ground, torch.rand(1, 3, S, S), K, R_cv, t_vc, torch.zeros(1), search_m=50.0)
+    mpp = CPU.sat_m_per_px * 2
+    assert base["scores"].shape[-1] == 2 * math.ceil(CPU.search_m / mpp) + 1
+    assert wide["scores"].shape[-1] == 2 * math.ceil(50.0 / mpp) + 1
+    assert float(wide["t"].abs().max()) <= 50.0 + mpp
