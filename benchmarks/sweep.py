@@ -89,8 +89,8 @@ def table_md(kind: str, rows: list[dict]) -> str:
     paper = json.loads(PAPER.read_text())[kind]
     splits = sorted({r["split"] for r in rows})
     unit = "deg rotation noise" if kind == "rotation" else "m x m search region"
-    head = ["| value | localizer | source |"] + [f" {s} {k.split('_')[0][:4]} {t} |" for s in splits for k in KEYS
-                                                  for t in THRESHOLDS]
+    short = {"lateral_m": "lat", "longitudinal_m": "lon", "heading_deg": "head"}
+    head = ["| value | localizer | source |"] + [f" {s} {short[k]} {t} |" for s in splits for k in KEYS for t in THRESHOLDS]
     lines = [f"# Prior sweep: {kind} ({unit}; {'search 40 m x 40 m' if kind == 'rotation' else 'rotation 20 deg'})",
              "", "Percent of queries within d = 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading). "
              "`sim`: measured here; `paper`: the seed paper's KITTI numbers for the same setting (seed and lm).", "",
