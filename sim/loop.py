@@ -134,7 +134,8 @@ class LoopCore:
         """Advance one step. ``fix`` answers the previous observation's due fix (its map, if any, on
         that observation's tile grid).
 
-        Returns (observation, info, done); done once the ego has reached the end of its route.
+        Returns (observation, info, done); done once the ego has reached the end of its route (or, in
+        closed control, has left the road).
         """
         applied = None
         if self.fix_due and fix is not None:
@@ -183,7 +184,7 @@ class LoopCore:
         Done at the route's end or when the ego leaves the road."""
         from sim.control import collides, on_road
 
-        inc = getattr(self, "_last_inc", None)
+        inc = self._last_inc  # the wheel odometry's speed is what the controller knows
         v_meas = inc.forward_m / self.dt_s if inc is not None else prev.speed_mps
         xy, yaw, v = self.follower.step(self.estimate.xy, self.estimate.yaw_rad, v_meas, self.sim.ego_stop_distance())
         self.sim.move_ego(xy, yaw, v)
