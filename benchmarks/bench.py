@@ -18,7 +18,6 @@ from benchmarks.render import out_dir
 def _set_threads(n: int) -> None:
     import cv2
     import numba
-
     import torch
 
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
@@ -86,11 +85,12 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     and backward, batch 4, on a small world (its build and the first step excluded)."""
     import torch
 
+    import frames
     from localizer.data import PairGenerator
-    from localizer.losses import KendallWeights, pose_l1, triplet
+    from localizer.losses import KendallWeights
     from localizer.model import CPU, SeedModel
     from localizer.projection import camera_matrices
-    import frames
+    from localizer.train import optimise
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -99,18 +99,10 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     gen = PairGenerator(CPU, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=1000)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
 
-    def one() -> None:
-        b = gen.batch(4)
-        out = model(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0)
-        loss = kendall(pose_l1(out["poses"], b.target), triplet(out["scores"], b.gt_uv))
-        optim.zero_grad()
-        loss.backward()
-        optim.step()
-
-    one()
+    optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)
     t0 = time.perf_counter()
     for _ in range(steps):
-        one()
+        optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)
     return 4 * steps / (time.perf_counter() - t0)
 
 

@@ -54,7 +54,8 @@ def run_task(t: dict) -> dict:
 
 
 def _key(t: dict) -> dict:
-    return {k: t.get(k, "open") for k in ("scenario", "odometry", "localizer", "fusion", "seed", "control")}
+    return {**{k: t[k] for k in ("scenario", "odometry", "localizer", "fusion", "seed")},
+            "control": t.get("control", "open")}
 
 
 def tasks_for(scenarios, presets, localizers, fusions, seed, route_m, out: Path, record: bool, seeds: int = 1,

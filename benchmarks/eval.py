@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+
 import numpy as np
 from tqdm import tqdm
 

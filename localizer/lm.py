@@ -5,8 +5,8 @@ plane at the current pose and minimises their difference to the satellite featur
 Levenberg–Marquardt, coarse to fine. Here the features are the shipped seed model's backbones (the
 same training as ``seed``), projected by the same geometry (no cross-view transformer, no dense
 search): residual r(p) = (F_gp(p) - F_s) * mask at each level 1/8, 1/4, 1/2; Jacobian by central
-differences in the three parameters (forward differences point the wrong way on these rough costs); damping ``lambda`` raised on a rejected step and lowered on an
-accepted one. The pose stays within the query's prior box (search range and rotation range).
+differences in the three parameters (forward differences point the wrong way on these rough costs);
+damping ``lambda`` raised on a rejected step and lowered on an accepted one. The pose stays within the query's prior box (search range and rotation range).
 """
 
 from __future__ import annotations
@@ -48,7 +48,6 @@ class LMLocalizer(SeedLocalizer):
         yaw0 = float(q.prior_yaw_rad)
         half_r = math.radians(0.5 * q.rotation_range_deg)
         p = torch.tensor([yaw0, 0.0, 0.0])
-        cost = None
         for i, lv in enumerate(LEVELS):
             Kl = scale_intrinsics(K, 1.0 / lv)
             grid = model._grid(lv, fg[i].device, sat.shape[-1])

@@ -21,7 +21,7 @@ from localizer.attention import GeometryGuidedCrossAttention
 from localizer.backbone import VGGUNet
 from localizer.correlation import masked_ncc, probability, subpixel_argmax, uncertainty_guided
 from localizer.pose_optimizer import NeuralPoseOptimizer
-from localizer.projection import overhead_grid, project_cells, project_to_overhead, scale_intrinsics
+from localizer.projection import overhead_grid, project_cells, sample_cells, scale_intrinsics
 
 LEVELS = (8, 4, 2)  # feature strides, coarse to fine
 
@@ -84,12 +84,11 @@ class SeedModel(nn.Module):
         for lv in LEVELS:
             feat = fg[LEVELS.index(lv)]
             Kl = scale_intrinsics(K, 1.0 / lv)
-            grid = self._grid(lv, feat.device, sat_px)
-            gp, mask = project_to_overhead(feat, Kl, R_cv, t_vc, yaw, t, grid)
+            u, v, z = project_cells(Kl, R_cv, t_vc, yaw, t, self._grid(lv, feat.device, sat_px))
+            gp, mask = sample_cells(feat, u, v, z)
             if lv == 8:
                 if self.attention is not None:
-                    u = project_cells(Kl, R_cv, t_vc, yaw, t, grid)[0]
-                    f = self.attention(gp, feat, u, mask)
+                    f = self.attention(gp, feat, u, mask)  # keys from the columns around each cell's u
                 else:
                     f = gp
             else:

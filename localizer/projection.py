@@ -63,8 +63,12 @@ def project_to_overhead(feat: torch.Tensor, K: torch.Tensor, R_cv: torch.Tensor,
     Returns:
         (features [B, C, H, W], mask [B, 1, H, W] with 1 where the cell is seen by the camera).
     """
+    return sample_cells(feat, *project_cells(K, R_cv, t_vc, yaw, t, grid_xy))
+
+
+def sample_cells(feat: torch.Tensor, u: torch.Tensor, v: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample ``feat`` at the cells' projections (u, v, z from :func:`project_cells`): (features, mask)."""
     B, _, Hg, Wg = feat.shape
-    u, v, z = project_cells(K, R_cv, t_vc, yaw, t, grid_xy)
     inside = (z > 0.1) & (u >= 0) & (u <= Wg - 1) & (v >= 0) & (v <= Hg - 1)
     norm = torch.stack([2.0 * u / (Wg - 1) - 1.0, 2.0 * v / (Hg - 1) - 1.0], dim=-1)
     out = F.grid_sample(feat, norm, mode="bilinear", padding_mode="zeros", align_corners=True)

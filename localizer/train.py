@@ -181,13 +181,9 @@ def _terminate_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
-def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):
-    """One optimisation step (+ its log row and periodic checkpoint)."""
-    tc = cfg.train
-    b = gen.batch(tc.batch)
-    lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
-    for g in optim.param_groups:
-        g["lr"] = lr
+def optimise(net, kendall, optim, b, R_cv, t_vc):
+    """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
+    returns (loss, pose L1, triplet)."""
     outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0)
     lp = pose_l1(outp["poses"], b.target)
     lt = triplet(outp["scores"], b.gt_uv)
@@ -195,6 +191,17 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     optim.zero_grad()
     loss.backward()
     optim.step()
+    return loss, lp, lt
+
+
+def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):
+    """One optimisation step (+ its log row and periodic checkpoint)."""
+    tc = cfg.train
+    b = gen.batch(tc.batch)
+    lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
+    for g in optim.param_groups:
+        g["lr"] = lr
+    loss, lp, lt = optimise(net, kendall, optim, b, R_cv, t_vc)
     step += 1
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):

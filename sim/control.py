@@ -174,9 +174,9 @@ class RouteFollower:
         """A wheel over the lane's edge, on a lane piece (junction interiors have no lane to leave)."""
         return not self.internal[self.k_true] and abs(lateral_m) > 0.5 * (self.lane_width_m - CAR_WIDTH_M)
 
-    @property
-    def finished(self) -> bool:
-        return self.truth_on_route()[0] >= self.length_m - 1.0
+    def reached_end(self, progress_m: float) -> bool:
+        """Has the truth, ``progress_m`` along the chain (from :meth:`truth_on_route`), reached its end?"""
+        return progress_m >= self.length_m - 1.0
 
 
 def on_road(world, xy) -> bool:

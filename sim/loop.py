@@ -205,7 +205,7 @@ class LoopCore:
         self._control = {"lane_offset_m": lat, "lane_departure": departed, "off_road": off, "collision": colliding,
                          "route_progress_m": s}
         ego = EgoState(self.sim.time_s, xy, yaw, v, self.sim.ego().edge, self._distance_m)
-        return ego, off or self.follower.finished
+        return ego, off or self.follower.reached_end(s)
 
     def close(self) -> None:
         if self.sim is not None:
@@ -230,4 +230,4 @@ class LoopCore:
         berr = frames.pose_errors(self.odometry_only.xy, self.odometry_only.yaw_rad, truth.xy, truth.yaw_rad)
         return StepInfo(ego.time_s, truth, self.estimate.copy(), self.odometry_only.copy(), ego.distance_m,
                         tuple(float(e) for e in err), tuple(float(e) for e in berr), applied,
-                        getattr(self, "_control", None) if self.closed else None)
+                        self._control if self.closed else None)

@@ -1,7 +1,7 @@
 """Prior sweeps, the drift benchmark and the fan-out over processes and Ray."""
 
 import json
-import math
+import os
 
 import numpy as np
 import pytest
@@ -106,4 +106,4 @@ def test_fan_out_on_a_local_ray_instance():
     tasks = [{"x": x} for x in range(4)]
     res = fan_out(square, tasks, ray_address="local", progress=False)
     assert [r["x"] for r in res] == [0, 1, 4, 9]
-    assert not math.isnan(res[0]["pid"])
+    assert all(r["pid"] != os.getpid() for r in res)  # ran in Ray's worker processes
