@@ -90,7 +90,7 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     from localizer.losses import KendallWeights
     from localizer.model import CPU, SeedModel
     from localizer.projection import camera_matrices
-    from localizer.train import optimise
+    from localizer.train import TrainConfig, optimise
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -99,10 +99,11 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     gen = PairGenerator(CPU, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=1000)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
 
-    optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)
+    levels = TrainConfig().triplet_levels
+    optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc, levels)
     t0 = time.perf_counter()
     for _ in range(steps):
-        optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)
+        optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc, levels)
     return 4 * steps / (time.perf_counter() - t0)
 
 

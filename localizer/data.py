@@ -29,7 +29,6 @@ class Batch:
     K: torch.Tensor  # [B, 3, 3] ground intrinsics at the model's input size
     yaw0: torch.Tensor  # [B] prior yaw [rad]
     target: torch.Tensor  # [B, 3] (true yaw - prior yaw [deg], tx, ty [m] from the tile centre = prior)
-    gt_uv: torch.Tensor  # [B, 2] integer index of the truth in the correlation window
 
 
 class PairGenerator:
@@ -83,11 +82,7 @@ class PairGenerator:
         h, w = cfg.ground_hw
         ground = cv2.resize(ground, (w, h), interpolation=cv2.INTER_AREA)
         t = truth - prior  # east, north [m]
-        mpp = cfg.sat_m_per_px * 2  # the correlation's level (1/2)
-        radius = int(math.ceil(cfg.search_m / mpp))
-        uv = np.clip(np.round([t[0] / mpp + radius, -t[1] / mpp + radius]), 0, 2 * radius).astype(np.int64)
-        return ground, tile, cam.K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), \
-            np.array([-d_yaw, t[0], t[1]], np.float32), uv
+        return ground, tile, cam.K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), np.array([-d_yaw, t[0], t[1]], np.float32)
 
     def batch(self, n: int) -> Batch:
         items = [self.sample() for _ in range(n)]
@@ -97,4 +92,4 @@ class PairGenerator:
         to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
         return Batch(to([i[0] for i in items]), to([i[1] for i in items]), K[None].repeat(n, 1, 1),
                      torch.tensor([i[3] for i in items], dtype=torch.float32),
-                     torch.as_tensor(np.stack([i[4] for i in items])), torch.as_tensor(np.stack([i[5] for i in items])))
+                     torch.as_tensor(np.stack([i[4] for i in items])))

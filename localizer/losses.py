@@ -3,7 +3,8 @@
 * Pose: L1 on every output of the neural pose optimizer (levels x iterations), in normalised units
   (shifts / 20 m, heading / 10 deg).
 * Correlation: a triplet loss on the correlation map — softplus(gamma (s_neg - s_pos)) averaged
-  over every negative location, gamma = 10, s_pos the score at the true location.
+  over every negative location, gamma = 10, s_pos the score at the true location (``truth_uv``).
+  Training may apply it at the coarser levels too (the mean over levels; see ``TrainConfig``).
 * The two combined with learned Kendall weights: exp(-l1) L_pose + l1 + exp(-l2) L_corr + l2,
   l1 initialised to -5, l2 to -3.
 """
@@ -23,6 +24,14 @@ def pose_l1(predictions: list[torch.Tensor], target: torch.Tensor) -> torch.Tens
     dx [m], dy [m]) of the remaining pose error."""
     scale = torch.tensor([HEADING_UNIT_DEG, SHIFT_UNIT_M, SHIFT_UNIT_M], dtype=target.dtype, device=target.device)
     return torch.stack([((p - target).abs() / scale).mean() for p in predictions]).mean()
+
+
+def truth_uv(t: torch.Tensor, m_per_cell: float, radius: int) -> torch.Tensor:
+    """Index (u, v) [B, 2] of the true offset ``t`` [B, 2] (east, north [m] from the tile centre) in a
+    correlation window of half size ``radius`` cells of ``m_per_cell`` (u right = east, v down = south),
+    clipped to the window."""
+    uv = torch.stack([t[:, 0] / m_per_cell + radius, -t[:, 1] / m_per_cell + radius], dim=1)
+    return torch.round(uv).clamp(0, 2 * radius).long()
 
 
 def triplet(scores: torch.Tensor, pos_uv: torch.Tensor, gamma: float = 10.0) -> torch.Tensor:

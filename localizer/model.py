@@ -5,7 +5,8 @@ estimates the vehicle's yaw (absolute, world frame) and its position ``t`` [m] (
 tile centre. Coarse to fine over the levels 1/8, 1/4, 1/2 for ``iterations`` rounds, the optimizer
 updates (yaw, t); only its final yaw is kept (its translations are supervised and discarded). The
 translation is read out by the uncertainty-guided correlation of the finest level's synthesised
-features at (final yaw, t = 0) against the satellite features.
+features at (final yaw, t = 0) against the satellite features. Training may also correlate the
+coarser levels (``aux_levels``) to give their features a matching signal of their own.
 """
 
 from __future__ import annotations
@@ -102,10 +103,11 @@ class SeedModel(nn.Module):
         return out
 
     # -- forward -----------------------------------------------------------------------------------
-    def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None):
+    def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None, aux_levels: tuple = ()):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
-        the read-out translation [m] (east, north), ``prob`` [B, N, N].
+        the read-out translation [m] (east, north), ``prob`` [B, N, N], and ``level_scores`` (level ->
+        scores) for each coarser level in ``aux_levels`` (training supervises them; see ``train``).
 
         The network is fully convolutional: ``sat`` may be larger than ``cfg.sat_px`` (same m/px) to
         search further; ``search_m`` (default ``cfg.search_m``) is the correlation's half range."""
@@ -125,26 +127,40 @@ class SeedModel(nn.Module):
                 yaw = yaw + torch.deg2rad(d[:, 0])
                 t = t + d[:, 1:]
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
-        scores, prob, t_hat = self.correlate(fg, fs, us, K, R_cv, t_vc, yaw, search_m, S)
-        return {"poses": poses, "yaw": yaw, "scores": scores, "prob": prob, "t": t_hat}
-
-    def correlate(self, fg, fs, us, K, R_cv, t_vc, yaw, search_m: float | None = None, sat_px: int | None = None):
-        """Translation read-out at the finest level with the estimated yaw and t = 0."""
+        level_scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, search_m, S, (*aux_levels, LEVELS[-1]))
+        scores = level_scores.pop(LEVELS[-1])
         lv = LEVELS[-1]
-        B = yaw.shape[0]
-        zero = torch.zeros(B, 2, dtype=yaw.dtype, device=yaw.device)
-        f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, zero, upto=lv, sat_px=sat_px)[lv]
-        mpp = self.cfg.sat_m_per_px * lv
-        radius = max(1, int(math.ceil((self.cfg.search_m if search_m is None else search_m) / mpp)))
-        n = f.shape[-1]
-        h = n - 2 * radius
-        if h < 4:
-            raise ValueError("the tile is too small for the search range")
-        c0 = (n - h) // 2
-        tmpl, tm = f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h]
-        scores = masked_ncc(fs[-1], tmpl, tm, radius)
-        if self.cfg.use_uncertainty:
-            scores = uncertainty_guided(scores, us, radius)
+        mpp = cfg.sat_m_per_px * lv
         best = subpixel_argmax(scores.detach())  # (du, dv) px
         t_hat = torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
-        return scores, probability(scores.detach()), t_hat
+        return {"poses": poses, "yaw": yaw, "scores": scores, "prob": probability(scores.detach()), "t": t_hat,
+                "level_scores": level_scores}
+
+    def search_radius(self, level: int, search_m: float | None = None) -> int:
+        """Half size [cells] of the correlation's search window at ``level``."""
+        mpp = self.cfg.sat_m_per_px * level
+        return max(1, int(math.ceil((self.cfg.search_m if search_m is None else search_m) / mpp)))
+
+    def level_scores(self, fg, fs, us, K, R_cv, t_vc, yaw, search_m: float | None = None, sat_px: int | None = None,
+                     levels: tuple = (LEVELS[-1],)) -> dict:
+        """Correlation scores [B, N, N] per level in ``levels``: the features synthesised at the estimated
+        yaw and t = 0 slid over the satellite features. The finest level (the read-out) is
+        uncertainty-guided when the configuration says so; the U map lives only there."""
+        B = yaw.shape[0]
+        zero = torch.zeros(B, 2, dtype=yaw.dtype, device=yaw.device)
+        syn = self.synthesize(fg, K, R_cv, t_vc, yaw, zero, upto=min(levels), sat_px=sat_px)
+        out = {}
+        for lv in levels:
+            f, m = syn[lv]
+            radius = self.search_radius(lv, search_m)
+            n = f.shape[-1]
+            h = n - 2 * radius
+            if h < 4:
+                raise ValueError("the tile is too small for the search range")
+            c0 = (n - h) // 2
+            tmpl, tm = f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h]
+            scores = masked_ncc(fs[LEVELS.index(lv)], tmpl, tm, radius)
+            if lv == LEVELS[-1] and self.cfg.use_uncertainty:
+                scores = uncertainty_guided(scores, us, radius)
+            out[lv] = scores
+        return out

@@ -22,8 +22,8 @@ import torch
 from tqdm import tqdm
 
 import frames
-from localizer.losses import KendallWeights, pose_l1, triplet
-from localizer.model import CPU, PAPER, SeedConfig, SeedModel
+from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
+from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel
 from localizer.projection import camera_matrices
 from localizer.protocol import SPLIT_WORLDS
 from sim.errors import CvloopError
@@ -41,6 +41,18 @@ class TrainConfig:
     threads: int = 2
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
     run: int = 32  # samples drawn per (world, capture time) before switching
+    # Levels whose correlation the triplet loss supervises (the mean over them). The paper supervises
+    # the read-out level (1/2) and starts from ImageNet features; from scratch, the coarser levels
+    # otherwise get only the pose loss, whose residuals carry no signal while their features are
+    # random — measured at step 1850 of the 1/2-only run: their mean cosine with the satellite
+    # features is ~0 at the true pose, and the pose optimizer never left its zero output.
+    triplet_levels: tuple[int, ...] = LEVELS
+
+    def __post_init__(self) -> None:
+        bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
+        if bad or LEVELS[-1] not in self.triplet_levels:
+            raise CvloopError(f"triplet_levels {list(self.triplet_levels)}: levels are {list(LEVELS)} and must "
+                              f"include the read-out level {LEVELS[-1]}")
 
 
 @dataclass(frozen=True)
@@ -145,8 +157,8 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     log = out / "train_log.csv"
-    if rank == 0 and not log.exists():
-        log.write_text("step,loss,pose_l1,triplet,lr,samples_per_s,wall_s\n")
+    if rank == 0:
+        _open_log(log, _log_columns(tc))
     bar = tqdm(total=tc.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step")
     row = {}
     t0 = time.perf_counter()
@@ -181,17 +193,42 @@ def _terminate_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
-def optimise(net, kendall, optim, b, R_cv, t_vc):
+def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = (LEVELS[-1],)):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
-    returns (loss, pose L1, triplet)."""
-    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0)
+    returns (loss, pose L1, triplet (the mean over ``triplet_levels``), {level: triplet})."""
+    model = getattr(net, "module", net)  # DDP wraps the model
+    aux = tuple(lv for lv in triplet_levels if lv != LEVELS[-1])
+    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux)
+    scores = {**outp["level_scores"], LEVELS[-1]: outp["scores"]}
+    per_level = {lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))
+                 for lv in triplet_levels}
     lp = pose_l1(outp["poses"], b.target)
-    lt = triplet(outp["scores"], b.gt_uv)
+    lt = torch.stack(list(per_level.values())).mean()
     loss = kendall(lp, lt)
     optim.zero_grad()
     loss.backward()
     optim.step()
-    return loss, lp, lt
+    return loss, lp, lt, per_level
+
+
+def _log_columns(tc: TrainConfig) -> list[str]:
+    return ["step", "loss", "pose_l1", "triplet", *[f"triplet_{lv}" for lv in tc.triplet_levels], "lr",
+            "samples_per_s", "wall_s"]
+
+
+def _open_log(log: Path, columns: list[str]) -> None:
+    """Start ``log`` with a header, or keep appending to it when its header is the same; a log with other
+    columns (an older run's, resumed with another configuration) is kept beside as ``train_log.<k>.csv``."""
+    header = ",".join(columns)
+    if log.exists():
+        first = log.read_text().split("\n", 1)[0]
+        if first == header:
+            return
+        k = 1
+        while log.with_name(f"train_log.{k}.csv").exists():
+            k += 1
+        log.replace(log.with_name(f"train_log.{k}.csv"))
+    log.write_text(header + "\n")
 
 
 def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):
@@ -201,16 +238,16 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
     for g in optim.param_groups:
         g["lr"] = lr
-    loss, lp, lt = optimise(net, kendall, optim, b, R_cv, t_vc)
+    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels)
     step += 1
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):
         el = time.perf_counter() - t0
         row = {"step": step, "loss": float(loss.detach()), "pose_l1": float(lp.detach()), "triplet": float(lt.detach()),
+               **{f"triplet_{lv}": float(v.detach()) for lv, v in per_level.items()},
                "lr": lr, "samples_per_s": n_seen * world_size / el, "wall_s": el}
         with log.open("a") as fh:
-            fh.write(",".join(f"{row[k]:.6g}" for k in ("step", "loss", "pose_l1", "triplet", "lr",
-                                                        "samples_per_s", "wall_s")) + "\n")
+            fh.write(",".join(f"{row[k]:.6g}" for k in _log_columns(tc)) + "\n")
     if rank == 0 and step % tc.checkpoint_every == 0:
         save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
     return step, row, n_seen

@@ -4,7 +4,7 @@ import math
 
 import torch
 
-from localizer.losses import KendallWeights, pose_l1, triplet
+from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 
 
 def test_pose_l1_normalised_units():
@@ -30,3 +30,9 @@ def test_kendall_initial_weights():
     assert math.isclose(total.item(), math.exp(5) - 5 + math.exp(3) - 3, rel_tol=1e-6)
     total.backward()
     assert k.log_var.grad is not None
+
+
+def test_truth_uv_indexes_the_offset_in_the_window():
+    # 0.8 m cells, radius 5: the window's centre is (5, 5); east is +u, north is -v.
+    uv = truth_uv(torch.tensor([[1.6, -0.8], [0.0, 0.0], [100.0, 100.0]]), 0.8, 5)
+    assert uv.tolist() == [[7, 6], [5, 5], [10, 0]]  # the last one clipped to the window

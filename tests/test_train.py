@@ -49,10 +49,58 @@ def test_train_checkpoint_and_resume_match_an_uninterrupted_run(tmp_path):
     for k in a["model"]:
         assert torch.equal(a["model"][k], b["model"][k]), k
     log = (straight / "train_log.csv").read_text().splitlines()
-    assert log[0].startswith("step,loss") and len(log) == 5
+    assert log[0].startswith("step,loss,pose_l1,triplet,triplet_8,triplet_4,triplet_2,") and len(log) == 5
     assert (straight / "config.json").exists()
     model = model_from_checkpoint(straight / "checkpoint.pt")
     assert model.cfg.width == 4
+
+
+def test_the_triplet_loss_reaches_the_coarse_features_only_when_their_level_is_supervised():
+    """The read-out level's correlation gives the 1/8 features no gradient; supervising 1/8 does."""
+    import dataclasses
+
+    import frames
+    from localizer.data import PairGenerator
+    from localizer.losses import KendallWeights
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices
+    from localizer.train import optimise
+
+    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4, heads=2,
+                              optimizer_dim=8, window=4, search_m=16.0)
+    batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    grads = {}
+    for levels in ((2,), (8, 4, 2)):
+        torch.manual_seed(0)
+        model, kendall = SeedModel(cfg), KendallWeights(init_pose=50.0)  # exp(-50): the pose loss is off
+        optim = torch.optim.SGD(list(model.parameters()) + list(kendall.parameters()), lr=0.0)
+        _, _, lt, per_level = optimise(model, kendall, optim, batch, R_cv, t_vc, levels)
+        assert set(per_level) == set(levels) and torch.isclose(lt, torch.stack(list(per_level.values())).mean())
+        grads[levels] = float(model.sat_net.out[0].weight.grad.abs().sum())
+    assert grads[(2,)] < 1e-12 < grads[(8, 4, 2)]
+
+
+def test_bad_triplet_levels_are_clear_errors(tmp_path):
+    from localizer.train import TrainConfig
+
+    with pytest.raises(CvloopError, match="read-out level 2"):
+        TrainConfig(triplet_levels=(8, 4))
+    with pytest.raises(CvloopError, match="levels are"):
+        TrainConfig(triplet_levels=(16, 2))
+
+
+def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
+    from localizer.train import _open_log
+
+    log = tmp_path / "train_log.csv"
+    log.write_text("step,loss,pose_l1,triplet,lr,samples_per_s,wall_s\n10,1,1,1,1,1,1\n")
+    _open_log(log, ["step", "loss", "triplet_8"])
+    assert log.read_text() == "step,loss,triplet_8\n"
+    assert (tmp_path / "train_log.1.csv").read_text().startswith("step,loss,pose_l1")
+    log.write_text("step,loss,triplet_8\n5,1,1\n")
+    _open_log(log, ["step", "loss", "triplet_8"])  # same columns: keep appending
+    assert log.read_text().endswith("5,1,1\n")
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):
