@@ -1,0 +1,104 @@
+"""Training health of a seed checkpoint: do its features and its pose optimizer point at the truth?
+
+``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--out FILE.json]``
+
+On pairs drawn like training pairs (the train split's worlds and capture times, another seed), per
+feature level: the ground features are synthesised at the true pose moved by -10 .. +10 (degrees of
+heading, or metres east) and compared with the satellite features (the mean cosine over the seen
+cells); ``*_peak_at_truth`` is the share of pairs whose best offset is the true one (0). With 11
+offsets, features that carry nothing score ~1/11. The pose optimizer: the correlation of its final
+(d_yaw, d_east, d_north) with the truth's, and the share of headings within 1 deg against the prior's.
+This is the measurement that showed the 1/8 and 1/4 features of the read-out-only training to be
+random (see ``TrainConfig.triplet_levels``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import frames
+from localizer.model import LEVELS, SeedModel
+from localizer.projection import camera_matrices
+
+OFFSETS = np.arange(-10.0, 10.5, 2.0)
+
+
+def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) -> dict:
+    """Best offset per pair: {(level, "yaw" | "east"): [B] offsets} (see the module doc)."""
+    fg = model.ground_net(ground)
+    fs, _ = model.sat_net(sat)
+    yaw_true = yaw0 + torch.deg2rad(target[:, 0])
+    t_true = target[:, 1:]
+    out = {}
+    for lv in LEVELS:
+        s = fs[LEVELS.index(lv)]
+        for kind in ("yaw", "east"):
+            cos = []
+            for o in OFFSETS:
+                yaw, t = yaw_true, t_true.clone()
+                if kind == "yaw":
+                    yaw = yaw_true + float(np.deg2rad(o))
+                else:
+                    t[:, 0] += float(o)
+                f, m = model.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=sat.shape[-1])[lv]
+                cos.append(((f * s).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3)).clamp(min=1.0))
+            out[(lv, kind)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
+    return out
+
+
+@torch.inference_mode()
+def diagnose(model: SeedModel, batches) -> dict:
+    """``batches``: iterable of (ground, sat, K, yaw0, target) as :class:`localizer.data.Batch` holds them."""
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    peaks: dict = {}
+    pred, tgt = [], []
+    for ground, sat, K, yaw0, target in batches:
+        for k, v in landscape_peaks(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
+            peaks.setdefault(k, []).append(v)
+        pred.append(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"][-1])
+        tgt.append(target)
+    p, t = torch.cat(pred).numpy(), torch.cat(tgt).numpy()
+    corr = [float(np.corrcoef(p[:, i], t[:, i])[0, 1]) if p[:, i].std() > 0 else 0.0 for i in range(3)]
+    return {"n": int(len(t)),
+            "levels": {str(lv): {f"{kind}_peak_at_truth": float(np.mean(np.concatenate(peaks[(lv, kind)]) == 0.0))
+                                 for kind in ("yaw", "east")} for lv in LEVELS},
+            "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
+                          "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),
+                          "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0))}}
+
+
+def main(argv=None) -> int:
+    from localizer.data import PairGenerator
+    from localizer.protocol import SPLIT_WORLDS
+    from localizer.train import model_from_checkpoint
+    from sim.errors import CvloopError
+
+    ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("--n", type=int, default=48, help="pairs (in batches of 8)")
+    ap.add_argument("--seed", type=int, default=4242)
+    ap.add_argument("--out", help="also write the result as JSON here")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(2)
+    try:
+        model = model_from_checkpoint(args.checkpoint)
+    except CvloopError as exc:
+        print(f"error: {exc}")
+        return 2
+    gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["train"]), seed=args.seed, run=8)
+    batches = [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in (gen.batch(8) for _ in range(max(1, args.n // 8)))]
+    res = diagnose(model, batches)
+    text = json.dumps(res, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

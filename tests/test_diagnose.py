@@ -1,0 +1,76 @@
+"""The training-health diagnostic: on features that match, every level's landscape peaks at the truth;
+on random features it does not; a bad checkpoint is a one-line error."""
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import torch
+
+import frames
+from localizer.diagnose import diagnose, main
+from localizer.model import CPU, SeedModel
+from localizer.projection import scale_intrinsics
+from tests.test_lm import Pyramid
+
+
+class TakeGP(torch.nn.Module):
+    """Stands in for a decoder lift: passes the level's own GP features (the last 3 channels) on."""
+
+    def forward(self, x):
+        return x[:, -3:]
+
+
+class Still(torch.nn.Module):
+    """Stands in for a pose optimizer that has learnt nothing: a zero update."""
+
+    def forward(self, residual, mask=None):
+        return residual.new_zeros(residual.shape[0], 3)
+
+
+def _matched():
+    """A seed model whose features are colour pyramids on both branches (they match on a flat world
+    seen at one time) and whose synthesis is geometry projection alone."""
+    m = SeedModel(dataclasses.replace(CPU, use_uncertainty=False))  # the pyramids have no U map
+    m.ground_net, m.sat_net, m.attention = Pyramid(), Pyramid(sat=True), None
+    m.lift = torch.nn.ModuleDict({"4": TakeGP(), "2": TakeGP()})
+    m.optimizers = torch.nn.ModuleDict({str(lv): Still() for lv in (8, 4, 2)})
+    return m.eval()
+
+
+def _batch(flat_pair, cfg):
+    cam, sat, xy, yaw = flat_pair
+    ground = cv2.resize(cam.render(xy, yaw).image, cfg.ground_hw[::-1], interpolation=cv2.INTER_AREA)
+    rows = []
+    for d_lon, d_lat, d_yaw in ((3.0, 1.0, 4.0), (-2.0, -1.5, -3.0)):
+        prior = xy + frames.rot2(yaw) @ np.array([d_lon, d_lat])
+        tile, _ = sat.tile(prior, cfg.sat_px, cfg.sat_m_per_px)
+        t = xy - prior
+        rows.append((ground, tile, yaw + math.radians(d_yaw), [-d_yaw, t[0], t[1]]))
+    to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
+    K = scale_intrinsics(torch.as_tensor(cam.K.K, dtype=torch.float32), cfg.ground_hw[1] / cam.K.width)
+    return (to([r[0] for r in rows]), to([r[1] for r in rows]), K[None].repeat(len(rows), 1, 1),
+            torch.tensor([r[2] for r in rows], dtype=torch.float32), torch.tensor([r[3] for r in rows], dtype=torch.float32))
+
+
+def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
+    torch.manual_seed(0)
+    b = _batch(flat_pair, CPU)
+    good = diagnose(_matched(), [b])
+    assert good["n"] == 2
+    # Raw colour at 1.6 / 0.8 m cells pins the east offset, and at 0.8 m the heading too (3.2 m cells
+    # and 1.6 m headings are too coarse for raw colour: learned features exist for that).
+    assert good["levels"]["4"]["east_peak_at_truth"] == 1.0, good["levels"]
+    assert good["levels"]["2"] == {"yaw_peak_at_truth": 1.0, "east_peak_at_truth": 1.0}, good["levels"]
+    # An untrained optimizer outputs zero: its heading is the prior's.
+    assert good["optimizer"]["heading_within_1deg"] == good["optimizer"]["prior_heading_within_1deg"]
+    random = diagnose(SeedModel(CPU).eval(), [b])
+    assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
+
+
+def test_a_bad_checkpoint_is_a_one_line_error(tmp_path, capsys):
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main([str(bad)]) == 2
+    assert capsys.readouterr().out.startswith("error: checkpoint")
