@@ -90,7 +90,7 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     from localizer.losses import KendallWeights
     from localizer.model import CPU, SeedModel
     from localizer.projection import camera_matrices
-    from localizer.train import TrainConfig, optimise
+    from localizer.train import optimise
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -99,11 +99,10 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     gen = PairGenerator(CPU, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=1000)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
 
-    levels = TrainConfig().triplet_levels
-    optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc, levels)
+    optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)  # the training's default levels
     t0 = time.perf_counter()
     for _ in range(steps):
-        optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc, levels)
+        optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)
     return 4 * steps / (time.perf_counter() - t0)
 
 

@@ -193,7 +193,7 @@ def _terminate_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
-def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = (LEVELS[-1],)):
+def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
     returns (loss, pose L1, triplet (the mean over ``triplet_levels``), {level: triplet})."""
     model = getattr(net, "module", net)  # DDP wraps the model
