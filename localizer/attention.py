@@ -2,14 +2,18 @@
 
 Queries: multi-head self-attention over the geometry-projected (GP) features of the overhead grid
 gives scene-specific queries. Keys and values: for each overhead cell, the ground-feature columns
-around the column it projects to (``radius`` columns each side, all rows) — a gather of
-[B, N, (2r + 1) Hg, C], never a dense key tensor over all columns. An MLP with a skip connection
-gives the synthesised overhead features F_g2s.
+around the column it projects to (columns floor(u) - r .. floor(u) + r, clamped to the image, all
+rows). Computed as one masked attention of every cell over the ground pixels: the keys and values
+are projected once per ground pixel (never copied per cell), and the mask adds log(multiplicity) of
+each column in the cell's window (0 where it is in once, -inf where it is not; a column the clamp
+repeats at the image edge counts as often as it is repeated), which is exactly the softmax over the
+gathered window. An MLP with a skip connection gives the synthesised overhead features F_g2s.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -29,19 +33,15 @@ class GeometryGuidedCrossAttention(nn.Module):
         self.norm_mlp = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, int(dim * mlp_ratio)), nn.GELU(), nn.Linear(int(dim * mlp_ratio), dim))
 
-    def gather_columns(self, ground: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """Ground features [B, C, Hg, Wg] at columns floor(u) - r .. floor(u) + r of each cell.
+    def column_bias(self, u: torch.Tensor, Hg: int, Wg: int) -> torch.Tensor:
+        """Attention bias [B, N, Hg Wg] of each cell over the ground pixels (row-major): log of how often
+        the pixel's column is among the cell's clamped columns floor(u) - r .. floor(u) + r (-inf: never).
 
-        ``u`` [B, N] projected column (ground-feature pixels). Returns [B, N, (2r + 1) Hg, C].
-        """
-        B, C, Hg, Wg = ground.shape
-        N = u.shape[1]
+        ``u`` [B, N] projected column (ground-feature pixels)."""
         offs = torch.arange(-self.radius, self.radius + 1, device=u.device)
-        cols = (torch.floor(u).long()[..., None] + offs).clamp(0, Wg - 1)  # [B, N, K]
-        g = ground.permute(0, 3, 2, 1)  # [B, Wg, Hg, C]
-        idx = cols.reshape(B, -1)  # [B, N K]
-        picked = torch.gather(g, 1, idx[:, :, None, None].expand(B, idx.shape[1], Hg, C))  # [B, N K, Hg, C]
-        return picked.reshape(B, N, -1, C)
+        cols = (torch.floor(u).long()[..., None] + offs).clamp(0, Wg - 1)  # [B, N, 2r + 1]
+        count = F.one_hot(cols, Wg).sum(dim=-2).to(u.dtype)  # [B, N, Wg]
+        return count.log()[:, :, None, :].expand(-1, -1, Hg, -1).reshape(*u.shape, Hg * Wg)
 
     def forward(self, gp: torch.Tensor, ground: torch.Tensor, u: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """gp [B, C, H, W], ground [B, C, Hg, Wg], u [B, H, W] projected columns, mask [B, 1, H, W]."""
@@ -50,16 +50,12 @@ class GeometryGuidedCrossAttention(nn.Module):
         tokens = gp.flatten(2).transpose(1, 2)  # [B, N, C]
         q = self.norm_q(tokens)
         q = tokens + self.self_attn(q, q, q, need_weights=False)[0]
-        # Keys and values are projected once per ground pixel, then gathered per cell (cheaper than
-        # projecting the (2r + 1) Hg gathered copies; the same result, as both maps act per pixel).
+        Hg, Wg = ground.shape[-2:]
         g = self.norm_kv(ground.flatten(2).transpose(1, 2))  # [B, Hg Wg, C]
-        to_map = lambda x: x.transpose(1, 2).reshape(ground.shape)  # noqa: E731
-        k = self.gather_columns(to_map(self.k_proj(g)), u.reshape(B, -1))  # [B, N, M, C]
-        v = self.gather_columns(to_map(self.v_proj(g)), u.reshape(B, -1))
-        N, M = k.shape[1], k.shape[2]
-        qh = self.q_proj(q).reshape(B, N, heads, d)
-        logits = torch.einsum("bnhd,bnmhd->bnhm", qh, k.reshape(B, N, M, heads, d)) / d ** 0.5
-        att = torch.einsum("bnhm,bnmhd->bnhd", logits.softmax(dim=-1), v.reshape(B, N, M, heads, d))
-        x = q + self.out_proj(att.reshape(B, N, C))
+        heads_of = lambda x: x.reshape(B, x.shape[1], heads, d).transpose(1, 2)  # noqa: E731  [B, h, L, d]
+        bias = self.column_bias(u.reshape(B, -1), Hg, Wg)[:, None]  # [B, 1, N, Hg Wg]
+        att = F.scaled_dot_product_attention(heads_of(self.q_proj(q)), heads_of(self.k_proj(g)),
+                                             heads_of(self.v_proj(g)), attn_mask=bias)  # [B, h, N, d]
+        x = q + self.out_proj(att.transpose(1, 2).reshape(B, H * W, C))
         x = x + self.mlp(self.norm_mlp(x))
         return x.transpose(1, 2).reshape(B, C, H, W) * mask

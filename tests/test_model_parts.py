@@ -33,7 +33,37 @@ def test_cross_attention_reads_only_the_projected_columns():
         c = att(gp, near, u, mask)
     assert torch.allclose(a, b, atol=1e-6)
     assert not torch.allclose(a, c, atol=1e-3)
-    assert att.gather_columns(ground, u.reshape(1, -1)).shape == (1, 16, 3 * 6, 16)
+
+
+def test_cross_attention_is_the_softmax_over_each_cells_gathered_columns():
+    """The masked dense attention equals attention over an explicit gather of each cell's clamped
+    window, repeated edge columns included (a cell at column 0 sees columns 0, 0, 1)."""
+    torch.manual_seed(1)
+    att = GeometryGuidedCrossAttention(dim=8, heads=2, radius=1).eval()
+    B, C, H, W, Hg, Wg = 2, 8, 3, 4, 5, 9
+    gp, ground = torch.randn(B, C, H, W), torch.randn(B, C, Hg, Wg)
+    u = torch.rand(B, H, W) * (Wg - 1)
+    u[0, 0, 0], u[0, 0, 1], u[1, 2, 3] = 0.2, Wg - 1.0, 0.0  # windows clamped at both edges
+    with torch.no_grad():
+        got = att(gp, ground, u, torch.ones(B, 1, H, W))
+        # Reference: gather the (2r + 1) Hg keys / values of every cell, softmax over them per head.
+        tokens = gp.flatten(2).transpose(1, 2)
+        qn = att.norm_q(tokens)
+        q = tokens + att.self_attn(qn, qn, qn, need_weights=False)[0]
+        g = att.norm_kv(ground.flatten(2).transpose(1, 2)).reshape(B, Hg, Wg, C)
+        k, v = att.k_proj(g), att.v_proj(g)
+        cols = (torch.floor(u).long().reshape(B, -1, 1) + torch.arange(-1, 2)).clamp(0, Wg - 1)  # [B, N, 3]
+        pick = lambda x: torch.stack([x[b][:, cols[b]].permute(1, 2, 0, 3).reshape(H * W, -1, C)  # noqa: E731
+                                      for b in range(B)])  # [B, N, 3 Hg, C]
+        kk, vv = pick(k), pick(v)
+        qh = att.q_proj(q).reshape(B, H * W, 2, 4)
+        logits = torch.einsum("bnhd,bnmhd->bnhm", qh, kk.reshape(*kk.shape[:3], 2, 4)) / 2.0
+        o = torch.einsum("bnhm,bnmhd->bnhd", logits.softmax(-1), vv.reshape(*vv.shape[:3], 2, 4)).reshape(B, H * W, C)
+        x = q + att.out_proj(o)
+        want = (x + att.mlp(att.norm_mlp(x))).transpose(1, 2).reshape(B, C, H, W)
+    assert torch.allclose(got, want, atol=1e-5)
+    bias = att.column_bias(u.reshape(B, -1), Hg, Wg)
+    assert torch.allclose(bias[0, 0, :Wg].exp(), torch.tensor([2.0, 1.0] + [0.0] * (Wg - 2)))  # columns 0, 0, 1
 
 
 def test_masked_cells_are_zero():
