@@ -30,6 +30,11 @@ from sim.traffic import Route
 
 ROAD_MATERIALS = (Mat.ASPHALT, Mat.PATCH, Mat.CRACK, Mat.WHITE, Mat.YELLOW)
 CAR_LENGTH_M, CAR_WIDTH_M = 5.0, 1.8  # SUMO's default passenger car
+# highway-env's bicycle model turns about its LENGTH (axles at +-LENGTH / 2 from the centre); a car
+# 5 m long has a wheelbase of about 2.8 m. With the whole 5 m as the wheelbase its side slip in the tight
+# junction arcs (radius ~6 m) is ~26 deg, the heading controller (which steers the body, not the
+# direction of motion) runs 0.6-0.9 m wide there and leaves the junction off the lane centre.
+WHEELBASE_M = 2.8
 
 
 def route_lane_pieces(net: RoadNetwork, route: Route) -> tuple[list[np.ndarray], list[bool], float]:
@@ -120,9 +125,10 @@ class RouteFollower:
         pos = frames.xy_world_from_highway_env(np.asarray(xy, float))
         heading = float(frames.yaw_from_highway_env(yaw_rad))  # the mirror is its own inverse
         self.truth = Vehicle(None, pos, heading, speed_mps)  # no road: its lane is tracked here
-        self.truth.LENGTH = CAR_LENGTH_M
+        self.truth.LENGTH = WHEELBASE_M  # the kinematics' length; the box for events is CAR_LENGTH_M
         self.ctrl = ControlledVehicle(self.road, pos.copy(), heading, speed_mps, target_lane_index=self._index(0),
                                       target_speed=target_speed_mps)
+        self.ctrl.LENGTH = WHEELBASE_M  # its steering uses the same model
         self.k_est = self.k_true = 0
         self.target_speed_mps = target_speed_mps
 
