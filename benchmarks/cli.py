@@ -119,7 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from benchmarks.machine import pin_allocator
+
     args = build_parser().parse_args(argv)
+    pin_allocator()
     try:
         return int(args.func(args) or 0)
     except CvloopError as exc:

@@ -26,7 +26,10 @@ def _init_worker(threads: int) -> None:
     os.environ["OMP_NUM_THREADS"] = str(threads)
     import torch
 
+    from benchmarks.machine import pin_allocator
+
     torch.set_num_threads(threads)
+    pin_allocator()
 
 
 def fan_out(fn: Callable[[dict], dict], tasks: list[dict], workers: int = 1, ray_address: str | None = None,

@@ -69,3 +69,11 @@ def test_console_script_exits_non_zero_without_traceback(tmp_path):
                            "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("cvloop: error: unknown world kind") and "Traceback" not in proc.stderr
+
+
+def test_the_allocator_is_pinned_where_there_is_glibc():
+    import platform
+
+    from benchmarks.machine import pin_allocator
+
+    assert pin_allocator() is (platform.libc_ver()[0] == "glibc")
