@@ -12,7 +12,8 @@ import sim  # noqa: F401  (registers CrossViewLoop-v0)
 from sim.env import CrossViewLoopEnv
 
 SMALL = "grid:seed=5,blocks=2,block_m=100"
-SHORT = {"route": {"length_m": 250.0}, "localization": {"every_m": 5.0}}
+# The "replace" fusion (its action is the fix itself); the filter env is tested in test_fusion.py.
+SHORT = {"route": {"length_m": 250.0}, "localization": {"every_m": 5.0, "fusion": "replace"}}
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ class LeftOfTruth:
 def test_a_pure_lateral_offset_is_lateral_in_the_summary(tmp_path):
     s = run_episode("default", LeftOfTruth(), seed=2, out=tmp_path, progress=False, world=SMALL,
                     overrides={"route": {"length_m": 300.0}, "odometry": {"preset": "perfect"},
-                               "localization": {"every_m": 3.0}})
+                               "localization": {"every_m": 3.0, "fusion": "replace"}})
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["errors"]["lateral_m"]["median"] == pytest.approx(2.0, abs=0.1)
     assert saved["errors"]["longitudinal_m"]["median"] < 0.2
