@@ -47,6 +47,11 @@ class TrainConfig:
     # random — measured at step 1850 of the 1/2-only run: their mean cosine with the satellite
     # features is ~0 at the true pose, and the pose optimizer never left its zero output.
     triplet_levels: tuple[int, ...] = LEVELS
+    # A checkpoint whose weights (and Kendall weights) start this run instead of a random init; the
+    # optimiser state and the step count start afresh; a relative path is relative to the config file. The ablations are fine-tuned this way from the
+    # shipped seed checkpoint (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``): the modules an
+    # ablation removes are the only weights allowed to be missing or left over.
+    init_from: str = ""
 
     def __post_init__(self) -> None:
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
@@ -86,7 +91,10 @@ def load_config(name_or_path: str) -> Config:
         raise CvloopError(f"{path}: not valid TOML ({exc})") from None
     base = PAPER if table.get("model", {}).get("name") == "paper" else CPU
     model = dataclasses.replace(base, **_typed(SeedConfig, table.get("model", {}), f"{path} [model]"))
-    train = TrainConfig(**_typed(TrainConfig, table.get("train", {}), f"{path} [train]"))
+    train_table = _typed(TrainConfig, table.get("train", {}), f"{path} [train]")
+    if train_table.get("init_from") and not Path(train_table["init_from"]).is_absolute():
+        train_table["init_from"] = str((path.parent / train_table["init_from"]).resolve())  # relative to the file
+    train = TrainConfig(**train_table)
     return Config(model, train)
 
 
@@ -123,6 +131,26 @@ def model_from_checkpoint(path: str | Path) -> SeedModel:
     return model.eval()
 
 
+def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path) -> list[str]:
+    """Load ``path``'s weights into ``model`` and ``kendall`` (``TrainConfig.init_from``); returns the
+    checkpoint's keys that ``model`` has no place for. Only the modules an ablation removes (the
+    cross-view transformer, ``attention.*``) may be missing on either side; any other mismatch, or a
+    tensor of another shape, is an error naming the file."""
+    ckpt = load_checkpoint(path)
+    state = ckpt["model"]
+    own = model.state_dict()
+    ablatable = ("attention.",)
+    left_over = sorted(k for k in state if k not in own)
+    missing = sorted(k for k in own if k not in state)
+    bad = [k for k in left_over + missing if not k.startswith(ablatable)]
+    bad += [k for k in own if k in state and own[k].shape != state[k].shape]
+    if bad:
+        raise CvloopError(f"init_from {path}: the checkpoint does not fit this model ({len(bad)} weights, e.g. {bad[0]!r})")
+    model.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
+    kendall.load_state_dict(ckpt["kendall"], strict=True)
+    return left_over
+
+
 def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, until: int | None = None):
     """Train (up to step ``until`` if given, e.g. to time-box a session); returns (last log row, model).
 
@@ -143,6 +171,8 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     step = 0
     ckpt_path = out / "checkpoint.pt"
     gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run)
+    if tc.init_from and not resume:
+        init_weights(model, kendall, tc.init_from)
     if resume:
         ckpt = load_checkpoint(ckpt_path)
         model.load_state_dict(ckpt["model"], strict=True)

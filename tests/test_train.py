@@ -212,3 +212,46 @@ def test_sigterm_writes_a_checkpoint(tmp_path):
     step = load_checkpoint(out / "checkpoint.pt")["step"]
     logged = int((out / "train_log.csv").read_text().splitlines()[-1].split(",")[0])
     assert step >= logged >= 3  # the step it had reached when stopped, at least the last logged one
+
+
+def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_path):
+    import dataclasses
+
+    from localizer.losses import KendallWeights
+    from localizer.model import SeedModel
+    from localizer.train import init_weights, load_config
+
+    full = tmp_path / "full"
+    assert main(["train", "--config", _config(tmp_path, 2), "--out", str(full), "--quiet"]) == 0
+    src = load_checkpoint(full / "checkpoint.pt")
+    gp_cfg = dataclasses.replace(load_config(_config(tmp_path, 2)).model, use_transformer=False)
+    gp, kendall = SeedModel(gp_cfg), KendallWeights()
+    left_over = init_weights(gp, kendall, full / "checkpoint.pt")
+    assert left_over and all(k.startswith("attention.") for k in left_over)
+    for k, v in gp.state_dict().items():
+        assert torch.equal(v, src["model"][k]), k
+    assert torch.equal(kendall.log_var.detach(), src["kendall"]["log_var"])
+    # Through `cvloop train`: the ablation's run records where it started.
+    cfg = tmp_path / "gp.toml"
+    cfg.write_text(TINY.replace("STEPS", "1").replace("search_m = 16.0", "search_m = 16.0\nuse_transformer = false")
+                   .replace("[train]", f"[train]\ninit_from = \"{full / 'checkpoint.pt'}\""))
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "gp"), "--quiet"]) == 0
+    assert model_from_checkpoint(tmp_path / "gp" / "checkpoint.pt").attention is None
+    assert '"init_from"' in (tmp_path / "gp" / "config.json").read_text()
+    # A checkpoint of another width is not an ablation of this model.
+    wide = SeedModel(dataclasses.replace(gp_cfg, width=8))
+    with pytest.raises(CvloopError, match="does not fit"):
+        init_weights(wide, KendallWeights(), full / "checkpoint.pt")
+
+
+@pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
+def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(name):
+    from localizer.losses import KendallWeights
+    from localizer.model import SeedModel
+    from localizer.seed import CHECKPOINT_DIR
+    from localizer.train import init_weights, load_config
+
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
+    assert (cfg.model.use_transformer, cfg.model.use_uncertainty) == ((False, True) if name == "seed-gp" else (True, False))
+    left_over = init_weights(SeedModel(cfg.model), KendallWeights(), cfg.train.init_from)
+    assert bool(left_over) == (name == "seed-gp")
