@@ -62,9 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="the paper's single-query protocol on a stored split -> metrics.json")
-    e.add_argument("--localizer", default="classical", help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm")
+    e.add_argument("--localizer", default="classical",
+                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm, or a comma-separated list "
+                        "(then one metrics.json per localizer and split under --out and a combined table.md)")
     e.add_argument("--checkpoint", default=None, help="a trained seed model's checkpoint (overrides --localizer)")
-    e.add_argument("--split", default="test2", help="test1 | test2 | path to a split file")
+    e.add_argument("--split", default="test2", help="test1 | test2 | path to a split file, or a comma-separated list")
     e.add_argument("--world", default=None, help="only the split's queries on this world")
     e.add_argument("--n", type=int, default=None, help="only the first N queries")
     e.add_argument("--quiet", action="store_true")

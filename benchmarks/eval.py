@@ -4,7 +4,8 @@ For each stored query of the split: render the ground image at the true pose (gr
 query's time), cut the satellite tile (that time's capture, 512 px at 0.2 m/px) around the prior,
 run the localizer with the split's search range and rotation range, and measure the lateral /
 longitudinal error in the true vehicle frame and the heading error. Metrics: the percentage within
-1 / 3 / 5 m (degrees), mean and median, and milliseconds per query.
+1 / 3 / 5 m (degrees), mean and median, and milliseconds per query. Several localizers and splits
+(comma-separated) give the paper's table (Test1 | Test2) with the paper's own KITTI rows beside ours.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -21,6 +23,9 @@ from benchmarks.render import out_dir
 from localizer.base import Query
 from localizer.protocol import load_split
 from localizer.registry import make_localizer
+from sim.errors import CvloopError
+
+PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 
 THRESHOLDS = (1, 3, 5)
 
@@ -106,27 +111,112 @@ def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: flo
             "protocol": {"shift_m": shift_m, "rot_deg": rot_deg}}
 
 
-def paper_table(metrics: list[dict]) -> str:
-    """Rows = localizers; per split the lateral, longitudinal (d = 1/3/5 m) and heading (1/3/5 deg)."""
+def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: bool = False) -> str:
+    """Rows = localizers (``labels``, default each one's name); per split the lateral, longitudinal
+    (d = 1/3/5 m) and heading (1/3/5 deg) percentages. ``paper``: add the seed paper's KITTI rows
+    (seed and lm at +-10 deg, +-20 m, from ``benchmarks/data/paper_sweeps.json``) under ours."""
+    labels = labels or [m["localizer"] for m in metrics]
     splits = sorted({m["split"] for m in metrics})
     head = "| localizer | " + " | ".join(f"{s} {k} {t}" for s in splits for k in ("lat", "lon", "head")
                                           for t in THRESHOLDS) + " |"
     lines = [head, "|---|" + "---|" * (9 * len(splits))]
-    for name in sorted({m["localizer"] for m in metrics}):
+    for name in dict.fromkeys(labels):
         cells = []
         for s in splits:
-            m = next((x for x in metrics if x["localizer"] == name and x["split"] == s), None)
+            m = next((x for x, lab in zip(metrics, labels) if lab == name and x["split"] == s), None)
             for key in ("lateral_m", "longitudinal_m", "heading_deg"):
                 cells += [f"{m[key]['within'][str(t)]:.2f}" if m else "-" for t in THRESHOLDS]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if paper:
+        ref = json.loads(PAPER_NUMBERS.read_text())["rotation"]
+        for name in ("seed", "lm"):
+            vals = ref[name]["20"]
+            cells = [f"{v:.2f}" for s in splits if s in ("test1", "test2")
+                     for v in vals[9 * ("test1", "test2").index(s):9 * ("test1", "test2").index(s) + 9]]
+            if len(cells) == 9 * len(splits):
+                lines.append(f"| {name} (paper, KITTI) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _request_id(name: str) -> str:
+    """What a stored result was computed with: the name, and for a model the checkpoint's content hash
+    (a retrained checkpoint is not the result on disk)."""
+    import hashlib
+
+    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+
+    path = CHECKPOINT_DIR / SHIPPED[name] if name in SHIPPED else (Path(name) if name.endswith(".pt") else None)
+    if path is None or not path.is_file():
+        return name
+    return f"{name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+
+
+def _folder(name: str) -> str:
+    return f"checkpoint-{Path(name).stem}" if name.endswith(".pt") else name
+
+
+def eval_many(names: list[str], splits: list[str], out: Path, n: int | None = None, world: str | None = None,
+              progress: bool = True) -> list[dict]:
+    """Every (localizer, split) pair into ``out/<localizer>/<split>/metrics.json`` and a combined
+    ``out/table.md``. A pair whose ``metrics.json`` is there from the same request (localizer and its
+    checkpoint's hash, split, n, world) is read back, not recomputed: a run stopped half-way resumes."""
+    results, labels = [], []
+    for name in names:
+        for split in splits:
+            sub = out_dir(out / _folder(name) / Path(split).stem)
+            request = {"localizer": _request_id(name), "split": split, "n": n, "world": world}
+            path = sub / "metrics.json"
+            m = None
+            if path.is_file():
+                try:
+                    m = json.loads(path.read_text())
+                except json.JSONDecodeError:
+                    m = None
+                if m is not None and m.get("request") != request:
+                    m = None
+            if m is None:
+                m = evaluate(name, split, n, world, progress=progress)
+                m["request"] = request
+                path.write_text(json.dumps(m, indent=2))
+            elif progress:
+                print(f"{name} on {split}: kept {path}")
+            results.append(m)
+            labels.append(_folder(name))
+    protocol = {(m["protocol"]["shift_m"], m["protocol"]["rot_deg"]) for m in results}
+    table = paper_table(results, labels, paper=protocol == {(20.0, 10.0)})
+    ns = sorted({m["n"] for m in results})
+    (out / "table.md").write_text(
+        f"# cvloop eval: {', '.join(names)} on {', '.join(splits)}\n\n"
+        "Percent of queries within 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading), the paper's "
+        f"protocol (+-{results[0]['protocol']['shift_m']:g} m, +-{results[0]['protocol']['rot_deg']:g} deg); "
+        f"queries per split: {', '.join(map(str, ns))}.\n\n{table}\n")
+    return results
+
+
+def _names(arg: str) -> list[str]:
+    names = [x.strip() for x in arg.split(",") if x.strip()]
+    if not names:
+        raise CvloopError(f"empty list: {arg!r}")
+    return names
 
 
 def eval_command(args) -> int:
     out = out_dir(args.out)
-    m = evaluate(args.checkpoint or args.localizer, args.split, args.n, args.world, progress=not args.quiet)
-    (out / "metrics.json").write_text(json.dumps(m, indent=2))
-    (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{paper_table([m])}\n")
-    print(paper_table([m]))
-    print(f"median {m['ms_per_query']['median']:.1f} ms per query; wrote {out / 'metrics.json'}")
+    names = [args.checkpoint] if args.checkpoint else _names(args.localizer)
+    splits = _names(args.split)
+    if len(names) * len(splits) > 1:  # fail before the first long evaluation, not after it
+        for name in names:
+            make_localizer(name)
+        for split in splits:
+            load_split(split)
+    if len(names) == 1 and len(splits) == 1:
+        m = evaluate(names[0], splits[0], args.n, args.world, progress=not args.quiet)
+        (out / "metrics.json").write_text(json.dumps(m, indent=2))
+        (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{paper_table([m])}\n")
+        print(paper_table([m]))
+        print(f"median {m['ms_per_query']['median']:.1f} ms per query; wrote {out / 'metrics.json'}")
+        return 0
+    eval_many(names, splits, out, args.n, args.world, progress=not args.quiet)
+    print((out / "table.md").read_text())
+    print(f"wrote {out / 'table.md'} and one metrics.json per localizer and split under {out}")
     return 0

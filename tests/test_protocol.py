@@ -69,3 +69,33 @@ def test_bad_split():
         load_split("test9")
     with pytest.raises(CvloopError, match="unknown split"):
         make_split("validation", 3)
+
+
+def test_eval_of_several_localizers_and_splits_writes_the_papers_table_and_resumes(split_file, tmp_path, monkeypatch):
+    import benchmarks.eval as ev
+
+    q1 = make_split("test1", 3, seed=6, worlds=[SMALL])
+    t1 = save_split(tmp_path / "tiny1.json", "test1", q1, "make_split(test1, 3, seed=6)", 6, 20.0, 10.0)
+    out = tmp_path / "many"
+    args = ["eval", "--localizer", "oracle,odometry", "--split", f"{t1},{split_file}", "--n", "3", "--quiet",
+            "--out", str(out)]
+    assert main(args) == 0
+    for loc in ("oracle", "odometry"):
+        for stem, split in (("tiny1", "test1"), ("tiny", "test2")):
+            m = json.loads((out / loc / stem / "metrics.json").read_text())
+            assert m["localizer"] == loc and m["split"] == split and m["n"] == 3
+    table = (out / "table.md").read_text()
+    rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")}
+    assert "test1 lat 1" in rows["localizer"] and "test2 head 5" in rows["localizer"]
+    assert rows["oracle"].count("100.00") >= 12  # lateral and heading within 1 / 3 / 5 on both splits
+    assert "76.44" in rows["seed (paper, KITTI)"] and "35.54" in rows["lm (paper, KITTI)"]
+    # Run again: every pair is read back, none recomputed; another n recomputes.
+    calls = []
+    real = ev.evaluate
+    monkeypatch.setattr(ev, "evaluate", lambda *a, **k: calls.append(a) or real(*a, **k))
+    assert main(args) == 0 and calls == []
+    assert main([*args[:-5], "--n", "2", "--quiet", "--out", str(out)]) == 0 and len(calls) == 4
+    # A bad name anywhere in the list fails before the first evaluation.
+    calls.clear()
+    assert main(["eval", "--localizer", "oracle,nonesuch", "--split", str(split_file), "--quiet", "--out", str(out)]) == 2
+    assert calls == []
