@@ -113,8 +113,9 @@ def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: flo
 
 def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: bool = False) -> str:
     """Rows = localizers (``labels``, default each one's name); per split the lateral, longitudinal
-    (d = 1/3/5 m) and heading (1/3/5 deg) percentages. ``paper``: add the seed paper's KITTI rows
-    (seed and lm at +-10 deg, +-20 m, from ``benchmarks/data/paper_sweeps.json``) under ours."""
+    (d = 1/3/5 m) and heading (1/3/5 deg) percentages. ``paper``: add the seed paper's KITTI rows at
+    +-10 deg, +-20 m (``benchmarks/data/paper_sweeps.json``) under ours: seed and lm always, its
+    ablations seed-gp and seed-nounc when they are among ours."""
     labels = labels or [m["localizer"] for m in metrics]
     splits = sorted({m["split"] for m in metrics})
     head = "| localizer | " + " | ".join(f"{s} {k} {t}" for s in splits for k in ("lat", "lon", "head")
@@ -128,9 +129,10 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
                 cells += [f"{m[key]['within'][str(t)]:.2f}" if m else "-" for t in THRESHOLDS]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if paper:
-        ref = json.loads(PAPER_NUMBERS.read_text())["rotation"]
-        for name in ("seed", "lm"):
-            vals = ref[name]["20"]
+        doc = json.loads(PAPER_NUMBERS.read_text())
+        ref = {"seed": doc["rotation"]["seed"]["20"], "lm": doc["rotation"]["lm"]["20"], **doc["ablation"]}
+        for name in [k for k in ref if k in ("seed", "lm") or k in labels]:
+            vals = ref[name]
             cells = [f"{v:.2f}" for s in splits if s in ("test1", "test2")
                      for v in vals[9 * ("test1", "test2").index(s):9 * ("test1", "test2").index(s) + 9]]
             if len(cells) == 9 * len(splits):

@@ -89,6 +89,7 @@ def test_eval_of_several_localizers_and_splits_writes_the_papers_table_and_resum
     assert "test1 lat 1" in rows["localizer"] and "test2 head 5" in rows["localizer"]
     assert rows["oracle"].count("100.00") >= 12  # lateral and heading within 1 / 3 / 5 on both splits
     assert "76.44" in rows["seed (paper, KITTI)"] and "35.54" in rows["lm (paper, KITTI)"]
+    assert "seed-gp (paper, KITTI)" not in rows  # the ablations only beside our own ablation rows
     # Run again: every pair is read back, none recomputed; another n recomputes.
     calls = []
     real = ev.evaluate
