@@ -141,13 +141,15 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
 
 
 def _request_id(name: str) -> str:
-    """What a stored result was computed with: the name, and for a model the checkpoint's content hash
-    (a retrained checkpoint is not the result on disk)."""
+    """What a stored result was computed with: the name, and for a model (seed, its ablations, lm on the
+    seed's features, a .pt path) the checkpoint's content hash (a retrained checkpoint is not the result
+    on disk)."""
     import hashlib
 
     from localizer.seed import CHECKPOINT_DIR, SHIPPED
 
-    path = CHECKPOINT_DIR / SHIPPED[name] if name in SHIPPED else (Path(name) if name.endswith(".pt") else None)
+    model = "seed" if name == "lm" else name  # lm runs on the seed checkpoint's features
+    path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if name.endswith(".pt") else None)
     if path is None or not path.is_file():
         return name
     return f"{name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
