@@ -293,3 +293,31 @@ def train_command(args) -> int:
         print(f"step {row['step']}: loss {row['loss']:.4f} ({row['samples_per_s']:.2f} samples/s); "
               f"checkpoint {out / 'checkpoint.pt'}")
     return 0
+
+
+def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
+    """A checkpoint to ship: ``src`` without its optimiser state (a third of the size; it cannot be
+    ``--resume``d, only loaded), with ``init_from`` made relative to the repository root when it points
+    into the repository (no path of the training machine goes into a commit)."""
+    ckpt = load_checkpoint(src)
+    ckpt.pop("optim", None)
+    init = ckpt["config"]["train"].get("init_from")
+    if init:
+        root = Path(__file__).resolve().parent.parent
+        try:
+            ckpt["config"]["train"]["init_from"] = Path(init).resolve().relative_to(root).as_posix()
+        except ValueError:
+            ckpt["config"]["train"]["init_from"] = Path(init).name
+    dst = Path(dst)
+    torch.save(ckpt, dst)
+    return dst
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m localizer.train", description="export a checkpoint to ship")
+    ap.add_argument("src")
+    ap.add_argument("dst")
+    a = ap.parse_args()
+    print(f"wrote {export_checkpoint(a.src, a.dst)}")

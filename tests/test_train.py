@@ -162,7 +162,10 @@ def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
     assert m["n"] == 2 and m["localizer"] == "seed"
 
 
-def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys):
+def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys, monkeypatch):
+    import localizer.seed
+
+    monkeypatch.setattr(localizer.seed, "CHECKPOINT_DIR", tmp_path / "empty")
     assert main(["eval", "--localizer", "seed-gp", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
     assert "no shipped checkpoint" in capsys.readouterr().err
 
@@ -238,6 +241,13 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "gp"), "--quiet"]) == 0
     assert model_from_checkpoint(tmp_path / "gp" / "checkpoint.pt").attention is None
     assert '"init_from"' in (tmp_path / "gp" / "config.json").read_text()
+    # Exported to ship: the same weights, no optimiser state, no path of this machine.
+    from localizer.train import export_checkpoint
+
+    shipped = load_checkpoint(export_checkpoint(tmp_path / "gp" / "checkpoint.pt", tmp_path / "gp-ship.pt"))
+    run = load_checkpoint(tmp_path / "gp" / "checkpoint.pt")
+    assert "optim" not in shipped and all(torch.equal(shipped["model"][k], v) for k, v in run["model"].items())
+    assert shipped["config"]["train"]["init_from"] == "checkpoint.pt"  # outside the repository: the name alone
     # A checkpoint of another width is not an ablation of this model.
     wide = SeedModel(dataclasses.replace(gp_cfg, width=8))
     with pytest.raises(CvloopError, match="does not fit"):
@@ -246,6 +256,8 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
 
 @pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
 def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(name):
+    import dataclasses
+
     from localizer.losses import KendallWeights
     from localizer.model import SeedModel
     from localizer.seed import CHECKPOINT_DIR
@@ -255,3 +267,8 @@ def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(nam
     assert (cfg.model.use_transformer, cfg.model.use_uncertainty) == ((False, True) if name == "seed-gp" else (True, False))
     left_over = init_weights(SeedModel(cfg.model), KendallWeights(), cfg.train.init_from)
     assert bool(left_over) == (name == "seed-gp")
+    # ... and the shipped ablation is that configuration, loaded strictly.
+    shipped = load_checkpoint(CHECKPOINT_DIR / f"{name}-cpu.pt")
+    assert shipped["config"]["model"] == dataclasses.asdict(cfg.model)
+    assert shipped["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
+    assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}-cpu.pt").cfg == cfg.model
