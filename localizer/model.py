@@ -103,14 +103,17 @@ class SeedModel(nn.Module):
         return out
 
     # -- forward -----------------------------------------------------------------------------------
-    def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None, aux_levels: tuple = ()):
+    def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None, aux_levels: tuple = (),
+                score_yaw: torch.Tensor | None = None):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
         the read-out translation [m] (east, north), ``prob`` [B, N, N], and ``level_scores`` (level ->
         scores) for each coarser level in ``aux_levels`` (training supervises them; see ``train``).
 
         The network is fully convolutional: ``sat`` may be larger than ``cfg.sat_px`` (same m/px) to
-        search further; ``search_m`` (default ``cfg.search_m``) is the correlation's half range."""
+        search further; ``search_m`` (default ``cfg.search_m``) is the correlation's half range.
+        ``score_yaw`` [B] (training only, ``TrainConfig.triplet_at = "truth"``): correlate at this yaw
+        instead of the optimizer's estimate."""
         cfg = self.cfg
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
@@ -127,7 +130,8 @@ class SeedModel(nn.Module):
                 yaw = yaw + torch.deg2rad(d[:, 0])
                 t = t + d[:, 1:]
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
-        level_scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, search_m, S, (*aux_levels, LEVELS[-1]))
+        level_scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S,
+                                         (*aux_levels, LEVELS[-1]))
         scores = level_scores.pop(LEVELS[-1])
         lv = LEVELS[-1]
         mpp = cfg.sat_m_per_px * lv

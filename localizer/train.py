@@ -52,9 +52,16 @@ class TrainConfig:
     # shipped seed checkpoint (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``): the modules an
     # ablation removes are the only weights allowed to be missing or left over.
     init_from: str = ""
+    # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's, as
+    # the paper does) or "truth". With the estimate ~5 deg off, the features are rewarded for matching
+    # despite the rotation error (rotation-tolerant features, which starves the optimizer's heading; see
+    # issue 4's fifth-session note); "truth" is the experiment against that.
+    triplet_at: str = "estimate"
 
     def __post_init__(self) -> None:
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
+        if self.triplet_at not in ("estimate", "truth"):
+            raise CvloopError(f"triplet_at {self.triplet_at!r}: 'estimate' or 'truth'")
         if bad or LEVELS[-1] not in self.triplet_levels:
             raise CvloopError(f"triplet_levels {list(self.triplet_levels)}: levels are {list(LEVELS)} and must "
                               f"include the read-out level {LEVELS[-1]}")
@@ -223,12 +230,15 @@ def _terminate_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
-def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels):
+def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels,
+             triplet_at: str = "estimate"):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
-    returns (loss, pose L1, triplet (the mean over ``triplet_levels``), {level: triplet})."""
+    returns (loss, pose L1, triplet (the mean over ``triplet_levels``), {level: triplet}). The triplet's
+    correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at the true one."""
     model = getattr(net, "module", net)  # DDP wraps the model
     aux = tuple(lv for lv in triplet_levels if lv != LEVELS[-1])
-    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux)
+    score_yaw = b.yaw0 + torch.deg2rad(b.target[:, 0]) if triplet_at == "truth" else None
+    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw)
     scores = {**outp["level_scores"], LEVELS[-1]: outp["scores"]}
     per_level = {lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))
                  for lv in triplet_levels}
@@ -268,7 +278,7 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
     for g in optim.param_groups:
         g["lr"] = lr
-    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels)
+    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at)
     step += 1
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):

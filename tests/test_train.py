@@ -272,3 +272,39 @@ def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(nam
     assert shipped["config"]["model"] == dataclasses.asdict(cfg.model)
     assert shipped["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}-cpu.pt").cfg == cfg.model
+
+
+def test_the_triplet_can_correlate_at_the_true_yaw():
+    import dataclasses
+
+    import frames
+    from localizer.model import SeedModel
+    from localizer.projection import camera_matrices, scale_intrinsics
+    from localizer.train import TrainConfig, load_config
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(load_config("cpu").model, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4,
+                              heads=2, optimizer_dim=8, window=4, search_m=16.0)
+    model = SeedModel(cfg).eval()
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None].repeat(2, 1, 1)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    ground, sat = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128)
+    yaw0, yaw_true = torch.tensor([0.3, -1.0]), torch.tensor([0.4, -1.1])
+    with torch.no_grad():
+        est = model(ground, sat, K, R_cv, t_vc, yaw0)
+        tru = model(ground, sat, K, R_cv, t_vc, yaw0, score_yaw=yaw_true)
+        fg = model.ground_net(ground)
+        fs, us = model.sat_net(sat)
+        direct = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw_true, sat_px=128)[2]
+    assert torch.allclose(tru["scores"], direct, atol=1e-6)
+    assert not torch.allclose(est["scores"], tru["scores"], atol=1e-4)  # the untrained estimate stays at yaw0
+    assert torch.equal(est["yaw"], tru["yaw"])  # the pose path is the same; only the correlation moved
+    with pytest.raises(CvloopError, match="triplet_at"):
+        TrainConfig(triplet_at="prior")
+
+
+def test_training_with_the_triplet_at_the_true_yaw_runs_and_records_it(tmp_path):
+    cfg = tmp_path / "truth.toml"
+    cfg.write_text(TINY.replace("STEPS", "1").replace("[train]", '[train]\ntriplet_at = "truth"'))
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "t"), "--quiet"]) == 0
+    assert load_checkpoint(tmp_path / "t" / "checkpoint.pt")["config"]["train"]["triplet_at"] == "truth"
