@@ -111,6 +111,14 @@ def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: flo
             "protocol": {"shift_m": shift_m, "rot_deg": rot_deg}}
 
 
+def paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
+    """The 9 cells (lateral, longitudinal, heading at 1 / 3 / 5) of one split (0: test1, 1: test2) of a
+    row of ``benchmarks/data/paper_sweeps.json``; dashes where the paper has no row."""
+    if vals is None:
+        return ["-"] * 9
+    return [f"{v:.2f}" for v in vals[9 * split_index:9 * split_index + 9]]
+
+
 def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: bool = False) -> str:
     """Rows = localizers (``labels``, default each one's name); per split the lateral, longitudinal
     (d = 1/3/5 m) and heading (1/3/5 deg) percentages. ``paper``: add the seed paper's KITTI rows at
@@ -131,11 +139,9 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
     if paper:
         doc = json.loads(PAPER_NUMBERS.read_text())
         ref = {"seed": doc["rotation"]["seed"]["20"], "lm": doc["rotation"]["lm"]["20"], **doc["ablation"]}
-        for name in [k for k in ref if k in ("seed", "lm") or k in labels]:
-            vals = ref[name]
-            cells = [f"{v:.2f}" for s in splits if s in ("test1", "test2")
-                     for v in vals[9 * ("test1", "test2").index(s):9 * ("test1", "test2").index(s) + 9]]
-            if len(cells) == 9 * len(splits):
+        if set(splits) <= {"test1", "test2"}:
+            for name in [k for k in ref if k in ("seed", "lm") or k in labels]:
+                cells = [c for s in splits for c in paper_cells(ref[name], ("test1", "test2").index(s))]
                 lines.append(f"| {name} (paper, KITTI) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -18,13 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.eval import THRESHOLDS, evaluate_queries
+from benchmarks.eval import PAPER_NUMBERS as PAPER, THRESHOLDS, evaluate_queries, paper_cells
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
 from localizer.protocol import load_split
 from sim.errors import CvloopError
 
-PAPER = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 DEFAULT_VALUES = {"rotation": [20, 40, 60, 80, 100, 120, 140, 160, 180], "range": [10, 20, 40, 60, 80, 100]}
 BASE = {"rotation": 40.0, "range": 20.0}  # the other prior's full width, held fixed (paper)
 KEYS = ("lateral_m", "longitudinal_m", "heading_deg")
@@ -79,12 +78,6 @@ def _cells(m: dict | None) -> list[str]:
     return [f"{m[k]['within'][str(t)]:.2f}" for k in KEYS for t in THRESHOLDS]
 
 
-def _paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
-    if vals is None:
-        return ["-"] * 9
-    return [f"{v:.2f}" for v in vals[9 * split_index:9 * split_index + 9]]
-
-
 def table_md(kind: str, rows: list[dict]) -> str:
     paper = json.loads(PAPER.read_text())[kind]
     splits = sorted({r["split"] for r in rows})
@@ -104,7 +97,7 @@ def table_md(kind: str, rows: list[dict]) -> str:
             lines.append(f"| {v:g} | {loc} | sim | " + " | ".join(cells) + " |")
             ref = paper.get(loc, {}).get(str(int(v)))
             if ref is not None:
-                cells = [c for i, s in enumerate(splits) for c in _paper_cells(ref, ["test1", "test2"].index(s))]
+                cells = [c for i, s in enumerate(splits) for c in paper_cells(ref, ["test1", "test2"].index(s))]
                 lines.append(f"| {v:g} | {loc} | paper | " + " | ".join(cells) + " |")
     n = sorted({r["n"] for r in rows})
     lines += ["", f"Queries per point: {', '.join(map(str, n))}."]

@@ -48,9 +48,10 @@ class TrainConfig:
     # features is ~0 at the true pose, and the pose optimizer never left its zero output.
     triplet_levels: tuple[int, ...] = LEVELS
     # A checkpoint whose weights (and Kendall weights) start this run instead of a random init; the
-    # optimiser state and the step count start afresh; a relative path is relative to the config file. The ablations are fine-tuned this way from the
-    # shipped seed checkpoint (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``): the modules an
-    # ablation removes are the only weights allowed to be missing or left over.
+    # optimiser state and the step count start afresh; a relative path is relative to the config file.
+    # The ablations are fine-tuned this way from the shipped seed checkpoint
+    # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``): the modules an ablation removes are the
+    # only weights allowed to be missing or left over.
     init_from: str = ""
     # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's, as
     # the paper does) or "truth". With the estimate ~5 deg off, the features are rewarded for matching
