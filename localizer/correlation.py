@@ -18,36 +18,38 @@ def masked_ncc(sat: torch.Tensor, template: torch.Tensor, mask: torch.Tensor, ra
     Args:
         sat: [B, C, H, W] satellite features, the template's zero-offset placement centred in it.
         template: [B, C, h, w]; ``mask`` [B, 1, h, w] (1 where the template is valid).
+    Leading dimensions broadcast: ``sat`` [B, 1, C, H, W] against templates [B, P, C, h, w] correlates
+    P templates with one satellite map, transforming the map once.
     Returns:
-        [B, 2 radius + 1, 2 radius + 1] scores; entry [b, radius + dv, radius + du] is the score of
-        the template moved by (du, dv) pixels (u right, v down).
+        [B, 2 radius + 1, 2 radius + 1] scores (or [B, P, ...]); entry [b, radius + dv, radius + du] is the
+        score of the template moved by (du, dv) pixels (u right, v down).
     """
-    B, C, H, W = sat.shape
+    H, W = sat.shape[-2:]
     h, w = template.shape[-2:]
     cy, cx = (H - h) // 2, (W - w) // 2
     y0, x0 = cy - radius, cx - radius
     if y0 < 0 or x0 < 0 or y0 + h + 2 * radius > H or x0 + w + 2 * radius > W:
         raise ValueError("the search window does not fit in the satellite feature map")
-    win = sat[:, :, y0:y0 + h + 2 * radius, x0:x0 + w + 2 * radius]
+    win = sat[..., y0:y0 + h + 2 * radius, x0:x0 + w + 2 * radius]
     t = template * mask
     n = 2 * radius + 1
     num = _xcorr(win, t, n)  # [B, n, n]
-    den = _xcorr((win * win).sum(dim=1, keepdim=True), mask, n)
-    t_norm = t.flatten(1).norm(dim=1).clamp(min=1e-6)
-    return num / (den.clamp(min=1e-6).sqrt() * t_norm[:, None, None])
+    den = _xcorr((win * win).sum(dim=-3, keepdim=True), mask, n)
+    t_norm = t.flatten(-3).norm(dim=-1).clamp(min=1e-6)
+    return num / (den.clamp(min=1e-6).sqrt() * t_norm[..., None, None])
 
 
 def _xcorr(win: torch.Tensor, t: torch.Tensor, n: int) -> torch.Tensor:
     """Valid cross-correlation summed over channels, by FFT: out[b, dy, dx] = sum win[b, :, y + dy, x + dx] t[b, :, y, x].
 
     The window is exactly template + n - 1 in each dimension, so the circular correlation has no wrap
-    in the n x n valid part.
+    in the n x n valid part. Leading dimensions (before the channels) broadcast.
     """
     Hw, Ww = win.shape[-2:]
     Wf = torch.fft.rfft2(win, s=(Hw, Ww))
     Tf = torch.fft.rfft2(t, s=(Hw, Ww))
-    out = torch.fft.irfft2((Wf * Tf.conj()).sum(dim=1), s=(Hw, Ww))
-    return out[:, :n, :n]
+    out = torch.fft.irfft2((Wf * Tf.conj()).sum(dim=-3), s=(Hw, Ww))
+    return out[..., :n, :n]
 
 
 def subpixel_argmax(scores: torch.Tensor) -> torch.Tensor:

@@ -7,6 +7,10 @@
   Training may apply it at the coarser levels too (the mean over levels; see ``TrainConfig``).
 * The two combined with learned Kendall weights: exp(-l1) L_pose + l1 + exp(-l2) L_corr + l2,
   l1 initialised to -5, l2 to -3.
+
+Not in the paper, off by default: rotation negatives (``TrainConfig.rotation_negatives``, computed in
+``localizer.train.optimise``) add softplus(gamma (cos_wrong - cos_true)) over wrong headings at the true
+translation to the correlation loss.
 """
 
 from __future__ import annotations

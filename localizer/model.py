@@ -7,6 +7,11 @@ updates (yaw, t); only its final yaw is kept (its translations are supervised an
 translation is read out by the uncertainty-guided correlation of the finest level's synthesised
 features at (final yaw, t = 0) against the satellite features. Training may also correlate the
 coarser levels (``aux_levels``) to give their features a matching signal of their own.
+
+Beyond the paper (off by default): serving may re-pick the final yaw by a rotation search over the
+correlation peak (``SeedConfig.yaw_search_deg``, :meth:`SeedModel.search_yaw`), and training may compare
+the features at the true pose with those at wrong headings (``aligned_cosine``; see
+``TrainConfig.rotation_negatives``).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from localizer.backbone import VGGUNet
 from localizer.correlation import masked_ncc, probability, subpixel_argmax, uncertainty_guided
 from localizer.pose_optimizer import NeuralPoseOptimizer
 from localizer.projection import overhead_grid, project_cells, sample_cells, scale_intrinsics
+from sim.errors import CvloopError
 
 LEVELS = (8, 4, 2)  # feature strides, coarse to fine
 
@@ -44,14 +50,42 @@ class SeedConfig:
     search_m: float = 20.0  # the correlation searches +- search_m (east and north)
     use_transformer: bool = True  # False: seed-gp (geometry projection only)
     use_uncertainty: bool = True  # False: seed-nounc
+    # Serving: a rotation search after the pose optimizer (``SeedModel.search_yaw``) over its yaw
+    # +- yaw_search_deg in yaw_search_step_deg steps, on the correlation peak at yaw_search_level;
+    # 0 = off (the paper's heading: the optimizer's last rotation).
+    yaw_search_deg: float = 0.0
+    yaw_search_step_deg: float = 1.0
+    yaw_search_level: int = 4
+
+    def __post_init__(self) -> None:
+        if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
+            raise CvloopError(f"yaw search {self.yaw_search_deg} deg in {self.yaw_search_step_deg} deg steps at level "
+                              f"{self.yaw_search_level}: a half range >= 0, a step > 0, a level of {list(LEVELS)}")
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def yaw_search(self) -> tuple | None:
+        """The ``yaw_search`` argument of ``SeedModel.forward`` this configuration serves with (None: off)."""
+        if self.yaw_search_deg <= 0:
+            return None
+        n = int(round(self.yaw_search_deg / self.yaw_search_step_deg))
+        return tuple(k * self.yaw_search_step_deg for k in range(-n, n + 1)), self.yaw_search_level
 
 
 PAPER = SeedConfig(name="paper", ground_hw=(256, 1024), sat_px=512, sat_m_per_px=0.2, width=64, heads=8,
                    optimizer_dim=128, window=8)
 CPU = SeedConfig()
+
+
+def rotate_overhead(f: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Overhead maps [N, C, H, W] (u east, v south, square cells) rotated about their centre: the map a
+    vehicle at the centre would see with its yaw larger by ``angle`` [N] rad (counter-clockwise)."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    z = torch.zeros_like(c)
+    theta = torch.stack([torch.stack([c, -s, z], 1), torch.stack([s, c, z], 1)], 1)
+    grid = F.affine_grid(theta, list(f.shape), align_corners=False)
+    return F.grid_sample(f, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
 class SeedModel(nn.Module):
@@ -104,7 +138,7 @@ class SeedModel(nn.Module):
 
     # -- forward -----------------------------------------------------------------------------------
     def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None, aux_levels: tuple = (),
-                score_yaw: torch.Tensor | None = None):
+                score_yaw: torch.Tensor | None = None, probe: tuple | None = None, yaw_search: tuple | None = None):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
         the read-out translation [m] (east, north), ``prob`` [B, N, N], and ``level_scores`` (level ->
@@ -113,7 +147,10 @@ class SeedModel(nn.Module):
         The network is fully convolutional: ``sat`` may be larger than ``cfg.sat_px`` (same m/px) to
         search further; ``search_m`` (default ``cfg.search_m``) is the correlation's half range.
         ``score_yaw`` [B] (training only, ``TrainConfig.triplet_at = "truth"``): correlate at this yaw
-        instead of the optimizer's estimate."""
+        instead of the optimizer's estimate. ``probe`` (training only, ``TrainConfig.rotation_negatives``):
+        (yaws [B, P], t [B, 2]); adds ``probe`` (level -> [B, P]), the mean cosine of the features
+        synthesised at each (yaw, t) with the satellite features (see ``aligned_cosine``). ``yaw_search``
+        (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`."""
         cfg = self.cfg
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
@@ -130,6 +167,8 @@ class SeedModel(nn.Module):
                 yaw = yaw + torch.deg2rad(d[:, 0])
                 t = t + d[:, 1:]
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
+        if yaw_search is not None:
+            yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         level_scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S,
                                          (*aux_levels, LEVELS[-1]))
         scores = level_scores.pop(LEVELS[-1])
@@ -137,8 +176,54 @@ class SeedModel(nn.Module):
         mpp = cfg.sat_m_per_px * lv
         best = subpixel_argmax(scores.detach())  # (du, dv) px
         t_hat = torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
-        return {"poses": poses, "yaw": yaw, "scores": scores, "prob": probability(scores.detach()), "t": t_hat,
-                "level_scores": level_scores}
+        out = {"poses": poses, "yaw": yaw, "scores": scores, "prob": probability(scores.detach()), "t": t_hat,
+               "level_scores": level_scores}
+        if probe is not None:
+            out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
+        return out
+
+    def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,
+                   sat_px: int | None = None) -> torch.Tensor:
+        """A rotation search around ``yaw`` [B]: the candidate yaw + delta (``deltas_deg``, evenly spaced)
+        whose correlation peak at ``level`` is highest, refined between its neighbours by a quadratic fit
+        of the peak scores; [B]. The features are synthesised once, at ``yaw``; each candidate's are
+        that map rotated by its delta about the vehicle (the grid centre, t = 0) — what synthesis at the
+        candidate yaw gives up to resampling and the decoder's convolutions — at a fraction of the cost."""
+        B = yaw.shape[0]
+        d = torch.as_tensor(deltas_deg, dtype=yaw.dtype, device=yaw.device)
+        P = d.shape[0]
+        zero = torch.zeros(B, 2, dtype=yaw.dtype, device=yaw.device)
+        f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, zero, upto=level, sat_px=sat_px)[level]
+        rot = torch.deg2rad(d).repeat(B)
+        fr, mr = rotate_overhead(f.repeat_interleave(P, 0), rot), rotate_overhead(m.repeat_interleave(P, 0), rot)
+        sc = self._correlate(fr, (mr > 0.5).to(fr.dtype), fs, us, level, search_m)
+        peak = sc.flatten(1).max(1).values.reshape(B, P)
+        i = peak.argmax(1)
+        shift = torch.zeros(B, dtype=yaw.dtype, device=yaw.device)
+        inner = (i > 0) & (i < P - 1)
+        if P >= 3 and bool(inner.any()):
+            j = i.clamp(1, P - 2)
+            a, c0, c = (peak.gather(1, (j + k)[:, None])[:, 0] for k in (-1, 0, 1))
+            den = a - 2 * c0 + c
+            frac = torch.where(den.abs() > 1e-12, 0.5 * (a - c) / den, torch.zeros_like(den)).clamp(-0.5, 0.5)
+            shift = torch.where(inner, frac * (d[1] - d[0]), shift)
+        return yaw + torch.deg2rad(d[i] + shift)
+
+    def aligned_cosine(self, fg, fs, K, R_cv, t_vc, yaws, t, sat_px: int | None = None) -> dict:
+        """Mean cosine over the seen cells between the ground features synthesised at each pose
+        (``yaws`` [B, P] with ``t`` [B, 2]) and the satellite features, per level: level -> [B, P].
+        At the true t, a feature that tells headings apart scores highest at the true yaw."""
+        B, P = yaws.shape
+        rep = lambda x: x.repeat_interleave(P, 0)
+        syn = self.synthesize([rep(f) for f in fg], rep(K), R_cv, t_vc, yaws.reshape(-1), rep(t), upto=LEVELS[-1],
+                              sat_px=sat_px)
+        out = {}
+        for lv in LEVELS:
+            f, m = syn[lv]
+            s = rep(fs[LEVELS.index(lv)])
+            cos = ((f * s).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3)).clamp(min=1.0)
+            out[lv] = cos.reshape(B, P)
+        return out
 
     def search_radius(self, level: int, search_m: float | None = None) -> int:
         """Half size [cells] of the correlation's search window at ``level``."""
@@ -153,18 +238,28 @@ class SeedModel(nn.Module):
         B = yaw.shape[0]
         zero = torch.zeros(B, 2, dtype=yaw.dtype, device=yaw.device)
         syn = self.synthesize(fg, K, R_cv, t_vc, yaw, zero, upto=min(levels), sat_px=sat_px)
-        out = {}
-        for lv in levels:
-            f, m = syn[lv]
-            radius = self.search_radius(lv, search_m)
-            n = f.shape[-1]
-            h = n - 2 * radius
-            if h < 4:
-                raise ValueError("the tile is too small for the search range")
-            c0 = (n - h) // 2
-            tmpl, tm = f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h]
-            scores = masked_ncc(fs[LEVELS.index(lv)], tmpl, tm, radius)
+        return {lv: self._correlate(*syn[lv], fs, us, lv, search_m) for lv in levels}
+
+    def _correlate(self, f, m, fs, us, lv: int, search_m: float | None = None) -> torch.Tensor:
+        """Scores [B, N, N] of the central template of ``f`` (mask ``m``) synthesised at t = 0, slid over
+        the satellite features of level ``lv`` (uncertainty-guided at the read-out level if configured)."""
+        radius = self.search_radius(lv, search_m)
+        n = f.shape[-1]
+        h = n - 2 * radius
+        if h < 4:
+            raise ValueError("the tile is too small for the search range")
+        c0 = (n - h) // 2
+        tmpl, tm = f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h]
+        sat = fs[LEVELS.index(lv)]
+        B = sat.shape[0]
+        if f.shape[0] != B:  # several templates per query (a rotation search): the map transformed once
+            P = f.shape[0] // B
+            scores = masked_ncc(sat[:, None], tmpl.reshape(B, P, *tmpl.shape[1:]), tm.reshape(B, P, *tm.shape[1:]), radius)
+            scores = scores.reshape(B * P, *scores.shape[2:])
             if lv == LEVELS[-1] and self.cfg.use_uncertainty:
-                scores = uncertainty_guided(scores, us, radius)
-            out[lv] = scores
-        return out
+                scores = uncertainty_guided(scores, us.repeat_interleave(P, 0), radius)
+            return scores
+        scores = masked_ncc(sat, tmpl, tm, radius)
+        if lv == LEVELS[-1] and self.cfg.use_uncertainty:
+            scores = uncertainty_guided(scores, us, radius)
+        return scores

@@ -32,6 +32,15 @@ class SeedLocalizer:
         extra = max(0.0, search_half_m - cfg.search_m)
         return cfg.sat_px + 32 * int(math.ceil(2 * extra / cfg.sat_m_per_px / 32))
 
+    def yaw_search_for(self, rotation_range_deg: float) -> tuple | None:
+        """The checkpoint's rotation search (``SeedConfig.yaw_search``) kept within the query's stated
+        heading range (+- half of it); None when off or when fewer than three candidates remain."""
+        ys = self.model.cfg.yaw_search()
+        if ys is None:
+            return None
+        kept = tuple(d for d in ys[0] if abs(d) <= 0.5 * rotation_range_deg + 1e-9)
+        return (kept, ys[1]) if len(kept) >= 3 else None
+
     def _inputs(self, q: Query):
         cfg = self.model.cfg
         S = self.sat_px_for(0.5 * q.search_range_m)
@@ -55,7 +64,7 @@ class SeedLocalizer:
         ground, sat, K, geo = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount)
         out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([q.prior_yaw_rad], dtype=torch.float32),
-                         search_m=0.5 * q.search_range_m)
+                         search_m=0.5 * q.search_range_m, yaw_search=self.yaw_search_for(q.rotation_range_deg))
         t = out["t"][0].numpy().astype(float)
         xy = np.asarray(q.tile_geo.center_xy, float) + t
         p = out["prob"][0].numpy()

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from tqdm import tqdm
 
 import frames
@@ -58,9 +59,21 @@ class TrainConfig:
     # despite the rotation error (rotation-tolerant features, which starves the optimizer's heading; see
     # issue 4's fifth-session note); "truth" is the experiment against that.
     triplet_at: str = "estimate"
+    # Rotation negatives: per sample, this many wrong headings (the true one +- a magnitude uniform in
+    # ``rotation_negative_deg``, random sign) at the true translation; a triplet term per level,
+    # softplus(gamma (cos_wrong - cos_true)) on the mean feature cosine (``SeedModel.aligned_cosine``),
+    # added to the correlation loss. The read-out's triplet has no negative at another heading, so nothing
+    # asks the features to tell headings apart (the fifth session's rotation search over the shipped
+    # features found heading < 1 deg for 8-16 % of test2 pairs); 0 = off (the paper's objective).
+    rotation_negatives: int = 0
+    rotation_negative_deg: tuple[float, float] = (1.0, 10.0)
 
     def __post_init__(self) -> None:
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
+        lo, hi = self.rotation_negative_deg
+        if self.rotation_negatives < 0 or not 0 < lo <= hi:
+            raise CvloopError(f"rotation_negatives {self.rotation_negatives} / rotation_negative_deg "
+                              f"{list(self.rotation_negative_deg)}: a count >= 0 and 0 < min <= max [deg]")
         if self.triplet_at not in ("estimate", "truth"):
             raise CvloopError(f"triplet_at {self.triplet_at!r}: 'estimate' or 'truth'")
         if bad or LEVELS[-1] not in self.triplet_levels:
@@ -231,20 +244,36 @@ def _terminate_as_interrupt() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
+def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:
+    """(yaws [B, 1 + n] (the true yaw first, then ``n`` wrong ones), t [B, 2] the true translation)."""
+    yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
+    B = yaw_true.shape[0]
+    mag = deg[0] + (deg[1] - deg[0]) * torch.rand(B, n, generator=gen)
+    sign = torch.randint(0, 2, (B, n), generator=gen) * 2 - 1
+    wrong = yaw_true[:, None] + torch.deg2rad(mag * sign)
+    return torch.cat([yaw_true[:, None], wrong], dim=1), b.target[:, 1:]
+
+
 def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels,
-             triplet_at: str = "estimate"):
+             triplet_at: str = "estimate", probe: tuple | None = None):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
-    returns (loss, pose L1, triplet (the mean over ``triplet_levels``), {level: triplet}). The triplet's
-    correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at the true one."""
+    returns (loss, pose L1, correlation loss, {level: triplet, and "rot": the rotation term}). The
+    triplet's correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at the
+    true one; ``probe`` (from :func:`rotation_probe`) adds the rotation-negative term (``TrainConfig``)."""
     model = getattr(net, "module", net)  # DDP wraps the model
     aux = tuple(lv for lv in triplet_levels if lv != LEVELS[-1])
     score_yaw = b.yaw0 + torch.deg2rad(b.target[:, 0]) if triplet_at == "truth" else None
-    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw)
+    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw, probe=probe)
     scores = {**outp["level_scores"], LEVELS[-1]: outp["scores"]}
     per_level = {lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))
                  for lv in triplet_levels}
     lp = pose_l1(outp["poses"], b.target)
     lt = torch.stack(list(per_level.values())).mean()
+    if probe is not None:
+        cos = outp["probe"]
+        rot = torch.stack([F.softplus(10.0 * (cos[lv][:, 1:] - cos[lv][:, :1])).mean() for lv in triplet_levels]).mean()
+        lt = lt + rot
+        per_level = {**per_level, "rot": rot}
     loss = kendall(lp, lt)
     optim.zero_grad()
     loss.backward()
@@ -253,7 +282,8 @@ def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...]
 
 
 def _log_columns(tc: TrainConfig) -> list[str]:
-    return ["step", "loss", "pose_l1", "triplet", *[f"triplet_{lv}" for lv in tc.triplet_levels], "lr",
+    rot = ["triplet_rot"] if tc.rotation_negatives else []
+    return ["step", "loss", "pose_l1", "triplet", *[f"triplet_{lv}" for lv in tc.triplet_levels], *rot, "lr",
             "samples_per_s", "wall_s"]
 
 
@@ -279,7 +309,12 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
     for g in optim.param_groups:
         g["lr"] = lr
-    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at)
+    probe = None
+    if tc.rotation_negatives:
+        # Drawn from (seed, step, rank) alone: a resumed run draws what an uninterrupted one would.
+        g = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + rank)
+        probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g)
+    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe)
     step += 1
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):
@@ -306,12 +341,22 @@ def train_command(args) -> int:
     return 0
 
 
-def export_checkpoint(src: str | Path, dst: str | Path) -> Path:
+def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None = None) -> Path:
     """A checkpoint to ship: ``src`` without its optimiser state (a third of the size; it cannot be
     ``--resume``d, only loaded), with ``init_from`` made relative to the repository root when it points
-    into the repository (no path of the training machine goes into a commit)."""
+    into the repository (no path of the training machine goes into a commit). ``model_set`` changes
+    fields of the model configuration that do not touch the weights (the serving ones, e.g.
+    ``yaw_search_deg``); the result must still load strictly."""
     ckpt = load_checkpoint(src)
     ckpt.pop("optim", None)
+    if model_set:
+        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level"}
+        bad = sorted(set(model_set) - serving)
+        if bad:
+            raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
+        model_cfg = {**ckpt["config"]["model"], **model_set}
+        SeedConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in model_cfg.items()})  # validates
+        ckpt["config"]["model"] = model_cfg
     init = ckpt["config"]["train"].get("init_from")
     if init:
         root = Path(__file__).resolve().parent.parent
@@ -330,5 +375,17 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(prog="python -m localizer.train", description="export a checkpoint to ship")
     ap.add_argument("src")
     ap.add_argument("dst")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a serving field of the model configuration, e.g. yaw_search_deg=5 (repeatable)")
     a = ap.parse_args()
-    print(f"wrote {export_checkpoint(a.src, a.dst)}")
+    sets = {}
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        try:
+            sets[k] = int(v) if k == "yaw_search_level" else float(v)
+        except ValueError:
+            ap.error(f"--set {kv}: FIELD=NUMBER")
+    try:
+        print(f"wrote {export_checkpoint(a.src, a.dst, sets)}")
+    except CvloopError as exc:
+        raise SystemExit(f"python -m localizer.train: {exc}") from None

@@ -161,3 +161,91 @@ def test_a_larger_satellite_input_searches_further_with_the_same_weights():
     assert base["scores"].shape[-1] == 2 * math.ceil(CPU.search_m / mpp) + 1
     assert wide["scores"].shape[-1] == 2 * math.ceil(50.0 / mpp) + 1
     assert float(wide["t"].abs().max()) <= 50.0 + mpp
+
+
+def test_the_rotation_search_picks_the_yaw_of_the_highest_peak_refined_between_candidates(monkeypatch):
+    """search_yaw with the correlation replaced by a known peak-vs-yaw curve (a parabola, which its
+    quadratic refinement recovers exactly), then the real correlation end to end through forward."""
+    import dataclasses
+    import math
+
+    import frames
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices, scale_intrinsics
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4, heads=2,
+                              optimizer_dim=8, window=4, search_m=16.0, yaw_search_deg=3.0, yaw_search_step_deg=1.0)
+    assert cfg.yaw_search() == ((-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0), 4)
+    assert dataclasses.replace(cfg, yaw_search_deg=0.0).yaw_search() is None
+    import pytest
+
+    from sim.errors import CvloopError
+
+    with pytest.raises(CvloopError, match="a level of"):
+        dataclasses.replace(cfg, yaw_search_level=3)
+    from localizer.seed import SeedLocalizer
+
+    # Served: the search stays within the query's stated heading range.
+    loc = SeedLocalizer(SeedModel(cfg))
+    assert loc.yaw_search_for(20.0) == cfg.yaw_search() and loc.yaw_search_for(4.0)[0] == (-2.0, -1.0, 0.0, 1.0, 2.0)
+    assert loc.yaw_search_for(1.0) is None
+    model = SeedModel(cfg).eval()
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None]
+    K = K.repeat(2, 1, 1)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    yaw0 = torch.tensor([0.3, -1.2])
+    best = yaw0 + torch.deg2rad(torch.tensor([1.4, -2.3]))  # what the fake curve peaks at
+    ground, sat = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128)
+    with torch.no_grad():
+        fg = model.ground_net(ground)
+        fs, us = model.sat_net(sat)
+        real = SeedModel._correlate
+        deltas = torch.tensor(cfg.yaw_search()[0])
+
+        def fake(self, f, m, fs_, us_, lv, search_m=None):  # rows: query b's candidate k at b * 7 + k
+            assert lv == 4 and f.shape[0] == 2 * 7
+            cand = yaw0.repeat_interleave(7) + torch.deg2rad(deltas.repeat(2))
+            d = torch.rad2deg(cand - best.repeat_interleave(7))
+            return (-(d ** 2))[:, None, None] * torch.ones(1, 5, 5)
+
+        monkeypatch.setattr(SeedModel, "_correlate", fake)
+        got = model.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw0, cfg.yaw_search()[0], 4)
+        monkeypatch.setattr(SeedModel, "_correlate", real)
+        assert torch.allclose(got, best, atol=1e-5)
+        # Through forward with the real correlation: the heading moves at most the search's half range
+        # from the optimizer's, and the read-out is taken at the searched heading.
+        plain = model(ground, sat, K, R_cv, t_vc, yaw0)
+        searched = model(ground, sat, K, R_cv, t_vc, yaw0, yaw_search=cfg.yaw_search())
+        moved = torch.rad2deg(searched["yaw"] - plain["yaw"]).abs()
+        assert bool((moved <= 3.0 + 1e-4).all())
+        at = model.level_scores(fg, fs, us, K, R_cv, t_vc, searched["yaw"], None, 128, (2,))[2]
+        assert torch.allclose(searched["scores"], at, atol=1e-5)
+        assert math.isfinite(float(searched["t"].abs().sum()))
+
+
+def test_an_overhead_map_rotated_about_the_vehicle_is_the_map_synthesised_at_the_rotated_yaw():
+    """rotate_overhead (the rotation search's shortcut) against the geometry projection itself."""
+    import math
+
+    import torch.nn.functional as F
+
+    import frames
+    from localizer.model import rotate_overhead
+    from localizer.projection import camera_matrices, overhead_grid, project_to_overhead, scale_intrinsics
+
+    torch.manual_seed(0)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 256 / 1024)[None]
+    feat = F.avg_pool2d(torch.rand(1, 4, 66, 258), 3, 1)  # ground features, 64 x 256
+    grid = overhead_grid(128, 128, 0.8)
+    t0 = torch.zeros(1, 2)
+    base, _ = project_to_overhead(feat, K, R_cv, t_vc, torch.tensor([0.4]), t0, grid)
+    want, seen = project_to_overhead(feat, K, R_cv, t_vc, torch.tensor([0.4 + math.radians(6)]), t0, grid)
+    cos = {}
+    for sign in (1, -1):
+        got = rotate_overhead(base, torch.tensor([sign * math.radians(6)]))
+        m = (seen > 0) & (got.abs().sum(1, keepdim=True) > 0)
+        x, y = (got * m).flatten(), (want * m).flatten()
+        cos[sign] = float(F.cosine_similarity(x - x.mean(), y - y.mean(), dim=0))
+    assert cos[1] > 0.98 and cos[1] - cos[-1] > 0.02

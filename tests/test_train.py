@@ -81,6 +81,64 @@ def test_the_triplet_loss_reaches_the_coarse_features_only_when_their_level_is_s
     assert grads[(2,)] < 1e-12 < grads[(8, 4, 2)]
 
 
+def test_rotation_negatives_resume_like_an_uninterrupted_run_and_are_logged(tmp_path):
+    """The wrong headings are drawn from (seed, step, rank): a resumed run draws the same ones."""
+    def config(steps):
+        p = tmp_path / f"rot{steps}.toml"
+        p.write_text(TINY.replace("STEPS", str(steps)).replace("[train]", "[train]\nrotation_negatives = 2\ntriplet_at = \"truth\""))
+        return str(p)
+
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert main(["train", "--config", config(3), "--out", str(straight), "--quiet"]) == 0
+    assert main(["train", "--config", config(3), "--out", str(split), "--until", "2", "--quiet"]) == 0
+    assert main(["train", "--config", config(3), "--out", str(split), "--resume", "--quiet"]) == 0
+    a, b = load_checkpoint(straight / "checkpoint.pt"), load_checkpoint(split / "checkpoint.pt")
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    header, *rows = (straight / "train_log.csv").read_text().splitlines()
+    col = header.split(",").index("triplet_rot")
+    assert len(rows) == 3 and all(0.0 < float(r.split(",")[col]) < 20.0 for r in rows)
+
+
+def test_the_rotation_term_compares_the_true_heading_with_wrong_ones_and_reaches_the_features():
+    import dataclasses
+
+    import frames
+    from localizer.data import PairGenerator
+    from localizer.losses import KendallWeights
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices
+    from localizer.train import optimise, rotation_probe
+
+    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4, heads=2,
+                              optimizer_dim=8, window=4, search_m=16.0)
+    batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
+    yaws, t = rotation_probe(batch, 3, (2.0, 6.0), torch.Generator().manual_seed(0))
+    true = batch.yaw0 + torch.deg2rad(batch.target[:, 0])
+    off = torch.rad2deg(yaws[:, 1:] - true[:, None]).abs()
+    assert yaws.shape == (2, 4) and torch.allclose(yaws[:, 0], true) and torch.equal(t, batch.target[:, 1:])
+    assert bool(((off >= 2.0 - 1e-4) & (off <= 6.0 + 1e-4)).all())
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    torch.manual_seed(0)
+    model, kendall = SeedModel(cfg), KendallWeights(init_pose=50.0)  # the pose loss is off
+    # The probe's column 0 is the features' cosine at the true pose: the same synthesis as the model's own.
+    with torch.no_grad():
+        fg, (fs, _) = model.ground_net(batch.ground), model.sat_net(batch.sat)
+        cos = model.aligned_cosine(fg, fs, batch.K, R_cv, t_vc, yaws, t)
+        f, m = model.synthesize(fg, batch.K, R_cv, t_vc, true, t, upto=2)[2]
+        ref = ((f * fs[2]).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3))
+    assert torch.allclose(cos[2][:, 0], ref, atol=1e-5)
+    optim = torch.optim.SGD(list(model.parameters()) + list(kendall.parameters()), lr=0.0)
+    _, _, lt, per = optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth", (yaws, t))
+    assert torch.isclose(lt, per[2] + per["rot"])
+    want = torch.nn.functional.softplus(10.0 * (cos[2][:, 1:] - cos[2][:, :1])).mean()
+    assert torch.isclose(per["rot"], want, atol=1e-5)  # lr 0: the same weights as above
+    with_probe = model.sat_net.out[2].weight.grad.clone()
+    optim.zero_grad()
+    optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth")
+    assert not torch.allclose(with_probe, model.sat_net.out[2].weight.grad)  # the term reaches the features
+
+
 def test_bad_triplet_levels_are_clear_errors(tmp_path):
     from localizer.train import TrainConfig
 
@@ -88,6 +146,8 @@ def test_bad_triplet_levels_are_clear_errors(tmp_path):
         TrainConfig(triplet_levels=(8, 4))
     with pytest.raises(CvloopError, match="levels are"):
         TrainConfig(triplet_levels=(16, 2))
+    with pytest.raises(CvloopError, match="rotation_negatives"):
+        TrainConfig(rotation_negatives=2, rotation_negative_deg=(5.0, 1.0))
 
 
 def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
@@ -248,6 +308,11 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
     run = load_checkpoint(tmp_path / "gp" / "checkpoint.pt")
     assert "optim" not in shipped and all(torch.equal(shipped["model"][k], v) for k, v in run["model"].items())
     assert shipped["config"]["train"]["init_from"] == "checkpoint.pt"  # outside the repository: the name alone
+    # Serving fields may be set on export; the weights' fields may not.
+    served = export_checkpoint(tmp_path / "gp" / "checkpoint.pt", tmp_path / "gp-ys.pt", {"yaw_search_deg": 4.0})
+    assert model_from_checkpoint(served).cfg.yaw_search() == (tuple(float(k) for k in range(-4, 5)), 4)
+    with pytest.raises(CvloopError, match="only the serving fields"):
+        export_checkpoint(tmp_path / "gp" / "checkpoint.pt", tmp_path / "bad.pt", {"width": 8})
     # A checkpoint of another width is not an ablation of this model.
     wide = SeedModel(dataclasses.replace(gp_cfg, width=8))
     with pytest.raises(CvloopError, match="does not fit"):
@@ -256,8 +321,6 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
 
 @pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
 def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(name):
-    import dataclasses
-
     from localizer.losses import KendallWeights
     from localizer.model import SeedModel
     from localizer.seed import CHECKPOINT_DIR
@@ -269,7 +332,6 @@ def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(nam
     assert bool(left_over) == (name == "seed-gp")
     # ... and the shipped ablation is that configuration, loaded strictly.
     shipped = load_checkpoint(CHECKPOINT_DIR / f"{name}-cpu.pt")
-    assert shipped["config"]["model"] == dataclasses.asdict(cfg.model)
     assert shipped["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}-cpu.pt").cfg == cfg.model
 
