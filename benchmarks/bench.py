@@ -30,7 +30,7 @@ def env_steps_per_s(scenario: str, world: str | None, steps: int) -> float:
 
     env = CrossViewLoopEnv(scenario, world=world, images="always")
     env.reset(seed=0)
-    action = np.zeros(4, np.float32)
+    action = env.make_action(np.zeros(4, np.float32))
     env.step(action)
     t0, n = time.perf_counter(), 0
     while n < steps:
@@ -63,7 +63,7 @@ def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, f
     while len(queries) < n:
         if obs["fix_due"]:
             queries.append(_query(env, obs, info))
-        obs, _, term, trunc, info = env.step(np.zeros(4, np.float32))
+        obs, _, term, trunc, info = env.step(env.make_action(np.zeros(4, np.float32)))
         if term or trunc:
             obs, info = env.reset(seed=len(queries) + 1)
     env.close()

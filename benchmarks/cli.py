@@ -103,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="runs/bench")
     b.add_argument("--scenario", default="default")
     b.add_argument("--world", default=None)
-    b.add_argument("--threads", type=int, default=1, help="numba / OpenCV threads (default 1: one core)")
+    b.add_argument("--threads", type=int, default=1, help="numba, OpenCV and torch threads (default 1: one core)")
     b.add_argument("--n", type=int, default=100, help="repetitions per timing")
     b.set_defaults(func=_bench)
     r = sub.add_parser("render", help="one ground image and one satellite tile (or the whole map with --map)")
