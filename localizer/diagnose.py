@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 import frames
-from localizer.model import LEVELS, SeedModel
+from localizer.model import LEVELS, SeedModel, mean_cosine
 from localizer.projection import camera_matrices
 
 OFFSETS = np.arange(-10.0, 10.5, 2.0)
@@ -46,7 +46,7 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
                 else:
                     t[:, 0] += float(o)
                 f, m = model.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=sat.shape[-1])[lv]
-                cos.append(((f * s).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3)).clamp(min=1.0))
+                cos.append(mean_cosine(f, s, m))
             out[(lv, kind)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
     return out
 

@@ -78,6 +78,12 @@ PAPER = SeedConfig(name="paper", ground_hw=(256, 1024), sat_px=512, sat_m_per_px
 CPU = SeedConfig()
 
 
+def mean_cosine(f: torch.Tensor, s: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """Mean over the seen cells (mask ``m`` [B, 1, H, W]) of the cosine between unit-length feature maps
+    ``f`` and ``s`` [B, C, H, W]: [B]."""
+    return ((f * s).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3)).clamp(min=1.0)
+
+
 def rotate_overhead(f: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """Overhead maps [N, C, H, W] (u east, v south, square cells) rotated about their centre: the map a
     vehicle at the centre would see with its yaw larger by ``angle`` [N] rad (counter-clockwise)."""
@@ -220,9 +226,7 @@ class SeedModel(nn.Module):
         out = {}
         for lv in LEVELS:
             f, m = syn[lv]
-            s = rep(fs[LEVELS.index(lv)])
-            cos = ((f * s).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3)).clamp(min=1.0)
-            out[lv] = cos.reshape(B, P)
+            out[lv] = mean_cosine(f, rep(fs[LEVELS.index(lv)]), m).reshape(B, P)
         return out
 
     def search_radius(self, level: int, search_m: float | None = None) -> int:
@@ -255,11 +259,9 @@ class SeedModel(nn.Module):
         if f.shape[0] != B:  # several templates per query (a rotation search): the map transformed once
             P = f.shape[0] // B
             scores = masked_ncc(sat[:, None], tmpl.reshape(B, P, *tmpl.shape[1:]), tm.reshape(B, P, *tm.shape[1:]), radius)
-            scores = scores.reshape(B * P, *scores.shape[2:])
-            if lv == LEVELS[-1] and self.cfg.use_uncertainty:
-                scores = uncertainty_guided(scores, us.repeat_interleave(P, 0), radius)
-            return scores
-        scores = masked_ncc(sat, tmpl, tm, radius)
+            scores, us = scores.reshape(B * P, *scores.shape[2:]), us.repeat_interleave(P, 0)
+        else:
+            scores = masked_ncc(sat, tmpl, tm, radius)
         if lv == LEVELS[-1] and self.cfg.use_uncertainty:
             scores = uncertainty_guided(scores, us, radius)
         return scores
