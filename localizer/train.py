@@ -5,7 +5,7 @@
 ``config.json``; ``train_log.csv`` gets a row per logged step; ``checkpoint.pt`` (model, optimizer,
 Kendall weights, step, generator state) is written atomically every ``checkpoint_every`` steps and
 at the end. ``--resume`` continues from it. Under ``torchrun`` (WORLD_SIZE > 1) every rank draws its
-own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes. An interrupt or SIGTERM writes a checkpoint before stopping.
+own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes. An interrupt or SIGTERM stops after the step in flight and writes its checkpoint.
 """
 
 from __future__ import annotations
@@ -215,33 +215,55 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     t0 = time.perf_counter()
     n_seen = 0
     last = min(tc.steps, until) if until is not None else tc.steps
-    _terminate_as_interrupt()
-    try:
-        while step < last:
-            step, row, n_seen = _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log,
-                                      ckpt_path, t0, n_seen, row)
-            bar.update(1)
-    except KeyboardInterrupt:
-        if rank == 0:
-            save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
-        raise
+    with _StopBetweenSteps() as stop:
+        try:
+            while step < last:
+                step, row, n_seen = _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank,
+                                          log, ckpt_path, t0, n_seen, row)
+                bar.update(1)
+                if stop.requested:
+                    raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            if rank == 0:
+                save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
+            raise
     if rank == 0:
         save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
     bar.close()
     return row, model
 
 
-def _terminate_as_interrupt() -> None:
-    """SIGTERM (a scheduler's or `kill`'s stop; background jobs do not receive SIGINT) raises
-    KeyboardInterrupt, so that the interrupt path writes a checkpoint."""
-    import signal
-    import threading
+class _StopBetweenSteps:
+    """SIGINT and SIGTERM (a scheduler's or `kill`'s stop; background jobs do not receive SIGINT) only
+    mark a stop, which the loop takes after the step in flight: the checkpoint then holds a whole step
+    (its weights, optimiser moments, data stream and step number agree), never one cut in the middle of
+    a step. A second signal stops at once (a KeyboardInterrupt from wherever the step is). Outside the
+    main thread (no signal handlers there) it does nothing."""
 
-    def handler(signum, frame):
-        raise KeyboardInterrupt
+    def __init__(self):
+        self.requested = False
+        self._old = {}
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
 
 
 def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:

@@ -277,6 +277,36 @@ def test_sigterm_writes_a_checkpoint(tmp_path):
     assert step >= logged >= 3  # the step it had reached when stopped, at least the last logged one
 
 
+def test_a_stop_in_the_middle_of_a_step_checkpoints_that_whole_step(tmp_path, monkeypatch):
+    """SIGTERM arriving after the third optimiser update, before the loop counts it: the checkpoint is
+    that of an uninterrupted three-step run (weights and step agree), not weights of step 3 labelled 2."""
+    import signal
+
+    import localizer.train as lt
+
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
+    assert main(["train", "--config", _config(tmp_path, 10), "--out", str(straight), "--until", "3", "--quiet"]) == 0
+    real, calls = lt.optimise, []
+
+    def optimise_then_term(*a, **k):
+        out = real(*a, **k)
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return out
+
+    monkeypatch.setattr(lt, "optimise", optimise_then_term)
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        lt.train(lt.load_config(_config(tmp_path, 10)), stopped, progress=False)
+    assert len(calls) == 3
+    a, b = load_checkpoint(straight / "checkpoint.pt"), load_checkpoint(stopped / "checkpoint.pt")
+    assert a["step"] == b["step"] == 3
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert signal.getsignal(signal.SIGTERM) == before  # the train loop's handler is taken down again
+
+
 def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_path):
     import dataclasses
 
