@@ -80,6 +80,10 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
             obs, _reward, terminated, truncated, info = env.step(action)
             step_ms.append((time.perf_counter() - t0) * 1000.0)
             i += 1
+            if pending is not None:
+                q, fix = pending
+                # The single fix's own error (before fusion), against the truth when it was asked for.
+                info["fix_error"] = tuple(float(e) for e in frames.pose_errors(fix.xy, fix.yaw_rad, *q.truth))
             rows.append(info)
             if recorder is not None:
                 if pending is not None:
@@ -126,6 +130,7 @@ def summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status) -> dic
         return np.array([r[key] for r in rows], float) if rows else np.zeros(0)
 
     errors = error_block(col("longitudinal_m"), col("lateral_m"), col("heading_deg"))
+    fe = np.array([r["fix_error"] for r in rows if "fix_error" in r], float).reshape(-1, 3)
     base = error_block(col("odometry_longitudinal_m"), col("odometry_lateral_m"), col("odometry_heading_deg"))
     final_loc = errors["position_m"]["final"]
     final_odo = base["position_m"]["final"]
@@ -135,6 +140,8 @@ def summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status) -> dic
         "duration_s": float(rows[-1]["time_s"] - rows[0]["time_s"]) if rows else 0.0,
         "fixes": {"attempted": counts.attempted, "accepted": counts.accepted, "rejected": counts.rejected},
         "errors": errors, "baseline_odometry": base,
+        # What the fixes alone were worth (each against the truth at its query; "final" = the last fix).
+        **({"single_fix": error_block(fe[:, 0], fe[:, 1], fe[:, 2])} if len(fe) else {}),
         "drift_reduction": drift_reduction(final_odo, final_loc) if rows else float("nan"),
         "timing": {"localizer_ms_median": float(np.median(loc_ms)) if loc_ms else None,
                    "step_ms_median": float(np.median(step_ms)) if step_ms else None},
@@ -155,13 +162,18 @@ SERIES = ("time_s", "distance_m", "longitudinal_m", "lateral_m", "heading_deg", 
           "odometry_lateral_m", "odometry_heading_deg")
 
 
+FIX_SERIES = ("fix_longitudinal_m", "fix_lateral_m", "fix_heading_deg")
+
+
 def _series(path: Path, rows) -> None:
-    """Per-step errors as CSV (signed; metres, degrees), plus the fix outcome and lane offset."""
-    lines = [",".join(SERIES + ("fix_applied", "lane_offset_m"))]
+    """Per-step errors as CSV (signed; metres, degrees), plus the fix outcome, the single fix's own
+    errors (on the steps that had a fix) and the lane offset."""
+    lines = [",".join(SERIES + ("fix_applied",) + FIX_SERIES + ("lane_offset_m",))]
     for r in rows:
         fix = "" if r["fix_applied"] is None else str(int(r["fix_applied"]))
+        fe = ",".join(f"{e:.4f}" for e in r["fix_error"]) if "fix_error" in r else ",,"
         lane = f"{r['control']['lane_offset_m']:.4f}" if r.get("control") else ""
-        lines.append(",".join(f"{r[k]:.4f}" for k in SERIES) + f",{fix},{lane}")
+        lines.append(",".join(f"{r[k]:.4f}" for k in SERIES) + f",{fix},{fe},{lane}")
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -191,15 +203,27 @@ def plot_errors(path: Path, rows: list[dict], summary: dict) -> None:
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
     panels = [("lateral_m", "lateral [m]"), ("longitudinal_m", "longitudinal [m]"), ("heading_deg", "heading [deg]"),
               ("position_m", "position [m]")]
+    col = {"longitudinal_m": 0, "lateral_m": 1, "heading_deg": 2}
     for ax, (key, label) in zip(axes, panels):
         odo = [r.get(f"odometry_{key}", None) for r in rows]
         if key == "position_m":
             odo = [math.hypot(r["odometry_longitudinal_m"], r["odometry_lateral_m"]) for r in rows]
+        est = np.array([r[key] for r in rows], float)
         ax.plot(d, odo, color="tab:orange", lw=1.0, label="odometry only")
-        ax.plot(d, [r[key] for r in rows], color="tab:purple", lw=1.0, label=summary["localizer"])
-        fixes = [(dd, r[key]) for dd, r in zip(d, rows) if r["fix_applied"]]
+        fixes = [(dd, r["fix_error"]) for dd, r in zip(d, rows) if "fix_error" in r]
+        fe = np.zeros(0)
         if fixes:
-            ax.plot(*zip(*fixes), ".", ms=2, color="tab:green", label="accepted fix")
+            fe = np.array([math.hypot(e[0], e[1]) if key == "position_m" else e[col[key]] for _, e in fixes])
+            ax.plot([dd for dd, _ in fixes], fe, ".", ms=2, color="tab:gray", label="single fixes (before fusion)")
+        ax.plot(d, est, color="tab:purple", lw=1.0, label=summary["localizer"])
+        # Scaled to the localizer (the estimate and most single fixes); odometry alone runs off the scale.
+        lim = max(float(np.abs(est).max()) if len(est) else 0.0,
+                  float(np.percentile(np.abs(fe), 98)) if len(fe) else 0.0, 0.5) * 1.15
+        odo_max = float(np.nanmax(np.abs(np.asarray(odo, float)))) if odo else 0.0
+        ax.set_ylim(-0.05 * lim if key == "position_m" else -lim, lim)
+        if odo_max > lim:
+            ax.text(0.99, 0.9, f"odometry only reaches {odo_max:.0f}", transform=ax.transAxes, ha="right",
+                    fontsize=7, color="tab:orange")
         ax.set_ylabel(label)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.grid(alpha=0.3)
@@ -213,10 +237,14 @@ def plot_errors(path: Path, rows: list[dict], summary: dict) -> None:
 
 
 def table(summary: dict) -> str:
-    """A Markdown table of the run: rows = error kinds, columns = median / p95 / max / final."""
+    """A Markdown table of the run: rows = error kinds x tracks (the estimate; the single fixes before fusion,
+    when there were any; odometry only), columns = mean / median / p95 / max / final."""
     lines = ["| error | track | mean | median | p95 | max | final |", "|---|---|---|---|---|---|---|"]
+    tracks = [(summary["localizer"], summary["errors"]), ("odometry only", summary["baseline_odometry"])]
+    if "single_fix" in summary:
+        tracks.insert(1, (f"{summary['localizer']}, single fixes", summary["single_fix"]))
     for key in ("lateral_m", "longitudinal_m", "heading_deg", "position_m"):
-        for track, block in ((summary["localizer"], summary["errors"]), ("odometry only", summary["baseline_odometry"])):
+        for track, block in tracks:
             s = block[key]
             lines.append(f"| {key} | {track} | {s['mean']:.2f} | {s['median']:.2f} | {s['p95']:.2f} | {s['max']:.2f} | "
                          f"{s['final']:.2f} |")

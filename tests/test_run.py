@@ -33,6 +33,17 @@ def test_a_pure_lateral_offset_is_lateral_in_the_summary(tmp_path):
     assert saved["errors"]["longitudinal_m"]["median"] < 0.2
     assert saved["complete"] is True and saved["fixes"]["accepted"] == saved["fixes"]["attempted"] > 10
     assert s["errors"] == saved["errors"]
+    # The single fixes' own errors: 2 m left, on the steps that had a fix, beside the fused estimate's.
+    assert saved["single_fix"]["lateral_m"]["median"] == pytest.approx(2.0, abs=1e-3)
+    assert saved["single_fix"]["longitudinal_m"]["max"] < 1e-3
+    import csv
+
+    with (tmp_path / "series.csv").open() as fh:
+        series = list(csv.DictReader(fh))
+    fixed = [r for r in series if r["fix_lateral_m"]]
+    assert len(fixed) == saved["fixes"]["attempted"]
+    assert all(r["fix_applied"] == "1" for r in fixed) and all(float(r["fix_lateral_m"]) > 1.99 for r in fixed)
+    assert "single fixes" in (tmp_path / "report.md").read_text()
 
 
 @pytest.fixture(scope="module")
@@ -155,3 +166,4 @@ def test_regress_bad_baseline(tmp_path, capsys):
     p.write_text("{}")
     assert main(["regress", "--baseline", str(p)]) == 2
     assert "not a regress baseline" in capsys.readouterr().err
+
