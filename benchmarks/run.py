@@ -29,7 +29,7 @@ def _query(env, obs, info) -> Query:
     prior = obs["prior"]
     truth = info["true_pose"]
     return Query(obs["ground"], obs["tile"], info["tile_geo"], prior[:2].copy(), float(prior[2]), env.core.camera.K,
-                 env.core.camera.mount, sc.prior.search_range_m, sc.prior.rotation_noise_deg,
+                 env.core.camera.mount, sc.prior.search_range_m, sc.prior.rotation_noise_for(sc.localization.fusion),
                  truth=(np.array(truth[:2]), float(truth[2])))
 
 

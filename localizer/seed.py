@@ -16,7 +16,8 @@ from localizer.model import SeedModel
 from localizer.projection import camera_matrices, scale_intrinsics
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
-SHIPPED = {"seed": "seed-cpu.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "seed-nounc-cpu.pt"}
+# seed-cpu.pt: the base run (step 6780), from which seed (seed-cpu-rot.pt) and the ablations were fine-tuned.
+SHIPPED = {"seed": "seed-cpu-rot.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "seed-nounc-cpu.pt"}
 
 
 class SeedLocalizer:

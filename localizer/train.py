@@ -50,8 +50,8 @@ class TrainConfig:
     triplet_levels: tuple[int, ...] = LEVELS
     # A checkpoint whose weights (and Kendall weights) start this run instead of a random init; the
     # optimiser state and the step count start afresh; a relative path is relative to the config file.
-    # The ablations are fine-tuned this way from the shipped seed checkpoint
-    # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``): the modules an ablation removes are the
+    # The ablations and the shipped seed are fine-tuned this way from the base seed checkpoint
+    # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``, ``seed-rot.toml``): the modules an ablation removes are the
     # only weights allowed to be missing or left over.
     init_from: str = ""
     # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's, as

@@ -92,10 +92,20 @@ class PriorConfig:
 
     rotation_noise_deg: float = 20.0  # the heading lies within prior +- rotation_noise_deg / 2
     search_range_m: float = 40.0  # the position lies within prior +- search_range_m / 2 (east and north)
+    # Under fusion "filter" the prior is the filter's estimate, whose heading is far better known than
+    # a bare prior's (or a replaced fix's): what each fix is told then (0: rotation_noise_deg).
+    filter_rotation_noise_deg: float = 0.0
 
     def __post_init__(self):
         _range("prior.rotation_noise_deg", self.rotation_noise_deg, 0.0, 360.0)
         _range("prior.search_range_m", self.search_range_m, 1.0, 200.0)
+        _range("prior.filter_rotation_noise_deg", self.filter_rotation_noise_deg, 0.0, 360.0)
+
+    def rotation_noise_for(self, fusion: str) -> float:
+        """The heading range (full width, degrees) each fix is told under ``fusion``."""
+        if fusion == "filter" and self.filter_rotation_noise_deg > 0.0:
+            return self.filter_rotation_noise_deg
+        return self.rotation_noise_deg
 
 
 @dataclass(frozen=True)

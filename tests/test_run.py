@@ -167,3 +167,22 @@ def test_regress_bad_baseline(tmp_path, capsys):
     assert main(["regress", "--baseline", str(p)]) == 2
     assert "not a regress baseline" in capsys.readouterr().err
 
+
+class RecordsRanges(LeftOfTruth):
+    """LeftOfTruth that keeps the heading range each query states."""
+
+    def __init__(self):
+        self.ranges = []
+
+    def localize(self, q: Query) -> Fix:
+        self.ranges.append(q.rotation_range_deg)
+        return super().localize(q)
+
+
+@pytest.mark.parametrize("fusion, stated", [("filter", 12.0), ("replace", 20.0)])
+def test_each_fix_is_told_the_heading_range_of_the_fusion_that_holds_the_prior(fusion, stated):
+    loc = RecordsRanges()
+    run_episode("default", loc, seed=1, out=None, progress=False, world=SMALL,
+                overrides={"route": {"length_m": 60.0}, "localization": {"fusion": fusion},
+                           "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 12.0}})
+    assert loc.ranges and set(loc.ranges) == {stated}

@@ -2,6 +2,7 @@
 
 import os
 import socket
+from pathlib import Path
 
 import pytest
 import torch
@@ -237,7 +238,9 @@ def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
     from localizer.registry import make_localizer
     from localizer.seed import CHECKPOINT_DIR
 
-    path = CHECKPOINT_DIR / "seed-cpu.pt"
+    from localizer.seed import SHIPPED
+
+    path = CHECKPOINT_DIR / SHIPPED["seed"]
     assert path.stat().st_size < 20 * 2**20
     ckpt = load_checkpoint(path)
     assert ckpt["config"]["model"]["name"] == "cpu" and ckpt["step"] > 0
@@ -349,8 +352,23 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
         init_weights(wide, KendallWeights(), full / "checkpoint.pt")
 
 
+def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_served_with_the_search():
+    import dataclasses
+
+    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-rot.toml"))
+    shipped = load_checkpoint(CHECKPOINT_DIR / SHIPPED["seed"])
+    assert shipped["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
+    assert Path(cfg.train.init_from).resolve() == (CHECKPOINT_DIR / "seed-cpu.pt").resolve()
+    assert shipped["step"] == cfg.train.steps and "optim" not in shipped
+    served = dataclasses.replace(cfg.model, yaw_search_deg=10.0, yaw_search_step_deg=2.0, yaw_search_level=2)
+    assert model_from_checkpoint(CHECKPOINT_DIR / SHIPPED["seed"]).cfg == served
+
+
 @pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
-def test_the_shipped_ablation_configs_start_from_the_shipped_seed_checkpoint(name):
+def test_the_shipped_ablation_configs_start_from_the_base_seed_checkpoint(name):
     from localizer.losses import KendallWeights
     from localizer.model import SeedModel
     from localizer.seed import CHECKPOINT_DIR
