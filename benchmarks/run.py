@@ -66,7 +66,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
         i = 0
         while True:
             action = env.make_action(np.zeros(4, np.float32))
-            pending = None
+            asked = False  # a fix was asked for this step (then q, fix are its query and answer)
             if obs["fix_due"]:
                 q = _query(env, obs, info)
                 t0 = time.perf_counter()
@@ -75,25 +75,23 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
                 d = fix.xy - q.prior_xy
                 action = env.make_action([d[0], d[1], frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), fix.confidence],
                                          fix.prob)
-                pending = (q, fix)
+                asked = True
             t0 = time.perf_counter()
             obs, _reward, terminated, truncated, info = env.step(action)
             step_ms.append((time.perf_counter() - t0) * 1000.0)
             i += 1
-            if pending is not None:
-                q, fix = pending
+            if asked:
                 # The single fix's own error (before fusion), against the truth when it was asked for.
                 info["fix_error"] = tuple(float(e) for e in frames.pose_errors(fix.xy, fix.yaw_rad, *q.truth))
             rows.append(info)
             if recorder is not None:
-                if pending is not None:
-                    q, fix = pending
+                if asked:
                     recorder.fix(q.ground, q.tile, q.tile_geo, fix.prob, q.prior_xy, fix.xy, q.truth[0],
                                  bool(info["fix_applied"]))
                 recorder.step(i, info["time_s"], (info["longitudinal_m"], info["lateral_m"], info["heading_deg"]),
                               (info["odometry_longitudinal_m"], info["odometry_lateral_m"], info["odometry_heading_deg"]),
                               info["true_pose"][:2], info["odometry_only"][:2], info["estimate"][:2], info.get("control"))
-                if pending is not None and hasattr(env.core.fusion, "xy"):
+                if asked and hasattr(env.core.fusion, "xy"):
                     recorder.particles(env.core.fusion.xy)
             bar.update(max(0, round(info["distance_m"]) - bar.n))
             if terminated or truncated:

@@ -104,7 +104,9 @@ class PriorConfig:
 
     def rotation_noise_for(self, fusion: str) -> float:
         """The heading range (full width, degrees) each fix is told under ``fusion``."""
-        if fusion == "filter" and self.filter_rotation_noise_deg > 0.0:
+        from sim.fusion import FusionMode
+
+        if fusion == FusionMode.FILTER.value and self.filter_rotation_noise_deg > 0.0:
             return self.filter_rotation_noise_deg
         return self.rotation_noise_deg
 
