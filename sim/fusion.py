@@ -9,9 +9,12 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
   error and gyro bias. The process model is the odometry preset's noise model (what a datasheet
   says), run per particle; the measurement model is the localizer's probability map on the tile
   grid (smoothed, normalised to its peak), and a Gaussian on the fix's heading, both floored (a
-  wrong fix cannot annihilate the particles) and tempered by the fix's confidence (``L ** c``). A
-  map that is long along the road (the longitudinal ambiguity of single fixes) narrows to a point
-  as the road turns and as later fixes intersect it with the odometry's motion.
+  wrong fix cannot annihilate the particles). A fix with zero confidence is no answer and leaves the
+  weights as they are; any other fix is weighed by its map as it is (``FilterParams.temper`` raises
+  the likelihood to the fix's confidence instead, ``L ** c``: the seed's confidences, median 0.2,
+  flatten its maps so much that the fused lateral error was worse than a single fix's). A map that
+  is long along the road (the longitudinal ambiguity of single fixes) narrows to a point as the road
+  turns and as later fixes intersect it with the odometry's motion.
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ class FilterParams:
     resample_ess: float = 0.5  # resample when the effective sample size falls under this fraction
     roughen_m: float = 0.05  # jitter added to resampled particles
     roughen_deg: float = 0.05
+    temper: bool = False  # raise each fix's likelihood to its confidence (L ** c) rather than taking it whole
 
 
 class ParticleFilter:
@@ -139,7 +143,11 @@ class ParticleFilter:
 
     def update(self, fix: FixReport) -> None:
         c = float(np.clip(fix.confidence, 0.0, 1.0))
-        lik = (self.position_likelihood(fix) * self.heading_likelihood(fix)) ** c
+        if c <= 0.0:
+            return  # no answer
+        lik = self.position_likelihood(fix) * self.heading_likelihood(fix)
+        if self.p.temper:
+            lik = lik ** c
         w = self.w * lik
         self.w = w / w.sum()
         if self.ess() < self.p.resample_ess * self.p.n_particles:

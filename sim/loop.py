@@ -140,8 +140,8 @@ class LoopCore:
         applied = None
         if self.fix_due and fix is not None:
             self.counts.attempted += 1
-            # Replace gates on the confidence; the filter weighs every fix, tempered by its confidence
-            # (a map that is long along the road carries the lateral position even when its peak is weak).
+            # Replace gates on the confidence; the filter weighs every fix by its map (a map that is long
+            # along the road carries the lateral position even when its peak is weak; see sim.fusion).
             if self.scenario.localization.fusion == "filter" or \
                     fix.confidence >= self.scenario.localization.confidence_threshold:
                 if fix.prob is not None and fix.tile_geo is None:

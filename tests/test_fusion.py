@@ -117,6 +117,21 @@ def test_zero_confidence_leaves_the_weights_unchanged():
     assert np.allclose(pf.w, w, rtol=1e-12, atol=0)
 
 
+def test_a_fix_is_weighed_by_its_map_whatever_its_confidence_unless_tempered():
+    """The map is the likelihood: a weak-peaked fix (confidence 0.2, the seed's median) pulls the estimate
+    as far as a confident one with the same map; ``temper`` (L ** c) makes it pull less."""
+    fix = _line_map(np.array([0.0, 1.5]), 0.0, np.random.default_rng(4))  # 1.5 m to the left, anywhere along
+
+    def pull(confidence, temper):
+        pf = ParticleFilter(PRESETS["consumer"], FilterParams(init_sigma_m=2.0, temper=temper))
+        pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
+        pf.update(FixReport(fix.xy, 0.0, confidence, fix.prob, fix.tile_geo))
+        return pf.pose.xy[1]
+
+    assert pull(0.2, False) == pull(1.0, False) > 0.8
+    assert 0.05 < pull(0.2, True) < 0.5 * pull(1.0, True)
+
+
 def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
     env = CrossViewLoopEnv("default", world="grid:seed=5,blocks=2,block_m=100",
                            overrides={"route": {"length_m": 200.0}, "localization": {"every_m": 5.0, "fusion": "filter",
