@@ -68,8 +68,9 @@ class QuerySpec:
         return xy, float(frames.wrap_pi(self.yaw_rad + math.radians(self.d_yaw_deg)))
 
 
-def sample_poses(world, n: int, rng: np.random.Generator) -> list[tuple[float, float, float]]:
-    """n poses on lanes (length-weighted), heading along the lane, up to 0.5 m off the centreline."""
+def sample_poses(world, n: int, rng: np.random.Generator, lateral_m: float = 0.5) -> list[tuple[float, float, float]]:
+    """n poses on lanes (length-weighted), heading along the lane, up to ``lateral_m`` off the centreline
+    (uniform; the test splits keep the default 0.5 m, a vehicle keeping its lane)."""
     from sim import geometry2d as g2
 
     lanes = [lane for e in sorted(world.network.edges.values(), key=lambda e: e.id) for lane in e.lanes]
@@ -80,7 +81,7 @@ def sample_poses(world, n: int, rng: np.random.Generator) -> list[tuple[float, f
         lane = lanes[int(rng.choice(len(lanes), p=p))]
         length = g2.polyline_length(lane.shape)
         c, t = g2.point_at(lane.shape, rng.uniform(0.1, 0.9) * length)
-        c = c + np.array([-t[1], t[0]]) * rng.uniform(-0.5, 0.5)
+        c = c + np.array([-t[1], t[0]]) * rng.uniform(-lateral_m, lateral_m)
         out.append((float(c[0]), float(c[1]), float(math.atan2(t[1], t[0]))))
     return out
 

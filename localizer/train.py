@@ -67,6 +67,11 @@ class TrainConfig:
     # features found heading < 1 deg for 8-16 % of test2 pairs); 0 = off (the paper's objective).
     rotation_negatives: int = 0
     rotation_negative_deg: tuple[float, float] = (1.0, 10.0)
+    # How far off its lane's centreline a training truth may lie (uniform, +-m). The test splits keep
+    # 0.5 m (the paper's vehicles keep their lane); trained on that alone, the seed pulls a truth that is
+    # 1 m off the centre 0.4-0.6 m back towards it (eighth session) — in closed control, where the truth
+    # is wherever the estimate's error put it, that bias is a lateral error. 1.6 m covers a whole lane.
+    truth_lateral_m: float = 0.5
 
     def __post_init__(self) -> None:
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
@@ -74,6 +79,8 @@ class TrainConfig:
         if self.rotation_negatives < 0 or not 0 < lo <= hi:
             raise CvloopError(f"rotation_negatives {self.rotation_negatives} / rotation_negative_deg "
                               f"{list(self.rotation_negative_deg)}: a count >= 0 and 0 < min <= max [deg]")
+        if not 0.0 <= self.truth_lateral_m <= 5.0:
+            raise CvloopError(f"truth_lateral_m {self.truth_lateral_m}: 0..5 m off the lane centreline")
         if self.triplet_at not in ("estimate", "truth"):
             raise CvloopError(f"triplet_at {self.triplet_at!r}: 'estimate' or 'truth'")
         if bad or LEVELS[-1] not in self.triplet_levels:
@@ -191,7 +198,7 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     optim = torch.optim.Adam(params, lr=tc.lr)
     step = 0
     ckpt_path = out / "checkpoint.pt"
-    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run)
+    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run, lateral_m=tc.truth_lateral_m)
     if tc.init_from and not resume:
         init_weights(model, kendall, tc.init_from)
     if resume:

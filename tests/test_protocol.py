@@ -35,6 +35,32 @@ def test_split_is_deterministic_and_offsets_are_in_the_vehicle_frame(split_file)
         assert head == pytest.approx(q.d_yaw_deg)
 
 
+def _off_centre_m(world, xy) -> float:
+    """Distance of a point from the nearest lane centreline (densely resampled)."""
+    from sim import geometry2d as g2
+
+    pts = np.concatenate([g2.resample(lane.shape, 0.05)[0] for e in world.network.edges.values() for lane in e.lanes])
+    return float(np.min(np.linalg.norm(pts - xy, axis=1)))
+
+
+def test_training_truths_can_spread_over_the_whole_lane_while_test_truths_keep_it():
+    from localizer.data import PairGenerator
+    from localizer.model import SeedConfig
+    from localizer.protocol import sample_poses
+    from localizer.train import TrainConfig
+    from sim.world import build_world
+
+    w = build_world(SMALL)
+    keep = [_off_centre_m(w, np.array(p[:2])) for p in sample_poses(w, 60, np.random.default_rng(0))]
+    wide = [_off_centre_m(w, np.array(p[:2])) for p in sample_poses(w, 60, np.random.default_rng(0), lateral_m=1.6)]
+    assert max(keep) <= 0.5 + 0.05 and max(wide) <= 1.6 + 0.05
+    assert np.mean(np.array(wide) > 0.6) > 0.4  # uniform over +-1.6 m: 5/8 of them beyond 0.6 m
+    assert PairGenerator(SeedConfig(), [SMALL], lateral_m=1.6).lateral_m == 1.6
+    assert TrainConfig().truth_lateral_m == 0.5  # the default is the splits' (training as before)
+    with pytest.raises(CvloopError, match="truth_lateral_m"):
+        TrainConfig(truth_lateral_m=-1.0)
+
+
 def test_stored_test_splits_name_their_command_and_seed():
     for split in ("test1", "test2"):
         doc = load_split(split)
