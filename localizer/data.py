@@ -1,10 +1,10 @@
 """Training pairs generated on the fly from simulator worlds, deterministic in a seed.
 
-Each sample: a true pose on a lane of one of the worlds (up to ``lateral_m`` off its centreline), a prior offset uniform within
-+-``shift_m`` (lateral and longitudinal, true vehicle frame) and +-``rot_deg``, the ground image at
-the truth (that sample's capture time), the satellite tile around the prior (the same time's
-satellite capture), both resized to the model's input sizes. Samples come in runs of ``run`` from one
-(world, time) so that only one world's sensors are held at a time.
+Each sample: a true pose on a lane of one of the worlds (up to ``lateral_m`` off its centreline), a
+prior offset uniform within +-``shift_m`` (lateral and longitudinal, true vehicle frame) and
++-``rot_deg``, the ground image at the truth (that sample's capture time), the satellite tile around
+the prior (the same time's satellite capture), both resized to the model's input sizes. Samples come
+in runs of ``run`` from one (world, time) so that only one world's sensors are held at a time.
 """
 
 from __future__ import annotations

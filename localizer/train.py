@@ -198,7 +198,8 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     optim = torch.optim.Adam(params, lr=tc.lr)
     step = 0
     ckpt_path = out / "checkpoint.pt"
-    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run, lateral_m=tc.truth_lateral_m)
+    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run,
+                        lateral_m=tc.truth_lateral_m)
     if tc.init_from and not resume:
         init_weights(model, kendall, tc.init_from)
     if resume:
