@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--split", default="test2", help="test1 | test2 | path to a split file, or a comma-separated list")
     e.add_argument("--world", default=None, help="only the split's queries on this world")
     e.add_argument("--n", type=int, default=None, help="only the first N queries")
+    e.add_argument("--truth-lateral-m", type=float, default=0.0, metavar="M",
+                   help="move every truth M m sideways (+ left) off its lane centre, the prior offset kept")
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--out", default="runs/eval")
     e.set_defaults(func=_eval)

@@ -6,10 +6,16 @@ run the localizer with the split's search range and rotation range, and measure 
 longitudinal error in the true vehicle frame and the heading error. Metrics: the percentage within
 1 / 3 / 5 m (degrees), mean and median, and milliseconds per query. Several localizers and splits
 (comma-separated) give the paper's table (Test1 | Test2) with the paper's own KITTI rows beside ours.
+
+``--truth-lateral-m M`` moves every query's truth M metres sideways (+ left, in its vehicle frame) off
+the lane centre the split put it near, the prior offset kept: a stress test of what the single-frame
+protocol cannot see, a localizer that has learned that cars drive on lane centres. ``lateral_bias_m``
+(the signed median of estimate minus truth, lateral, + left; always written) says how far it pulls.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -62,7 +68,8 @@ class _Sensors:
         return self._cams[key]
 
 
-def evaluate(localizer, split: str, n: int | None = None, world: str | None = None, progress: bool = True) -> dict:
+def evaluate(localizer, split: str, n: int | None = None, world: str | None = None, progress: bool = True,
+             truth_lateral_m: float = 0.0) -> dict:
     doc = load_split(split)
     queries = doc["queries"]
     if world is not None:
@@ -73,7 +80,7 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
         if not queries:
             raise ValueError(f"split {split} has no query on world {want}")
     queries = queries[:n] if n else queries
-    m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress)
+    m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress, truth_lateral_m)
     m["world"] = world or "all"
     m["protocol"].update({"split_command": doc["command"], "split_seed": doc["seed"]})
     return m
@@ -85,9 +92,21 @@ def tile_px_for(shift_m: float, m_per_px: float = 0.2) -> int:
     return max(512, 32 * int(math.ceil(2 * (shift_m + 31.2) / m_per_px / 32)))
 
 
-def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: float, progress: bool = True) -> dict:
-    """Metrics of ``localizer`` on ``queries`` (QuerySpec) under a prior of +-shift_m, +-rot_deg."""
-    queries = sorted(queries, key=lambda q: (q.world, q.time))  # one world's sensors at a time
+def moved_sideways(q, lateral_m: float):
+    """The query with its truth ``lateral_m`` to the left (its vehicle frame), the prior offset kept."""
+    if lateral_m == 0.0:
+        return q
+    xy = np.array([q.x_m, q.y_m]) + frames.rot2(q.yaw_rad) @ np.array([0.0, lateral_m])
+    return dataclasses.replace(q, x_m=float(xy[0]), y_m=float(xy[1]))
+
+
+def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: float, progress: bool = True,
+                     truth_lateral_m: float = 0.0) -> dict:
+    """Metrics of ``localizer`` on ``queries`` (QuerySpec) under a prior of +-shift_m, +-rot_deg, each
+    truth moved ``truth_lateral_m`` sideways (see the module doc)."""
+    if not -5.0 <= truth_lateral_m <= 5.0:
+        raise CvloopError(f"truth lateral offset {truth_lateral_m} m: within +-5 m of the lane centre")
+    queries = sorted((moved_sideways(q, truth_lateral_m) for q in queries), key=lambda q: (q.world, q.time))
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = _Sensors(doc["times"], tile_px_for(shift_m), 0.2)
     lon, lat, head, ms = [], [], [], []
@@ -107,8 +126,9 @@ def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: flo
     return {"split": doc["split"], "localizer": loc.name, "n": len(queries),
             "lateral_m": _block(lat), "longitudinal_m": _block(lon), "heading_deg": _block(head),
             "position_m": _block(np.hypot(lon, lat)),
+            "lateral_bias_m": float(np.median(lat)),
             "ms_per_query": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))},
-            "protocol": {"shift_m": shift_m, "rot_deg": rot_deg}}
+            "protocol": {"shift_m": shift_m, "rot_deg": rot_deg, "truth_lateral_m": truth_lateral_m}}
 
 
 def paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
@@ -166,15 +186,18 @@ def _folder(name: str) -> str:
 
 
 def eval_many(names: list[str], splits: list[str], out: Path, n: int | None = None, world: str | None = None,
-              progress: bool = True) -> list[dict]:
+              progress: bool = True, truth_lateral_m: float = 0.0) -> list[dict]:
     """Every (localizer, split) pair into ``out/<localizer>/<split>/metrics.json`` and a combined
     ``out/table.md``. A pair whose ``metrics.json`` is there from the same request (localizer and its
-    checkpoint's hash, split, n, world) is read back, not recomputed: a run stopped half-way resumes."""
+    checkpoint's hash, split, n, world, truth offset) is read back, not recomputed: a run stopped
+    half-way resumes."""
     results, labels = [], []
     for name in names:
         for split in splits:
             sub = out_dir(out / _folder(name) / Path(split).stem)
             request = {"localizer": _request_id(name), "split": split, "n": n, "world": world}
+            if truth_lateral_m:
+                request["truth_lateral_m"] = truth_lateral_m
             path = sub / "metrics.json"
             m = None
             if path.is_file():
@@ -185,21 +208,26 @@ def eval_many(names: list[str], splits: list[str], out: Path, n: int | None = No
                 if m is not None and m.get("request") != request:
                     m = None
             if m is None:
-                m = evaluate(name, split, n, world, progress=progress)
+                m = evaluate(name, split, n, world, progress=progress, truth_lateral_m=truth_lateral_m)
                 m["request"] = request
                 path.write_text(json.dumps(m, indent=2))
             elif progress:
                 print(f"{name} on {split}: kept {path}")
             results.append(m)
             labels.append(_folder(name))
-    protocol = {(m["protocol"]["shift_m"], m["protocol"]["rot_deg"]) for m in results}
-    table = paper_table(results, labels, paper=protocol == {(20.0, 10.0)})
+    protocol = {(m["protocol"]["shift_m"], m["protocol"]["rot_deg"], m["protocol"].get("truth_lateral_m", 0.0))
+                for m in results}
+    table = paper_table(results, labels, paper=protocol == {(20.0, 10.0, 0.0)})
+    moved = (f" Every truth moved {truth_lateral_m:+g} m sideways off its lane centre (lateral bias, the signed "
+             "median of estimate minus truth, + left: " + ", ".join(f"{lab} {m['split']} {m['lateral_bias_m']:+.2f} m"
+                                                                    for m, lab in zip(results, labels)) + ")."
+             if truth_lateral_m else "")
     ns = sorted({m["n"] for m in results})
     (out / "table.md").write_text(
         f"# cvloop eval: {', '.join(names)} on {', '.join(splits)}\n\n"
         "Percent of queries within 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading), the paper's "
         f"protocol (+-{results[0]['protocol']['shift_m']:g} m, +-{results[0]['protocol']['rot_deg']:g} deg); "
-        f"queries per split: {', '.join(map(str, ns))}.\n\n{table}\n")
+        f"queries per split: {', '.join(map(str, ns))}.{moved}\n\n{table}\n")
     return results
 
 
@@ -220,13 +248,17 @@ def eval_command(args) -> int:
         for split in splits:
             load_split(split)
     if len(names) == 1 and len(splits) == 1:
-        m = evaluate(names[0], splits[0], args.n, args.world, progress=not args.quiet)
+        m = evaluate(names[0], splits[0], args.n, args.world, progress=not args.quiet,
+                     truth_lateral_m=args.truth_lateral_m)
         (out / "metrics.json").write_text(json.dumps(m, indent=2))
-        (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{paper_table([m])}\n")
+        moved = f"truth moved {args.truth_lateral_m:+g} m sideways; " if args.truth_lateral_m else ""
+        (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{moved}lateral bias "
+                                      f"{m['lateral_bias_m']:+.2f} m\n\n{paper_table([m])}\n")
         print(paper_table([m]))
-        print(f"median {m['ms_per_query']['median']:.1f} ms per query; wrote {out / 'metrics.json'}")
+        print(f"{moved}lateral bias {m['lateral_bias_m']:+.2f} m; median {m['ms_per_query']['median']:.1f} ms per query; "
+              f"wrote {out / 'metrics.json'}")
         return 0
-    eval_many(names, splits, out, args.n, args.world, progress=not args.quiet)
+    eval_many(names, splits, out, args.n, args.world, progress=not args.quiet, truth_lateral_m=args.truth_lateral_m)
     print((out / "table.md").read_text())
     print(f"wrote {out / 'table.md'} and one metrics.json per localizer and split under {out}")
     return 0

@@ -61,6 +61,41 @@ def test_training_truths_can_spread_over_the_whole_lane_while_test_truths_keep_i
         TrainConfig(truth_lateral_m=-1.0)
 
 
+def test_eval_can_move_the_truths_off_the_lane_centre_and_measures_the_pull_back(split_file, tmp_path):
+    """A localizer that answers the lane centre the split put each truth near (the bias a model trained on
+    centred cars learns) has a lateral bias of minus the offset; the truth moved, the prior offset kept."""
+    from benchmarks.eval import evaluate_queries
+    from localizer.base import Fix
+
+    doc = load_split(str(split_file))
+    seen = []
+
+    class LaneCentre:
+        name = "lane-centre"
+
+        def localize(self, q):
+            txy, tyaw = q.truth
+            seen.append((np.array(txy), np.array(q.prior_xy)))
+            centre = np.asarray(txy) - frames.rot2(tyaw) @ np.array([0.0, 1.2])
+            return Fix(centre, tyaw, 1.0, None)
+
+    m = evaluate_queries(LaneCentre(), doc, doc["queries"], 20.0, 10.0, progress=False, truth_lateral_m=1.2)
+    assert m["lateral_bias_m"] == pytest.approx(-1.2) and m["protocol"]["truth_lateral_m"] == 1.2
+    assert m["lateral_m"]["within"]["1"] == 0.0 and m["longitudinal_m"]["median"] == pytest.approx(0.0, abs=1e-9)
+    assert len(seen) == len(doc["queries"])
+    for (txy, pxy), q in zip(seen, sorted(doc["queries"], key=lambda q: (q.world, q.time))):
+        (t0, yaw), (p0, _) = q.truth, q.prior
+        assert np.allclose(txy - t0, frames.rot2(yaw) @ np.array([0.0, 1.2]))  # 1.2 m to the truth's left
+        assert np.allclose(pxy - txy, p0 - t0)  # the prior offset kept
+    with pytest.raises(CvloopError, match="truth lateral offset"):
+        evaluate_queries(LaneCentre(), doc, doc["queries"], 20.0, 10.0, progress=False, truth_lateral_m=9.0)
+    # The command: a single evaluation writes the bias and the moved protocol.
+    assert main(["eval", "--localizer", "oracle", "--split", str(split_file), "--truth-lateral-m", "-0.8",
+                 "--quiet", "--out", str(tmp_path / "e")]) == 0
+    got = json.loads((tmp_path / "e" / "metrics.json").read_text())
+    assert got["protocol"]["truth_lateral_m"] == -0.8 and abs(got["lateral_bias_m"]) < 0.5  # the oracle follows
+
+
 def test_stored_test_splits_name_their_command_and_seed():
     for split in ("test1", "test2"):
         doc = load_split(split)
