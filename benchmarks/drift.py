@@ -23,7 +23,10 @@ from benchmarks.render import out_dir
 
 
 def episode_dir(out: Path, t: dict) -> Path:
-    return out / t["scenario"] / f"{t['odometry']}-{t['localizer']}-{t['fusion']}" / f"seed{t['seed']}"
+    """OUT/scenario/odometry-localizer-fusion/seedK; a localizer given as a checkpoint path is named by its
+    path with the separators turned into '_' (one folder level, whatever the path)."""
+    name = t["localizer"].replace("/", "_").replace("\\", "_")
+    return out / t["scenario"] / f"{t['odometry']}-{name}-{t['fusion']}" / f"seed{t['seed']}"
 
 
 def run_task(t: dict) -> dict:

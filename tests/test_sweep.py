@@ -2,6 +2,7 @@
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -68,6 +69,10 @@ def test_drift_runs_every_combination_once(tmp_path):
                       tmp_path, False)
     assert len(tasks) == 2 * 2 * (1 + 2)  # odometry-only once per preset, the oracle with both fusions
     assert len({t["dir"] for t in tasks}) == len(tasks)
+    ckpt = tasks_for(["default"], ["good"], ["runs/a/seed.pt", "runs/b/seed.pt"], ["filter"], 0, 100.0, tmp_path, False)
+    # A checkpoint path names one folder level, distinct per path.
+    assert [Path(t["dir"]).relative_to(tmp_path).parts[1] for t in ckpt] == \
+        ["good-runs_a_seed.pt-filter", "good-runs_b_seed.pt-filter"]
     out = tmp_path / "drift"
     rc = main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", "odometry,oracle",
                "--fusion", "replace,filter", "--route-m", "150", "--no-rrd", "--quiet", "--out", str(out)])

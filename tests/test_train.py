@@ -418,3 +418,21 @@ def test_training_with_the_triplet_at_the_true_yaw_runs_and_records_it(tmp_path)
     cfg.write_text(TINY.replace("STEPS", "1").replace("[train]", '[train]\ntriplet_at = "truth"'))
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "t"), "--quiet"]) == 0
     assert load_checkpoint(tmp_path / "t" / "checkpoint.pt")["config"]["train"]["triplet_at"] == "truth"
+
+
+def test_training_samples_its_truths_as_wide_as_its_config_says(tmp_path, monkeypatch):
+    import localizer.data
+
+    asked = []
+    real = localizer.data.sample_poses
+
+    def recording(world, n, rng, lateral_m=0.5):
+        asked.append(lateral_m)
+        return real(world, n, rng, lateral_m)
+
+    monkeypatch.setattr(localizer.data, "sample_poses", recording)
+    cfg = tmp_path / "wide.toml"
+    cfg.write_text(TINY.replace("STEPS", "1").replace("[train]", "[train]\ntruth_lateral_m = 1.25"))
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "w"), "--quiet"]) == 0
+    assert asked and set(asked) == {1.25}  # every training truth drawn up to 1.25 m off its lane centre
+    assert load_checkpoint(tmp_path / "w" / "checkpoint.pt")["config"]["train"]["truth_lateral_m"] == 1.25
