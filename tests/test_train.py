@@ -367,6 +367,24 @@ def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_serv
     assert model_from_checkpoint(CHECKPOINT_DIR / SHIPPED["seed"]).cfg == served
 
 
+def test_the_lane_wide_candidate_is_its_config_fine_tuned_from_the_shipped_seed():
+    """localizer/checkpoints/seed-cpu-lat.pt (not the default; see localizer/configs/seed-lat.toml)."""
+    import dataclasses
+
+    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-lat.toml"))
+    cand = load_checkpoint(CHECKPOINT_DIR / "seed-cpu-lat.pt")
+    assert SHIPPED["seed"] != "seed-cpu-lat.pt"
+    assert cand["config"]["train"]["init_from"] == f"localizer/checkpoints/{SHIPPED['seed']}"
+    assert Path(cfg.train.init_from).resolve() == (CHECKPOINT_DIR / SHIPPED["seed"]).resolve()
+    assert cand["step"] == cfg.train.steps and "optim" not in cand
+    assert cand["config"]["train"]["truth_lateral_m"] == cfg.train.truth_lateral_m == 1.6
+    served = dataclasses.replace(cfg.model, yaw_search_deg=10.0, yaw_search_step_deg=2.0, yaw_search_level=2)
+    assert model_from_checkpoint(CHECKPOINT_DIR / "seed-cpu-lat.pt").cfg == served
+
+
 @pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
 def test_the_shipped_ablation_configs_start_from_the_base_seed_checkpoint(name):
     from localizer.losses import KendallWeights
