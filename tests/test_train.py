@@ -352,37 +352,37 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
         init_weights(wide, KendallWeights(), full / "checkpoint.pt")
 
 
-def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_served_with_the_search():
+def _is_fine_tune_served_with_the_search(checkpoint: str, config: str, base: str):
+    """Assert that localizer/checkpoints/CHECKPOINT is the run of localizer/configs/CONFIG from the checkpoint
+    BASE, shipped without its optimizer state and served with the rotation search; returns (checkpoint, config)."""
     import dataclasses
 
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+    from localizer.seed import CHECKPOINT_DIR
     from localizer.train import load_config
 
-    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-rot.toml"))
-    shipped = load_checkpoint(CHECKPOINT_DIR / SHIPPED["seed"])
-    assert shipped["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
-    assert Path(cfg.train.init_from).resolve() == (CHECKPOINT_DIR / "seed-cpu.pt").resolve()
-    assert shipped["step"] == cfg.train.steps and "optim" not in shipped
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / config))
+    ckpt = load_checkpoint(CHECKPOINT_DIR / checkpoint)
+    assert ckpt["config"]["train"]["init_from"] == f"localizer/checkpoints/{base}"
+    assert Path(cfg.train.init_from).resolve() == (CHECKPOINT_DIR / base).resolve()
+    assert ckpt["step"] == cfg.train.steps and "optim" not in ckpt
     served = dataclasses.replace(cfg.model, yaw_search_deg=10.0, yaw_search_step_deg=2.0, yaw_search_level=2)
-    assert model_from_checkpoint(CHECKPOINT_DIR / SHIPPED["seed"]).cfg == served
+    assert model_from_checkpoint(CHECKPOINT_DIR / checkpoint).cfg == served
+    return ckpt, cfg
+
+
+def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_served_with_the_search():
+    from localizer.seed import SHIPPED
+
+    _is_fine_tune_served_with_the_search(SHIPPED["seed"], "seed-rot.toml", "seed-cpu.pt")
 
 
 def test_the_lane_wide_candidate_is_its_config_fine_tuned_from_the_shipped_seed():
     """localizer/checkpoints/seed-cpu-lat.pt (not the default; see localizer/configs/seed-lat.toml)."""
-    import dataclasses
+    from localizer.seed import SHIPPED
 
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
-    from localizer.train import load_config
-
-    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-lat.toml"))
-    cand = load_checkpoint(CHECKPOINT_DIR / "seed-cpu-lat.pt")
     assert SHIPPED["seed"] != "seed-cpu-lat.pt"
-    assert cand["config"]["train"]["init_from"] == f"localizer/checkpoints/{SHIPPED['seed']}"
-    assert Path(cfg.train.init_from).resolve() == (CHECKPOINT_DIR / SHIPPED["seed"]).resolve()
-    assert cand["step"] == cfg.train.steps and "optim" not in cand
+    cand, cfg = _is_fine_tune_served_with_the_search("seed-cpu-lat.pt", "seed-lat.toml", SHIPPED["seed"])
     assert cand["config"]["train"]["truth_lateral_m"] == cfg.train.truth_lateral_m == 1.6
-    served = dataclasses.replace(cfg.model, yaw_search_deg=10.0, yaw_search_step_deg=2.0, yaw_search_level=2)
-    assert model_from_checkpoint(CHECKPOINT_DIR / "seed-cpu-lat.pt").cfg == served
 
 
 @pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
