@@ -8,8 +8,12 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
   particles over (x, y, yaw) plus each particle's own wheel-speed scale
   error and gyro bias. The process model is the odometry preset's noise model (what a datasheet
   says), run per particle; the measurement model is the localizer's probability map on the tile
-  grid (smoothed, normalised to its peak), and a Gaussian on the fix's heading, both floored (a
-  wrong fix cannot annihilate the particles). A fix with zero confidence is no answer and leaves the
+  grid (smoothed, normalised to its peak) times a Gaussian on the fix's heading, as one inlier term
+  beside an outlier floor: ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a
+  whole (a wrong place comes with a wrong heading), so a fix whose map misses every particle says
+  nothing about their headings either; floored separately (``FilterParams.joint = False``), a run of
+  such fixes (the seed on one suburb stretch: 20 fixes one lane off and 4-5 deg off) dragged the
+  heading and the cloud off the road for good. A fix with zero confidence is no answer and leaves the
   weights as they are; any other fix is weighed by its map as it is (``FilterParams.temper`` raises
   the likelihood to the fix's confidence instead, ``L ** c``: the seed's confidences, median 0.2,
   flatten its maps so much that the fused lateral error was worse than a single fix's). A map that
@@ -86,6 +90,7 @@ class FilterParams:
     roughen_m: float = 0.05  # jitter added to resampled particles
     roughen_deg: float = 0.05
     temper: bool = False  # raise each fix's likelihood to its confidence (L ** c) rather than taking it whole
+    joint: bool = True  # one outlier floor for the fix as a whole; False: position and heading floored apart
 
 
 class ParticleFilter:
@@ -123,6 +128,22 @@ class ParticleFilter:
     # -- measurement -----------------------------------------------------------------------------
     def position_likelihood(self, fix: FixReport) -> np.ndarray:
         """[n] in [floor, 1]: the (smoothed, peak-normalised) map at each particle."""
+        return self._floored(self._position_inlier(fix))
+
+    def heading_likelihood(self, fix: FixReport) -> np.ndarray:
+        """[n] in [floor, 1]: the fix's heading as a Gaussian at each particle."""
+        return self._floored(self._heading_inlier(fix))
+
+    def likelihood(self, fix: FixReport) -> np.ndarray:
+        """[n] in [floor, 1]: the fix's likelihood at each particle (see the module's docstring)."""
+        if self.p.joint:
+            return self._floored(self._position_inlier(fix) * self._heading_inlier(fix))
+        return self.position_likelihood(fix) * self.heading_likelihood(fix)
+
+    def _floored(self, inlier: np.ndarray) -> np.ndarray:
+        return self.p.floor + (1.0 - self.p.floor) * np.clip(inlier, 0.0, 1.0)
+
+    def _position_inlier(self, fix: FixReport) -> np.ndarray:
         p = self.p
         if fix.prob is None or fix.tile_geo is None or not np.any(fix.prob > 0):
             d2 = ((self.xy - np.asarray(fix.xy, float)) ** 2).sum(1)
@@ -135,17 +156,17 @@ class ParticleFilter:
             uv = geo.uv_from_xy(self.xy).astype(np.float32)
             lik = cv2.remap(m, uv[:, :1].copy(), uv[:, 1:].copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                             borderValue=0.0).ravel().astype(float)
-        return p.floor + (1.0 - p.floor) * np.clip(lik, 0.0, 1.0)
+        return lik
 
-    def heading_likelihood(self, fix: FixReport) -> np.ndarray:
+    def _heading_inlier(self, fix: FixReport) -> np.ndarray:
         d = frames.wrap_pi(self.yaw - fix.yaw_rad)
-        return self.p.floor + (1.0 - self.p.floor) * np.exp(-0.5 * (d / math.radians(self.p.yaw_sigma_deg)) ** 2)
+        return np.exp(-0.5 * (d / math.radians(self.p.yaw_sigma_deg)) ** 2)
 
     def update(self, fix: FixReport) -> None:
         c = float(np.clip(fix.confidence, 0.0, 1.0))
         if c <= 0.0:
             return  # no answer
-        lik = self.position_likelihood(fix) * self.heading_likelihood(fix)
+        lik = self.likelihood(fix)
         if self.p.temper:
             lik = lik ** c
         w = self.w * lik

@@ -47,7 +47,7 @@ def _line_map(truth_xy, yaw, rng, half_len_m=15.0, sigma_lat_m=0.5, px=0.2, size
     return FixReport(peak, yaw, 1.0, m, geo)
 
 
-def _drive(fusion, poses, fix_every_m=10.0, seed=0, preset="consumer", fixes=True):
+def _drive(fusion, poses, fix_every_m=10.0, seed=0, preset="consumer", fixes=True, make_fix=None):
     rng = np.random.default_rng(seed)
     odo = OdometrySensor(PRESETS[preset], np.random.default_rng(seed + 1))
     odo.reset()
@@ -59,7 +59,7 @@ def _drive(fusion, poses, fix_every_m=10.0, seed=0, preset="consumer", fixes=Tru
         since += inc.forward_m
         if fixes and since >= fix_every_m:
             since = 0.0
-            fusion.update(_line_map(p1[:2], p1[2], rng))
+            fusion.update((make_fix or _line_map)(p1[:2], p1[2], rng))
         est = fusion.pose
         errs.append(frames.pose_errors(est.xy, est.yaw_rad, p1[:2], p1[2]))
     return np.array(errs)  # [N, 3] (longitudinal, lateral, heading deg)
@@ -107,6 +107,28 @@ def test_a_confident_fix_far_from_every_particle_does_not_move_the_estimate():
     m[v, u] = 1.0
     pf.update(FixReport(target, 0.0, 1.0, m, geo))
     assert 0.9 < pf.pose.xy[0] - before.xy[0] < 1.4
+
+
+def test_a_run_of_fixes_that_miss_every_particle_cannot_drag_the_heading():
+    """A fix is an inlier or an outlier as a whole: 30 fixes whose maps lie 8 m to the left of the truth
+    (off every particle) with a heading 5 deg off leave the filter where dead reckoning puts it; with
+    position and heading floored apart (``joint=False``) the same fixes turn the heading to theirs and
+    the cloud drifts off the road."""
+    poses = np.array([(float(i), 0.0, 0.0) for i in range(301)])  # 300 m east at 10 m/s
+
+    def wrong(truth_xy, yaw, rng):
+        geo = frames.TileGeoref(tuple(truth_xy), 0.2, 256, 256)
+        m = np.zeros((256, 256), np.float32)
+        u, v = np.round(geo.uv_from_xy(truth_xy + [0.0, 8.0])).astype(int)
+        m[v, u] = 1.0
+        return FixReport(truth_xy + [0.0, 8.0], yaw - math.radians(5.0), 0.5, m, geo)
+
+    dead = _drive(ParticleFilter(PRESETS["consumer"]), poses, fixes=False)[-1]
+    joint = _drive(ParticleFilter(PRESETS["consumer"]), poses, make_fix=wrong)[-1]
+    apart = _drive(ParticleFilter(PRESETS["consumer"], FilterParams(joint=False)), poses, make_fix=wrong)[-1]
+    assert np.allclose(joint, dead, atol=0.01)
+    assert abs(apart[2] - (-5.0)) < 1.0 and abs(apart[2] - dead[2]) > 2.0
+    assert abs(apart[1]) > abs(dead[1]) + 5.0
 
 
 def test_zero_confidence_leaves_the_weights_unchanged():
