@@ -31,6 +31,7 @@ _eval = _lazy("benchmarks.eval", "eval_command")
 _train = _lazy("localizer.train", "train_command")
 _sweep = _lazy("benchmarks.sweep", "sweep_command")
 _drift = _lazy("benchmarks.drift", "drift_command")
+_replay = _lazy("benchmarks.replay", "replay_command")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--route-m", type=float, default=None, help="route length [m] (default: the scenario's)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--out", default="runs/run", help="output folder (default: runs/run)")
+    r.add_argument("--fusion-log", default=None, metavar="FILE.npz",
+                   help="also record the fusion's inputs (odometry, fixes with their maps, truth) for cvloop replay")
     r.set_defaults(func=_run)
     g = sub.add_parser("regress", help="small fixed benchmark vs the committed baseline (exit 1 on a regression)")
     g.add_argument("--baseline", default=None, help="baseline JSON (default: benchmarks/baselines/regress.json)")
@@ -101,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--out", default="runs/drift")
     d.set_defaults(func=_drift)
+    y = sub.add_parser("replay", help="replay recorded fusion logs (cvloop run --fusion-log) through filter variants")
+    y.add_argument("logs", nargs="+", help="fusion logs (.npz)")
+    y.add_argument("--variant", action="append", default=[], metavar="FIELD=VALUE[,FIELD=VALUE]",
+                   help="FilterParams overrides, one variant per flag (the default filter is always a row)")
+    y.add_argument("--seeds", type=int, default=5, help="filter seeds per log and variant (default: 5)")
+    y.add_argument("--out", default=None, help="also write the rows as JSON here")
+    y.set_defaults(func=_replay)
     b = sub.add_parser("bench", help="speed of renderer, env step and localizers -> speed.json")
     b.add_argument("--out", default="runs/bench")
     b.add_argument("--scenario", default="default")

@@ -35,11 +35,12 @@ def _query(env, obs, info) -> Query:
 
 def run_episode(scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
                 progress: bool = True, world: str | None = None, overrides: dict | None = None,
-                record: bool = True) -> dict:
+                record: bool = True, fusion_log: Path | None = None) -> dict:
     """Run one episode and write its outputs into ``out`` (if given); returns the summary.
 
     ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol;
-    ``record=False`` leaves out the rerun recording.
+    ``record=False`` leaves out the rerun recording; ``fusion_log`` (a ``.npz`` path) records the fusion's
+    inputs for :mod:`benchmarks.replay` (written even when the episode stops early).
     """
     from sim.env import CrossViewLoopEnv
 
@@ -54,9 +55,14 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     step_ms: list[float] = []
     status = {"complete": False, "error": None}
     bar = None
+    fusion_rec = None
     try:
         obs, info = env.reset(seed=seed)
         rows.append(info)
+        if fusion_log is not None:
+            from benchmarks.replay import FusionRecorder
+
+            fusion_rec = env.core.fusion = FusionRecorder(env.core.fusion)
         if out is not None and record:
             from benchmarks.rrlog import RunRecorder
 
@@ -116,6 +122,12 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
             summary["control"] = events.as_dict()
         if out is not None:
             write_outputs(out, summary, rows, recorder)
+        if fusion_rec is not None:
+            from sim.odometry import odometry_params
+
+            fusion_rec.save(Path(fusion_log), rows, odometry_params(sc.odometry.preset),
+                            {"scenario": sc.name, "localizer": localizer, "seed": seed, "fusion": sc.localization.fusion,
+                             "control": sc.control.mode, "complete": status["complete"]})
     if status["error"] == "interrupted":
         raise KeyboardInterrupt
     if status["error"]:
@@ -296,7 +308,8 @@ def run_command(args) -> int:
     overrides = overrides or None
     print(f"building world {sc.world} ...", flush=True)
     try:
-        summary = run_episode(sc, name, seed=args.seed, out=out, progress=not args.quiet, overrides=overrides)
+        summary = run_episode(sc, name, seed=args.seed, out=out, progress=not args.quiet, overrides=overrides,
+                              fusion_log=Path(args.fusion_log) if args.fusion_log else None)
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out} (summary.json marked incomplete)")
         raise

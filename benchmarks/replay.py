@@ -1,0 +1,238 @@
+"""Record an episode's fusion inputs once; replay them through particle-filter variants in seconds.
+
+``cvloop run --fusion-log FILE.npz`` wraps the episode's fusion in a :class:`FusionRecorder`: every
+odometry increment, every fix (its position, heading, confidence and probability map, the map
+stored peak-normalised as float16) and the truth after each step go into one ``.npz`` (no pickle).
+``cvloop replay FILE.npz ... --variant joint=false --variant yaw_sigma_deg=3`` runs the recorded
+increments and fixes through :class:`sim.fusion.ParticleFilter` with the default
+:class:`sim.fusion.FilterParams` and with each variant, over several filter seeds, and prints the
+errors against the recorded truth.
+
+A replay is not a run: the fixes were computed from the recorded run's priors (the tile is cut around
+its estimate) and, in closed control, the trajectory followed its estimate. It ranks filter variants on
+the same fixes; a variant that wins is then measured with ``cvloop run`` / ``cvloop drift``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+import frames
+from sim.errors import CvloopError
+from sim.fusion import FilterParams, FixReport, ParticleFilter, Pose
+from sim.odometry import OdometryParams, OdometryStep, odometry_params
+
+FORMAT = "cvloop-fusion-log/1"
+
+
+class FusionRecorder:
+    """A Fusion that passes every call to ``inner`` and keeps the inputs (see :meth:`save`)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.incs: list[tuple[float, float, float, float]] = []  # forward, left, yaw, dt
+        self.fixes: list[tuple[int, FixReport]] = []  # (number of increments before it, fix)
+        self.start = None
+        self._capture()
+
+    def _capture(self) -> None:
+        """Keep a particle filter's state just after its reset (replay(seed=None) starts from it)."""
+        f = self.inner
+        if isinstance(f, ParticleFilter) and hasattr(f, "xy"):
+            self.start = {"particles": np.column_stack([f.xy, f.yaw, f.scale, f.bias, f.w]),
+                          "rng": json.dumps(f.rng.bit_generator.state)}
+
+    def reset(self, pose: Pose, rng=None) -> None:
+        self.inner.reset(pose, rng)
+        self.incs, self.fixes = [], []
+        self._capture()
+
+    def predict(self, inc: OdometryStep, dt_s: float) -> None:
+        self.incs.append((inc.forward_m, inc.left_m, inc.yaw_rad, dt_s))
+        self.inner.predict(inc, dt_s)
+
+    def update(self, fix: FixReport) -> None:
+        self.fixes.append((len(self.incs), fix))
+        self.inner.update(fix)
+
+    @property
+    def pose(self) -> Pose:
+        return self.inner.pose
+
+    def __getattr__(self, name):  # the particles etc. of the inner fusion (the recording reads them)
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def save(self, path: Path, rows: list[dict], odometry: OdometryParams, meta: dict) -> None:
+        """Write the log; ``rows`` are the episode's per-step infos (row 0 the reset, row k the truth
+        after the k-th increment)."""
+        n = len(self.incs)
+        truth = np.array([r["true_pose"] for r in rows[:n + 1]], float)
+        dist = np.array([r["distance_m"] for r in rows[:n + 1]], float)
+        S = max([f.prob.shape[0] for _, f in self.fixes if f.prob is not None], default=1)
+        probs = np.zeros((len(self.fixes), S, S), np.float16)
+        has_map = np.zeros(len(self.fixes), bool)
+        geo = np.zeros((len(self.fixes), 5))
+        for i, (_, f) in enumerate(self.fixes):
+            if f.prob is not None and f.tile_geo is not None and f.prob.shape == (S, S) and np.any(f.prob > 0):
+                m = np.asarray(f.prob, np.float32)
+                probs[i] = m / float(m.max())
+                has_map[i] = True
+                g = f.tile_geo
+                geo[i] = (*g.center_xy, g.m_per_px, g.width, g.rotation_rad)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            path, format=np.array(FORMAT), meta=np.array(json.dumps(meta)),
+            odometry=np.array(dataclasses.astuple(odometry), float),
+            inc=np.array(self.incs, float).reshape(-1, 4), truth=truth, distance_m=dist,
+            fix_at=np.array([k for k, _ in self.fixes], int),
+            fix_pose=np.array([(*f.xy, f.yaw_rad, f.confidence) for _, f in self.fixes], float).reshape(-1, 4),
+            fix_prob=probs, fix_has_map=has_map, fix_geo=geo,
+            **({"start_particles": self.start["particles"], "start_rng": np.array(self.start["rng"])} if self.start else {}))
+
+
+@dataclasses.dataclass
+class FusionLog:
+    meta: dict
+    odometry: OdometryParams
+    inc: np.ndarray  # [N, 4] forward m, left m, yaw rad, dt s
+    truth: np.ndarray  # [N + 1, 3] x, y, yaw (row 0: the start)
+    distance_m: np.ndarray  # [N + 1]
+    fix_at: np.ndarray  # [F] the number of increments before each fix
+    fix_pose: np.ndarray  # [F, 4] x, y, yaw, confidence
+    fix_prob: np.ndarray  # [F, S, S] float16, peak-normalised (zeros where fix_has_map is False)
+    fix_has_map: np.ndarray
+    fix_geo: np.ndarray  # [F, 5] centre x, y, m_per_px, size, rotation
+    start_particles: np.ndarray | None = None  # [n, 6] x, y, yaw, scale, bias, weight of the run's filter at its start
+    start_rng: str | None = None  # the run's filter generator state (JSON)
+
+    def fix(self, i: int) -> FixReport:
+        x, y, yaw, c = self.fix_pose[i]
+        if not self.fix_has_map[i]:
+            return FixReport(np.array([x, y]), float(yaw), float(c))
+        cx, cy, mpp, size, rot = self.fix_geo[i]
+        geo = frames.TileGeoref((float(cx), float(cy)), float(mpp), int(size), int(size), float(rot))
+        return FixReport(np.array([x, y]), float(yaw), float(c), self.fix_prob[i].astype(np.float32), geo)
+
+
+def load_log(path: str | Path) -> FusionLog:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["format"]) != FORMAT:
+                raise CvloopError(f"{path}: not a {FORMAT} file (format {str(z['format'])!r})")
+            return FusionLog(json.loads(str(z["meta"])), OdometryParams(*map(float, z["odometry"])), z["inc"],
+                             z["truth"], z["distance_m"], z["fix_at"], z["fix_pose"], z["fix_prob"], z["fix_has_map"],
+                             z["fix_geo"], z["start_particles"] if "start_particles" in z else None,
+                             str(z["start_rng"]) if "start_rng" in z else None)
+    except FileNotFoundError:
+        raise CvloopError(f"fusion log not found: {path}") from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise CvloopError(f"{path} is not a fusion log ({exc})") from None
+
+
+def replay(log: FusionLog, params: FilterParams = FilterParams(), seed: int | None = 0) -> np.ndarray:
+    """The filter's errors after every increment: [N, 3] (longitudinal m, lateral m, heading deg).
+
+    ``seed``: the filter starts at the recorded start pose with its own generator; None starts it
+    from the recorded run's filter state instead (its particles and generator), which reproduces that
+    run's estimate exactly when ``params`` are the run's (maps stored as float16 aside).
+    """
+    pf = ParticleFilter(log.odometry, params)
+    x0, y0, yaw0 = log.truth[0]
+    if seed is not None or log.start_particles is None:
+        pf.reset(Pose(np.array([x0, y0]), float(yaw0)), np.random.default_rng(0 if seed is None else seed))
+    else:
+        if len(log.start_particles) != params.n_particles:
+            raise CvloopError(f"the log's filter had {len(log.start_particles)} particles, the variant "
+                              f"{params.n_particles}: replay it with a seed")
+        pf.reset(Pose(np.array([x0, y0]), float(yaw0)), np.random.default_rng(0))
+        pf.xy, pf.yaw, pf.scale, pf.bias, pf.w = (np.array(c) for c in
+                                                  (log.start_particles[:, :2], *log.start_particles[:, 2:].T))
+        pf.rng.bit_generator.state = json.loads(log.start_rng)
+    errs = np.zeros((len(log.inc), 3))
+    j = 0
+    for k, (fwd, left, yaw, dt) in enumerate(log.inc):
+        while j < len(log.fix_at) and log.fix_at[j] == k:
+            pf.update(log.fix(j))
+            j += 1
+        pf.predict(OdometryStep(fwd, left, yaw), dt)
+        est = pf.pose
+        t = log.truth[k + 1]
+        errs[k] = frames.pose_errors(est.xy, est.yaw_rad, t[:2], t[2])
+    return errs
+
+
+def error_stats(errs: np.ndarray) -> dict[str, float]:
+    a = np.abs(errs)
+    pos = np.hypot(errs[:, 0], errs[:, 1])
+    return {"position_median_m": float(np.median(pos)), "position_p95_m": float(np.percentile(pos, 95)),
+            "position_max_m": float(pos.max()), "longitudinal_median_m": float(np.median(a[:, 0])),
+            "longitudinal_p95_m": float(np.percentile(a[:, 0], 95)), "lateral_median_m": float(np.median(a[:, 1])),
+            "lateral_p95_m": float(np.percentile(a[:, 1], 95)), "heading_median_deg": float(np.median(a[:, 2]))}
+
+
+def parse_variant(text: str) -> FilterParams:
+    """``field=value,field=value`` over :class:`FilterParams` (booleans true/false)."""
+    fields = {f.name: f.type for f in dataclasses.fields(FilterParams)}
+    kw = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise CvloopError(f"variant {text!r}: {item!r} is not FIELD=VALUE with FIELD one of {sorted(fields)}")
+        kind = str(fields[name])
+        try:
+            if kind == "bool":
+                if value.lower() not in ("true", "false"):
+                    raise ValueError(value)
+                kw[name] = value.lower() == "true"
+            else:
+                kw[name] = int(value) if kind == "int" else float(value)
+        except ValueError:
+            raise CvloopError(f"variant {text!r}: {value!r} is not a {kind} for {name}") from None
+    return FilterParams(**kw)
+
+
+def compare(logs: dict[str, FusionLog], variants: dict[str, FilterParams], seeds: int) -> list[dict]:
+    """One row per (log, variant): each statistic's median over the filter seeds, and the worst seed's
+    position p95."""
+    rows = []
+    for name, params in variants.items():
+        for lname, log in logs.items():
+            per_seed = [error_stats(replay(log, params, s)) for s in range(seeds)]
+            row = {"log": lname, "variant": name}
+            row.update({k: float(np.median([p[k] for p in per_seed])) for k in per_seed[0]})
+            row["position_p95_m_worst_seed"] = max(p["position_p95_m"] for p in per_seed)
+            rows.append(row)
+    return rows
+
+
+def table(rows: list[dict], seeds: int) -> str:
+    head = (f"| log | variant | position median / p95 (worst of {seeds} seeds) | longitudinal median / p95 | "
+            "lateral median / p95 | heading median |\n|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        lines.append(f"| {r['log']} | {r['variant']} | {r['position_median_m']:.2f} / {r['position_p95_m']:.2f} "
+                     f"({r['position_p95_m_worst_seed']:.2f}) | {r['longitudinal_median_m']:.2f} / "
+                     f"{r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} / {r['lateral_p95_m']:.2f} | "
+                     f"{r['heading_median_deg']:.2f} |")
+    return "\n".join(lines)
+
+
+def replay_command(args) -> int:
+    logs = {Path(p).stem: load_log(p) for p in args.logs}
+    variants = {"default": FilterParams()}
+    for v in args.variant:
+        variants[v] = parse_variant(v)
+    if args.seeds < 1:
+        raise CvloopError("--seeds must be at least 1")
+    rows = compare(logs, variants, args.seeds)
+    print(table(rows, args.seeds))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({"seeds": args.seeds, "rows": rows}, indent=2))
+    return 0

@@ -1,0 +1,88 @@
+"""Fusion logs (`cvloop run --fusion-log`) and their replay through filter variants (`cvloop replay`)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.replay import FusionRecorder, load_log, parse_variant, replay
+from sim.fusion import FilterParams, ParticleFilter
+from tests.test_fusion import _drive, _l_route
+from tests.test_run import SMALL
+
+
+def test_a_replay_from_the_recorded_start_reproduces_the_filter_and_a_variant_differs(tmp_path):
+    """A synthetic drive with line maps (0 / 1, exact in float16): replayed from the recorded filter state
+    with the same parameters, every estimate is the run's; with other parameters, it is not."""
+    from sim.odometry import PRESETS
+
+    poses = _l_route()
+
+    def binary_line_map(truth_xy, yaw, rng):
+        from tests.test_fusion import _line_map
+
+        fix = _line_map(truth_xy, yaw, rng)
+        return type(fix)(fix.xy, fix.yaw_rad, 0.7, (fix.prob > 0.2 * fix.prob.max()).astype(np.float32), fix.tile_geo)
+
+    rec = FusionRecorder(ParticleFilter(PRESETS["consumer"]))
+    run = _drive(rec, poses, make_fix=binary_line_map, seed=3)
+    assert rec.xy is rec.inner.xy  # the run's recording reads the particles through the recorder
+    rows = [{"true_pose": [*p[:2], p[2]], "distance_m": float(i)} for i, p in enumerate(poses)]
+    rec.save(tmp_path / "log.npz", rows, PRESETS["consumer"], {"what": "test"})
+    log = load_log(tmp_path / "log.npz")
+    assert len(log.inc) == len(poses) - 1 and len(log.fix_at) == len(rec.fixes) > 20
+    # _drive reads the estimate after a step's fix, the loop (and the replay) before the next step's:
+    # they differ on the steps that end with a fix and nowhere else.
+    same = ~np.isin(np.arange(len(run)) + 1, log.fix_at)
+    again = replay(log, FilterParams(), seed=None)
+    assert np.array_equal(again[same], run[same])
+    other = replay(log, FilterParams(joint=False), seed=None)
+    assert not np.array_equal(other[same], run[same])
+    fresh = replay(log, FilterParams(), seed=11)  # another start: close, not equal
+    assert not np.array_equal(fresh[same], run[same]) and np.median(np.abs(fresh[:, 1])) < 0.5
+
+
+def test_cvloop_run_records_a_fusion_log_that_cvloop_replay_replays(tmp_path, capsys):
+    out, log = tmp_path / "run", tmp_path / "logs" / "oracle.npz"
+    assert main(["run", "--world", SMALL, "--route-m", "200", "--localizer", "oracle", "--fusion", "filter", "--quiet",
+                 "--out", str(out), "--fusion-log", str(log)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    lg = load_log(log)
+    assert len(lg.fix_at) == summary["fixes"]["accepted"] > 10 and lg.fix_has_map.all()
+    assert len(lg.inc) == len(lg.truth) - 1 and lg.meta["localizer"] == "oracle" and lg.meta["complete"]
+    # The oracle's one-hot maps are exact in float16: from the recorded start, the replay is the run.
+    errs = replay(lg, FilterParams(), seed=None)
+    series = np.loadtxt(out / "series.csv", delimiter=",", skiprows=1, usecols=(2, 3, 4))
+    assert np.allclose(errs, series[1:len(errs) + 1], atol=1e-3)
+    capsys.readouterr()
+    assert main(["replay", str(log), "--variant", "joint=false,yaw_sigma_deg=3", "--seeds", "2",
+                 "--out", str(tmp_path / "rows.json")]) == 0
+    printed = capsys.readouterr().out
+    rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
+    assert [r["variant"] for r in rows] == ["default", "joint=false,yaw_sigma_deg=3"]
+    assert "| oracle | default |" in printed
+    assert rows[0]["position_median_m"] < 0.5
+
+
+@pytest.mark.parametrize("text, match", [("joint=maybe", "not a bool"), ("nope=1", "not FIELD=VALUE"),
+                                         ("floor", "not FIELD=VALUE"), ("n_particles=1.5", "not a int")])
+def test_a_bad_variant_is_a_clear_error(text, match):
+    from sim.errors import CvloopError
+
+    with pytest.raises(CvloopError, match=match):
+        parse_variant(text)
+
+
+def test_replay_of_a_file_that_is_no_log_exits_2(tmp_path, capsys):
+    bad = tmp_path / "x.npz"
+    np.savez(bad, a=np.zeros(2))
+    assert main(["replay", str(bad)]) == 2
+    assert main(["replay", str(tmp_path / "missing.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "is not a fusion log" in err and "fusion log not found" in err
+
+
+def test_a_variant_parses_into_filter_params():
+    p = parse_variant("joint=false, yaw_sigma_deg=3,n_particles=200")
+    assert p == FilterParams(joint=False, yaw_sigma_deg=3.0, n_particles=200)
