@@ -21,6 +21,7 @@ from sim.paths import sumo_binary
 from sim.sensors import TrafficBoxes
 
 EGO = "ego"
+LANE_CHANGE_S = 2.0  # how long a lane change takes in SUMO (continuous, not a jump)
 _ACTIVE: "TrafficSim | None" = None
 
 
@@ -111,9 +112,13 @@ class TrafficSim:
 
         if _ACTIVE is not None and _ACTIVE is not self:
             _ACTIVE.close()
+        # --lanechange.duration: a lane change takes LANE_CHANGE_S and the vehicle moves sideways meanwhile;
+        # SUMO's default is a jump of a lane width in one step, which no odometry can measure (the
+        # ego jumped 4 m sideways on the highway roundabout, then its filter had to find it again).
         args = [sumo_binary("sumo"), "-n", str(self.net.net_file), "--step-length", str(self.step_length_s),
                 "--seed", str(self.seed), "--time-to-teleport", "-1", "--no-step-log", "true",
-                "--no-warnings", "true", "--collision.action", "warn", "--begin", "0"]
+                "--no-warnings", "true", "--collision.action", "warn", "--begin", "0",
+                "--lanechange.duration", str(LANE_CHANGE_S)]
         try:
             if libsumo.isLoaded():
                 libsumo.close()

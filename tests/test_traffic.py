@@ -92,6 +92,28 @@ def test_ego_pose_is_the_geometric_centre_on_its_lane(small_world):
         assert d < lane.width_m / 2
 
 
+def test_a_lane_change_moves_the_ego_sideways_over_time_not_in_one_jump():
+    """The highway roundabout's route changes lanes right after a junction (SUMO's default: a 4 m jump
+    in one step, which the odometry cannot see); with --lanechange.duration the ego slides across."""
+    import libsumo
+
+    from sim.world import build_world
+
+    net = build_world("highway:layout=roundabout,seed=3").network
+    route = plan_route(net, 300.0, np.random.default_rng(0))
+    with TrafficSim(net, route, seed=1, density=0.0, ego_speed_mps=10.0) as sim:
+        prev, side, lanes, sliding = sim.ego(), [], set(), False
+        while sim.step():
+            s = sim.ego()
+            step = s.xy - prev.xy
+            side.append(abs(float(step @ frames.heading_vector(prev.yaw_rad + np.pi / 2))))
+            lanes.add(libsumo.vehicle.getLaneID("ego"))
+            sliding |= abs(libsumo.vehicle.getLateralLanePosition("ego")) > 0.5
+            prev = s
+    assert max(side) < 1.0  # junctions' kinks aside, no step moves it sideways by a lane
+    assert {"se_ex_0", "se_ex_1"} <= lanes and sliding  # it did change lanes, off its lane's centre on the way
+
+
 def test_external_driving_places_the_ego_exactly(small_world):
     r = plan_route(small_world.network, 400.0, np.random.default_rng(3))
     with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
