@@ -24,7 +24,7 @@ import numpy as np
 import frames
 from sim.errors import CvloopError
 from sim.fusion import FilterParams, FixReport, ParticleFilter, Pose
-from sim.odometry import OdometryParams, OdometryStep, odometry_params
+from sim.odometry import OdometryParams, OdometryStep
 
 FORMAT = "cvloop-fusion-log/1"
 
@@ -178,22 +178,22 @@ def error_stats(errs: np.ndarray) -> dict[str, float]:
 
 def parse_variant(text: str) -> FilterParams:
     """``field=value,field=value`` over :class:`FilterParams` (booleans true/false)."""
-    fields = {f.name: f.type for f in dataclasses.fields(FilterParams)}
+    defaults = dataclasses.asdict(FilterParams())
     kw = {}
     for item in filter(None, (s.strip() for s in text.split(","))):
         name, sep, value = item.partition("=")
-        if not sep or name not in fields:
-            raise CvloopError(f"variant {text!r}: {item!r} is not FIELD=VALUE with FIELD one of {sorted(fields)}")
-        kind = str(fields[name])
+        if not sep or name not in defaults:
+            raise CvloopError(f"variant {text!r}: {item!r} is not FIELD=VALUE with FIELD one of {sorted(defaults)}")
+        kind = type(defaults[name])
         try:
-            if kind == "bool":
+            if kind is bool:
                 if value.lower() not in ("true", "false"):
                     raise ValueError(value)
                 kw[name] = value.lower() == "true"
             else:
-                kw[name] = int(value) if kind == "int" else float(value)
+                kw[name] = kind(value)
         except ValueError:
-            raise CvloopError(f"variant {text!r}: {value!r} is not a {kind} for {name}") from None
+            raise CvloopError(f"variant {text!r}: {value!r} is not a {kind.__name__} for {name}") from None
     return FilterParams(**kw)
 
 

@@ -123,9 +123,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
         if out is not None:
             write_outputs(out, summary, rows, recorder)
         if fusion_rec is not None:
-            from sim.odometry import odometry_params
-
-            fusion_rec.save(Path(fusion_log), rows, odometry_params(sc.odometry.preset),
+            fusion_rec.save(Path(fusion_log), rows, env.core.odometry.params,
                             {"scenario": sc.name, "localizer": localizer, "seed": seed, "fusion": sc.localization.fusion,
                              "control": sc.control.mode, "complete": status["complete"]})
     if status["error"] == "interrupted":

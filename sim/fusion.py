@@ -126,24 +126,18 @@ class ParticleFilter:
         self._pose = None
 
     # -- measurement -----------------------------------------------------------------------------
-    def position_likelihood(self, fix: FixReport) -> np.ndarray:
-        """[n] in [floor, 1]: the (smoothed, peak-normalised) map at each particle."""
-        return self._floored(self._position_inlier(fix))
-
-    def heading_likelihood(self, fix: FixReport) -> np.ndarray:
-        """[n] in [floor, 1]: the fix's heading as a Gaussian at each particle."""
-        return self._floored(self._heading_inlier(fix))
-
     def likelihood(self, fix: FixReport) -> np.ndarray:
         """[n] in [floor, 1]: the fix's likelihood at each particle (see the module's docstring)."""
+        place, heading = self._position_inlier(fix), self._heading_inlier(fix)
         if self.p.joint:
-            return self._floored(self._position_inlier(fix) * self._heading_inlier(fix))
-        return self.position_likelihood(fix) * self.heading_likelihood(fix)
+            return self._floored(place * heading)
+        return self._floored(place) * self._floored(heading)
 
     def _floored(self, inlier: np.ndarray) -> np.ndarray:
         return self.p.floor + (1.0 - self.p.floor) * np.clip(inlier, 0.0, 1.0)
 
     def _position_inlier(self, fix: FixReport) -> np.ndarray:
+        """[n]: the (smoothed, peak-normalised) map at each particle (a Gaussian around a fix without one)."""
         p = self.p
         if fix.prob is None or fix.tile_geo is None or not np.any(fix.prob > 0):
             d2 = ((self.xy - np.asarray(fix.xy, float)) ** 2).sum(1)

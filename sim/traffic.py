@@ -113,8 +113,9 @@ class TrafficSim:
         if _ACTIVE is not None and _ACTIVE is not self:
             _ACTIVE.close()
         # --lanechange.duration: a lane change takes LANE_CHANGE_S and the vehicle moves sideways meanwhile;
-        # SUMO's default is a jump of a lane width in one step, which no odometry can measure (the
-        # ego jumped 4 m sideways on the highway roundabout, then its filter had to find it again).
+        # SUMO's default is a jump of a lane width in one step, which no odometry can measure (on the
+        # highway roundabout the ego jumped 2.4 and 4.0 m sideways at two junctions, and its filter had to
+        # find it again).
         args = [sumo_binary("sumo"), "-n", str(self.net.net_file), "--step-length", str(self.step_length_s),
                 "--seed", str(self.seed), "--time-to-teleport", "-1", "--no-step-log", "true",
                 "--no-warnings", "true", "--collision.action", "warn", "--begin", "0",

@@ -8,7 +8,7 @@ import pytest
 from benchmarks.cli import main
 from benchmarks.replay import FusionRecorder, load_log, parse_variant, replay
 from sim.fusion import FilterParams, ParticleFilter
-from tests.test_fusion import _drive, _l_route
+from tests.test_fusion import _drive, _l_route, _line_map
 from tests.test_run import SMALL
 
 
@@ -20,8 +20,6 @@ def test_a_replay_from_the_recorded_start_reproduces_the_filter_and_a_variant_di
     poses = _l_route()
 
     def binary_line_map(truth_xy, yaw, rng):
-        from tests.test_fusion import _line_map
-
         fix = _line_map(truth_xy, yaw, rng)
         return type(fix)(fix.xy, fix.yaw_rad, 0.7, (fix.prob > 0.2 * fix.prob.max()).astype(np.float32), fix.tile_geo)
 

@@ -93,8 +93,8 @@ def test_ego_pose_is_the_geometric_centre_on_its_lane(small_world):
 
 
 def test_a_lane_change_moves_the_ego_sideways_over_time_not_in_one_jump():
-    """The highway roundabout's route changes lanes right after a junction (SUMO's default: a 4 m jump
-    in one step, which the odometry cannot see); with --lanechange.duration the ego slides across."""
+    """The highway roundabout's route changes lanes right after junctions (SUMO's default: jumps of 2.4
+    and 4.0 m in one step, which the odometry cannot see); with --lanechange.duration the ego slides across."""
     import libsumo
 
     from sim.world import build_world
