@@ -7,7 +7,10 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
 * :class:`ParticleFilter` — every fix is weighed (the loop's confidence gate is for Replace):
   particles over (x, y, yaw) plus each particle's own wheel-speed scale
   error and gyro bias. The process model is the odometry preset's noise model (what a datasheet
-  says), run per particle; the measurement model is the localizer's probability map on the tile
+  says), run per particle; while the wheels stand still (a red light) a car cannot turn, so the
+  gyro's reading is taken as a measurement of its bias instead of a rotation (a zero angular rate
+  update: without it a 60 s stop turned the heading by the bias times 60 s, 3 deg for the consumer
+  gyro, and the drive after it went off sideways). The measurement model is the localizer's probability map on the tile
   grid (smoothed, normalised to its peak) times a Gaussian on the fix's heading, as one inlier term
   beside an outlier floor: ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a
   whole (a wrong place comes with a wrong heading), so a fix whose map misses every particle says
@@ -89,8 +92,13 @@ class FilterParams:
     resample_ess: float = 0.5  # resample when the effective sample size falls under this fraction
     roughen_m: float = 0.05  # jitter added to resampled particles
     roughen_deg: float = 0.05
+    roughen_bias_dps: float = 0.002  # jitter of the gyro bias after a resampling at rest (stopped_update)
     temper: bool = False  # raise each fix's likelihood to its confidence (L ** c) rather than taking it whole
     joint: bool = True  # one outlier floor for the fix as a whole; False: position and heading floored apart
+    # Zero angular rate update: while the wheels stand still a car cannot turn, so the gyro's reading is
+    # its bias plus noise. The particles then keep their headings and are weighed by how well their
+    # bias hypothesis explains the reading; False integrates the gyro at a stop as while driving.
+    stopped_update: bool = True
 
 
 class ParticleFilter:
@@ -115,6 +123,9 @@ class ParticleFilter:
         o, k, n, rng = self.odo, self.p.process_inflation, self.p.n_particles, self.rng
         self.bias += math.radians(o.bias_walk_dps_per_sqrt_s) * math.sqrt(dt_s) * k * rng.standard_normal(n)
         moving = abs(inc.forward_m) > 0.0
+        if not moving and self.p.stopped_update and dt_s > 0.0:
+            self._stopped(inc.yaw_rad / dt_s)
+            return
         d = np.hypot(inc.forward_m, inc.left_m)
         if moving:
             d = d / (1.0 + self.scale) + o.speed_noise_mps * dt_s * k * rng.standard_normal(n)
@@ -123,6 +134,18 @@ class ParticleFilter:
         chord = math.atan2(inc.left_m, inc.forward_m) - 0.5 * inc.yaw_rad if moving else 0.0
         self.xy += np.stack([np.cos(mid + chord), np.sin(mid + chord)], 1) * np.asarray(d).reshape(-1, 1)
         self.yaw = frames.wrap_pi(self.yaw + dyaw)
+        self._pose = None
+
+    def _stopped(self, measured_rate: float) -> None:
+        """A step with the wheels at rest (see ``FilterParams.stopped_update``): the true yaw rate is
+        zero, the measured one ``measured_rate`` [rad/s] is the gyro's bias plus its white noise."""
+        sigma = math.radians(self.odo.yaw_rate_noise_dps) * self.p.process_inflation
+        w = self.w * np.exp(-0.5 * ((measured_rate - self.bias) / sigma) ** 2)
+        total = float(w.sum())
+        if total > 0.0 and np.isfinite(total):  # a reading no particle explains leaves the weights
+            self.w = w / total
+            if self.ess() < self.p.resample_ess * self.p.n_particles:
+                self._resample(at_rest=True)
         self._pose = None
 
     # -- measurement -----------------------------------------------------------------------------
@@ -172,15 +195,20 @@ class ParticleFilter:
     def ess(self) -> float:
         return float(1.0 / np.sum(self.w ** 2))
 
-    def _resample(self) -> None:
-        """Systematic resampling, then a little jitter so that copies separate."""
+    def _resample(self, at_rest: bool = False) -> None:
+        """Systematic resampling, then a little jitter so that copies separate: in the pose, or at rest
+        (the bias readings of a stop, which say nothing about the pose) in the gyro bias alone."""
         n, rng = self.p.n_particles, self.rng
         c = np.cumsum(self.w)
         c[-1] = 1.0
         idx = np.searchsorted(c, (rng.random() + np.arange(n)) / n)
-        self.xy = self.xy[idx] + rng.normal(0.0, self.p.roughen_m, (n, 2))
-        self.yaw = frames.wrap_pi(self.yaw[idx] + rng.normal(0.0, math.radians(self.p.roughen_deg), n))
+        self.xy, self.yaw = self.xy[idx], self.yaw[idx]
         self.scale, self.bias = self.scale[idx], self.bias[idx]
+        if at_rest:
+            self.bias = self.bias + rng.normal(0.0, math.radians(self.p.roughen_bias_dps), n)
+        else:
+            self.xy = self.xy + rng.normal(0.0, self.p.roughen_m, (n, 2))
+            self.yaw = frames.wrap_pi(self.yaw + rng.normal(0.0, math.radians(self.p.roughen_deg), n))
         self.w = np.full(n, 1.0 / n)
 
     # -- read-out --------------------------------------------------------------------------------

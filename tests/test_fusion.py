@@ -131,6 +131,28 @@ def test_a_run_of_fixes_that_miss_every_particle_cannot_drag_the_heading():
     assert abs(apart[1]) > abs(dead[1]) + 5.0
 
 
+def test_at_a_stop_the_filter_holds_its_heading_and_learns_the_gyro_bias():
+    """A car cannot turn with its wheels at rest: 50 m east, a 60 s stop (a red light), 100 m east, no
+    fixes. Integrating the gyro through the stop turns the heading by the bias times 60 s (the consumer
+    gyro's bias is 0.05 deg/s: 3 deg, give or take the filter's own bias estimate); the zero angular
+    rate update keeps the heading and weighs the particles' bias hypotheses by the readings, so that the
+    drive after the stop drifts less too."""
+    poses = [(float(i), 0.0, 0.0) for i in range(51)] + [(50.0, 0.0, 0.0)] * 600
+    poses = np.array(poses + [(50.0 + i, 0.0, 0.0) for i in range(1, 101)])
+    end_of_stop = 50 + 600 - 1  # errors[k] are after pose k + 1
+    for seed in range(3):
+        pf = ParticleFilter(PRESETS["consumer"])
+        pf.reset(Pose(poses[0, :2], 0.0), np.random.default_rng(0))
+        spread0 = float(np.std(np.degrees(pf.bias)))  # uniform over +-1.5 x the preset's bias
+        held = _drive(pf, poses, seed=seed, fixes=False)  # resets it again, with its own generator
+        spread = math.degrees(math.sqrt(pf.w @ (pf.bias - pf.w @ pf.bias) ** 2))
+        drifted = _drive(ParticleFilter(PRESETS["consumer"], FilterParams(stopped_update=False)), poses, seed=seed,
+                         fixes=False)
+        assert abs(drifted[end_of_stop, 2]) > 1.5 and abs(held[end_of_stop, 2]) < 0.2
+        assert spread < 0.6 * spread0  # the readings of the stop narrowed the bias hypotheses
+        assert abs(held[-1, 1]) < 0.5 and abs(drifted[-1, 1]) > 3.0
+
+
 def test_zero_confidence_leaves_the_weights_unchanged():
     pf = ParticleFilter(PRESETS["consumer"])
     pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
