@@ -22,11 +22,16 @@ from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
 
 
+def slug(name: str) -> str:
+    """A scenario or localizer name as one file-name component: a path (a scenario's .toml, a
+    checkpoint) with its separators turned into '_'."""
+    return name.replace("/", "_").replace("\\", "_")
+
+
 def episode_dir(out: Path, t: dict) -> Path:
-    """OUT/scenario/odometry-localizer-fusion/seedK; a localizer given as a checkpoint path is named by its
-    path with the separators turned into '_' (one folder level, whatever the path)."""
-    name = t["localizer"].replace("/", "_").replace("\\", "_")
-    return out / t["scenario"] / f"{t['odometry']}-{name}-{t['fusion']}" / f"seed{t['seed']}"
+    """OUT/scenario/odometry-localizer-fusion/seedK, each name through :func:`slug` (one folder level,
+    whatever the path)."""
+    return out / slug(t["scenario"]) / f"{t['odometry']}-{slug(t['localizer'])}-{t['fusion']}" / f"seed{t['seed']}"
 
 
 def run_task(t: dict) -> dict:
@@ -154,7 +159,7 @@ def plot(out: Path, tasks: list[dict]) -> list[Path]:
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=7)
         fig.tight_layout()
-        p = out / f"drift_{sc}.png"
+        p = out / f"drift_{slug(sc)}.png"
         fig.savefig(p, dpi=90)
         plt.close(fig)
         paths.append(p)

@@ -87,6 +87,20 @@ def test_drift_runs_every_combination_once(tmp_path):
     assert (out / "default" / "consumer-oracle-filter" / "seed0" / "series.csv").exists()
 
 
+def test_drift_takes_a_scenario_file_and_names_its_outputs_in_one_level(tmp_path):
+    toml = Path(__file__).resolve().parents[1] / "scenarios" / "default.toml"
+    rel = "scenarios/default.toml"
+    assert Path(tasks_for([rel], ["good"], ["odometry"], ["replace"], 0, 100.0, tmp_path, False)[0]["dir"]) \
+        .relative_to(tmp_path).parts[0] == "scenarios_default.toml"
+    out = tmp_path / "drift"
+    rc = main(["drift", "--scenarios", str(toml), "--odometry", "consumer", "--localizers", "odometry",
+               "--route-m", "100", "--no-rrd", "--quiet", "--out", str(out)])
+    assert rc == 0
+    name = str(toml).replace("/", "_").replace("\\", "_")
+    assert (out / f"drift_{name}.png").stat().st_size > 10_000  # the plot went beside drift.json, not under a path
+    assert (out / name / "consumer-odometry-replace" / "seed0" / "series.csv").exists()
+
+
 def test_drift_in_closed_control_counts_departures_per_route(tmp_path):
     out = tmp_path / "closed"
     rc = main(["drift", "--scenarios", "default", "--odometry", "poor", "--localizers", "odometry,oracle",
