@@ -4,9 +4,9 @@
 odometry increment, every fix (its position, heading, confidence and probability map, the map
 stored peak-normalised as float16) and the truth after each step go into one ``.npz`` (no pickle).
 ``cvloop replay FILE.npz ... --variant joint=false --variant yaw_sigma_deg=3`` runs the recorded
-increments and fixes through :class:`sim.fusion.ParticleFilter` with the default
-:class:`sim.fusion.FilterParams` and with each variant, over several filter seeds, and prints the
-errors against the recorded truth.
+increments and fixes through :class:`sim.fusion.ParticleFilter` with the recorded run's
+:class:`sim.fusion.FilterParams` (the defaults for a log that has none) and with each variant (changes
+to them), over several filter seeds, and prints the errors against the recorded truth.
 
 A replay is not a run: the fixes were computed from the recorded run's priors (the tile is cut around
 its estimate) and, in closed control, the trajectory followed its estimate. It ranks filter variants on
@@ -70,7 +70,9 @@ class FusionRecorder:
 
     def save(self, path: Path, rows: list[dict], odometry: OdometryParams, meta: dict) -> None:
         """Write the log; ``rows`` are the episode's per-step infos (row 0 the reset, row k the truth
-        after the k-th increment)."""
+        after the k-th increment). A particle filter's parameters go into the meta data (``filter``)."""
+        if isinstance(self.inner, ParticleFilter):
+            meta = {**meta, "filter": dataclasses.asdict(self.inner.p)}
         n = len(self.incs)
         truth = np.array([r["true_pose"] for r in rows[:n + 1]], float)
         dist = np.array([r["distance_m"] for r in rows[:n + 1]], float)
@@ -110,6 +112,7 @@ class FusionLog:
     fix_geo: np.ndarray  # [F, 5] centre x, y, m_per_px, size, rotation
     start_particles: np.ndarray | None = None  # [n, 6] x, y, yaw, scale, bias, weight of the run's filter at its start
     start_rng: str | None = None  # the run's filter generator state (JSON)
+    params: FilterParams = FilterParams()  # the run's filter (the defaults where the log does not say)
 
     def fix(self, i: int) -> FixReport:
         x, y, yaw, c = self.fix_pose[i]
@@ -125,23 +128,27 @@ def load_log(path: str | Path) -> FusionLog:
         with np.load(path, allow_pickle=False) as z:
             if str(z["format"]) != FORMAT:
                 raise CvloopError(f"{path}: not a {FORMAT} file (format {str(z['format'])!r})")
-            return FusionLog(json.loads(str(z["meta"])), OdometryParams(*map(float, z["odometry"])), z["inc"],
+            meta = json.loads(str(z["meta"]))
+            params = FilterParams(**{k: v for k, v in meta.get("filter", {}).items()
+                                     if k in FilterParams.__dataclass_fields__})
+            return FusionLog(meta, OdometryParams(*map(float, z["odometry"])), z["inc"],
                              z["truth"], z["distance_m"], z["fix_at"], z["fix_pose"], z["fix_prob"], z["fix_has_map"],
                              z["fix_geo"], z["start_particles"] if "start_particles" in z else None,
-                             str(z["start_rng"]) if "start_rng" in z else None)
+                             str(z["start_rng"]) if "start_rng" in z else None, params)
     except FileNotFoundError:
         raise CvloopError(f"fusion log not found: {path}") from None
     except (OSError, ValueError, KeyError) as exc:
         raise CvloopError(f"{path} is not a fusion log ({exc})") from None
 
 
-def replay(log: FusionLog, params: FilterParams = FilterParams(), seed: int | None = 0) -> np.ndarray:
+def replay(log: FusionLog, params: FilterParams | None = None, seed: int | None = 0) -> np.ndarray:
     """The filter's errors after every increment: [N, 3] (longitudinal m, lateral m, heading deg).
 
     ``seed``: the filter starts at the recorded start pose with its own generator; None starts it
     from the recorded run's filter state instead (its particles and generator), which reproduces that
     run's estimate exactly when ``params`` are the run's (maps stored as float16 aside).
     """
+    params = log.params if params is None else params
     pf = ParticleFilter(log.odometry, params)
     x0, y0, yaw0 = log.truth[0]
     if seed is not None or log.start_particles is None:
@@ -176,8 +183,8 @@ def error_stats(errs: np.ndarray) -> dict[str, float]:
             "lateral_p95_m": float(np.percentile(a[:, 1], 95)), "heading_median_deg": float(np.median(a[:, 2]))}
 
 
-def parse_variant(text: str) -> FilterParams:
-    """``field=value,field=value`` over :class:`FilterParams` (booleans true/false)."""
+def parse_variant(text: str) -> dict:
+    """``field=value,field=value`` over :class:`FilterParams` (booleans true/false): the changes, typed."""
     defaults = dataclasses.asdict(FilterParams())
     kw = {}
     for item in filter(None, (s.strip() for s in text.split(","))):
@@ -194,15 +201,16 @@ def parse_variant(text: str) -> FilterParams:
                 kw[name] = kind(value)
         except ValueError:
             raise CvloopError(f"variant {text!r}: {value!r} is not a {kind.__name__} for {name}") from None
-    return FilterParams(**kw)
+    return kw
 
 
-def compare(logs: dict[str, FusionLog], variants: dict[str, FilterParams], seeds: int) -> list[dict]:
+def compare(logs: dict[str, FusionLog], variants: dict[str, dict], seeds: int) -> list[dict]:
     """One row per (log, variant): each statistic's median over the filter seeds, and the worst seed's
-    position p95."""
+    position p95. A variant is changes to each log's own filter parameters."""
     rows = []
-    for name, params in variants.items():
+    for name, changes in variants.items():
         for lname, log in logs.items():
+            params = dataclasses.replace(log.params, **changes)
             per_seed = [error_stats(replay(log, params, s)) for s in range(seeds)]
             row = {"log": lname, "variant": name}
             row.update({k: float(np.median([p[k] for p in per_seed])) for k in per_seed[0]})
@@ -225,7 +233,7 @@ def table(rows: list[dict], seeds: int) -> str:
 
 def replay_command(args) -> int:
     logs = {Path(p).stem: load_log(p) for p in args.logs}
-    variants = {"default": FilterParams()}
+    variants = {"default": {}}  # each log's own filter
     for v in args.variant:
         variants[v] = parse_variant(v)
     if args.seeds < 1:

@@ -5,27 +5,31 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
 
 * :class:`Replace` — the estimate becomes the fix (the paper's single-frame setting).
 * :class:`ParticleFilter` — every fix is weighed (the loop's confidence gate is for Replace):
-  particles over (x, y, yaw) plus each particle's own wheel-speed scale
-  error and gyro bias. The process model is the odometry preset's noise model (what a datasheet
-  says), run per particle; while the wheels stand still (a red light) a car cannot turn, so the
-  gyro's reading is taken as a measurement of its bias instead of a rotation (a zero angular rate
-  update: without it a 60 s stop turned the heading by the bias times 60 s, 3 deg for the consumer
-  gyro, and the drive after it went off sideways). The measurement model is the localizer's probability map on the tile
-  grid (smoothed, normalised to its peak) times a Gaussian on the fix's heading, as one inlier term
-  beside an outlier floor: ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a
-  whole (a wrong place comes with a wrong heading), so a fix whose map misses every particle says
+  particles over (x, y, yaw) plus each particle's own wheel-speed scale error and gyro bias. The
+  process model is the odometry preset's noise model (what a datasheet says), run per particle;
+  while the wheels stand still (a red light) a car cannot turn, so the gyro's reading is taken as a
+  measurement of its bias instead of a rotation (a zero angular rate update: without it a 60 s stop
+  turned the heading by the bias times 60 s, 3 deg for the consumer gyro, and the drive after it
+  went off sideways). The measurement model is the localizer's probability map on the tile grid
+  (smoothed, normalised to its peak) times a Gaussian on the fix's heading, as one inlier term
+  beside an outlier floor: ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as
+  a whole (a wrong place comes with a wrong heading), so a fix whose map misses every particle says
   nothing about their headings either; floored separately (``FilterParams.joint = False``), a run of
   such fixes (the seed on one suburb stretch: 20 fixes one lane off and 4-5 deg off) dragged the
-  heading and the cloud off the road for good. A fix with zero confidence is no answer and leaves the
-  weights as they are; any other fix is weighed by its map as it is (``FilterParams.temper`` raises
-  the likelihood to the fix's confidence instead, ``L ** c``: the seed's confidences, median 0.2,
-  flatten its maps so much that the fused lateral error was worse than a single fix's). A map that
-  is long along the road (the longitudinal ambiguity of single fixes) narrows to a point as the road
-  turns and as later fixes intersect it with the odometry's motion.
+  heading and the cloud off the road for good. Fixes told the heading within the heading Gaussian's
+  width of the filter's own (the shipped scenarios' +-1 deg) answer with that heading handed back,
+  so their headings are not weighed (``FilterParams.weigh_heading``, set by :func:`make_fusion`). A
+  fix with zero confidence is no answer and leaves the weights as they are; any other fix is weighed
+  by its map as it is (``FilterParams.temper`` raises the likelihood to the fix's confidence
+  instead, ``L ** c``: the seed's confidences, median 0.2, flatten its maps so much that the fused
+  lateral error was worse than a single fix's). A map that is long along the road (the longitudinal
+  ambiguity of single fixes) narrows to a point as the road turns and as later fixes intersect it
+  with the odometry's motion.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass
@@ -99,6 +103,10 @@ class FilterParams:
     # its bias plus noise. The particles then keep their headings and are weighed by how well their
     # bias hypothesis explains the reading; False integrates the gyro at a stop as while driving.
     stopped_update: bool = True
+    # Weigh each fix's heading (the Gaussian above). Off where the fixes are told the heading within a
+    # range no wider than that Gaussian around the filter's own (see make_fusion): their heading is then
+    # the filter's, handed back, and weighing it counts the filter's belief twice.
+    weigh_heading: bool = True
 
 
 class ParticleFilter:
@@ -151,7 +159,8 @@ class ParticleFilter:
     # -- measurement -----------------------------------------------------------------------------
     def likelihood(self, fix: FixReport) -> np.ndarray:
         """[n] in [floor, 1]: the fix's likelihood at each particle (see the module's docstring)."""
-        place, heading = self._position_inlier(fix), self._heading_inlier(fix)
+        place = self._position_inlier(fix)
+        heading = self._heading_inlier(fix) if self.p.weigh_heading else np.ones_like(place)
         if self.p.joint:
             return self._floored(place * heading)
         return self._floored(place) * self._floored(heading)
@@ -226,9 +235,17 @@ class ParticleFilter:
         return float(math.sqrt(self.w @ d2))
 
 
-def make_fusion(mode: str, odometry: OdometryParams, n_particles: int = 1000):
+def make_fusion(mode: str, odometry: OdometryParams, n_particles: int = 1000, stated_rotation_deg: float | None = None):
+    """The fusion of ``mode``. ``stated_rotation_deg``: the heading range (full width) each fix is told
+    around the filter's estimate; at +-(FilterParams.yaw_sigma_deg) or narrower the filter does not
+    weigh the fixes' headings (``FilterParams.weigh_heading``). The seed, for one, does not search its
+    heading inside +-1 deg and its pose optimizer keeps the prior's (on test2 queries its heading error
+    was the prior's: 0.3 / 1.0 / 2.0 / 3.0 deg for priors that far off)."""
     if mode == FusionMode.REPLACE.value:
         return Replace()
     if mode == FusionMode.FILTER.value:
-        return ParticleFilter(odometry, FilterParams(n_particles=n_particles))
+        p = FilterParams(n_particles=n_particles)
+        if stated_rotation_deg is not None and 0.5 * stated_rotation_deg <= p.yaw_sigma_deg:
+            p = dataclasses.replace(p, weigh_heading=False)
+        return ParticleFilter(odometry, p)
     raise ValueError(f"unknown fusion mode {mode!r}; known: {[m.value for m in FusionMode]}")

@@ -117,7 +117,8 @@ class LoopCore:
             self.follower.reset(ego.xy, ego.yaw_rad, 0.0, sc.route.speed_mps)
             self.events = ControlEvents()
             self._distance_m = 0.0
-        self.fusion = make_fusion(sc.localization.fusion, params, sc.localization.particles)
+        self.fusion = make_fusion(sc.localization.fusion, params, sc.localization.particles,
+                                  sc.prior.rotation_noise_for(sc.localization.fusion))
         # Only the filter draws from the episode's stream (replace-mode episodes stay as they were).
         frng = np.random.default_rng(rng.integers(2**63)) if sc.localization.fusion == "filter" else None
         self.fusion.reset(Pose(ego.xy.copy(), ego.yaw_rad), frng)

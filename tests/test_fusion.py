@@ -153,6 +153,25 @@ def test_at_a_stop_the_filter_holds_its_heading_and_learns_the_gyro_bias():
         assert abs(held[-1, 1]) < 0.5 and abs(drifted[-1, 1]) > 3.0
 
 
+def test_fixes_told_the_filters_own_heading_are_not_weighed_by_it():
+    """Told the heading within +-1 deg of the filter's estimate (a range inside the heading Gaussian's
+    2 deg), a fix answers with the filter's heading handed back: make_fusion leaves that term out, so
+    the fix's heading no longer moves the weights; told +-6 deg, it does."""
+    from sim.fusion import make_fusion
+
+    narrow = make_fusion("filter", PRESETS["consumer"], 500, stated_rotation_deg=2.0)
+    wide = make_fusion("filter", PRESETS["consumer"], 500, stated_rotation_deg=12.0)
+    assert not narrow.p.weigh_heading and wide.p.weigh_heading
+    assert make_fusion("filter", PRESETS["consumer"], 500).p.weigh_heading  # nothing stated: weighed
+    geo = frames.TileGeoref((0.0, 0.0), 0.2, 128, 128)
+    flat = np.full((128, 128), 1.0 / 128 ** 2, np.float32)
+    for pf in (narrow, wide):
+        pf.reset(Pose(np.zeros(2), 0.0), np.random.default_rng(0))
+    a, b = (FixReport(np.zeros(2), math.radians(d), 1.0, flat, geo) for d in (0.0, 4.0))
+    assert np.array_equal(narrow.likelihood(a), narrow.likelihood(b))
+    assert not np.allclose(wide.likelihood(a), wide.likelihood(b))
+
+
 def test_zero_confidence_leaves_the_weights_unchanged():
     pf = ParticleFilter(PRESETS["consumer"])
     pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))

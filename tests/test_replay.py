@@ -49,8 +49,10 @@ def test_cvloop_run_records_a_fusion_log_that_cvloop_replay_replays(tmp_path, ca
     lg = load_log(log)
     assert len(lg.fix_at) == summary["fixes"]["accepted"] > 10 and lg.fix_has_map.all()
     assert len(lg.inc) == len(lg.truth) - 1 and lg.meta["localizer"] == "oracle" and lg.meta["complete"]
+    # The run's filter is in the log (the default scenario's fixes are told +-1 deg: headings not weighed).
+    assert lg.params == FilterParams(weigh_heading=False)
     # The oracle's one-hot maps are exact in float16: from the recorded start, the replay is the run.
-    errs = replay(lg, FilterParams(), seed=None)
+    errs = replay(lg, seed=None)
     series = np.loadtxt(out / "series.csv", delimiter=",", skiprows=1, usecols=(2, 3, 4))
     assert np.allclose(errs, series[1:len(errs) + 1], atol=1e-3)
     capsys.readouterr()
@@ -83,4 +85,5 @@ def test_replay_of_a_file_that_is_no_log_exits_2(tmp_path, capsys):
 
 def test_a_variant_parses_into_filter_params():
     p = parse_variant("joint=false, yaw_sigma_deg=3,n_particles=200")
-    assert p == FilterParams(joint=False, yaw_sigma_deg=3.0, n_particles=200)
+    assert p == {"joint": False, "yaw_sigma_deg": 3.0, "n_particles": 200}
+    assert isinstance(p["yaw_sigma_deg"], float) and isinstance(p["n_particles"], int)

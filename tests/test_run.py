@@ -179,10 +179,10 @@ class RecordsRanges(LeftOfTruth):
         return super().localize(q)
 
 
-@pytest.mark.parametrize("fusion, stated", [("filter", 12.0), ("replace", 20.0)])
+@pytest.mark.parametrize("fusion, stated", [("filter", 2.0), ("replace", 20.0)])
 def test_each_fix_is_told_the_heading_range_of_the_fusion_that_holds_the_prior(fusion, stated):
     loc = RecordsRanges()
     run_episode("default", loc, seed=1, out=None, progress=False, world=SMALL,
                 overrides={"route": {"length_m": 60.0}, "localization": {"fusion": fusion},
-                           "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 12.0}})
+                           "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 2.0}})
     assert loc.ranges and set(loc.ranges) == {stated}
