@@ -107,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     y = sub.add_parser("replay", help="replay recorded fusion logs (cvloop run --fusion-log) through filter variants")
     y.add_argument("logs", nargs="+", help="fusion logs (.npz)")
     y.add_argument("--variant", action="append", default=[], metavar="FIELD=VALUE[,FIELD=VALUE]",
-                   help="changes to each log's own FilterParams, one variant per flag (the run's filter is always the first row)")
+                   help="changes to each log's own FilterParams, one variant per flag (the run's filter is always "
+                        "the first row)")
     y.add_argument("--seeds", type=int, default=5, help="filter seeds per log and variant (default: 5)")
     y.add_argument("--out", default=None, help="also write the rows as JSON here")
     y.set_defaults(func=_replay)
