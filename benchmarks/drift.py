@@ -90,15 +90,20 @@ def control_table(rows: list[dict]) -> str:
             groups.setdefault((r["scenario"], r["odometry"], r["localizer"], r["fusion"]), []).append(r)
     if not groups:
         return ""
-    lines = ["| scenario | odometry | localizer | fusion | routes | no lane departure | left the road | collisions | "
-             "lane offset p95 (median over routes) | distance driven (mean) |", "|---|---|---|---|" + "---|" * 6]
+    lines = ["| scenario | odometry | localizer | fusion | routes | no lane departure | lane departures (all routes) | "
+             "steps departed | left the road | collisions | lane offset p95 (median over routes) | "
+             "estimate lateral p95 (median over routes) | distance driven (mean) |", "|---|---|---|---|" + "---|" * 9]
     for (sc, odo, loc, fu), rs in groups.items():
         clean = sum(r["control"]["lane_departures"] == 0 for r in rs)
+        deps = sum(r["control"]["lane_departures"] for r in rs)
+        steps = sum(r["control"].get("departed_steps", 0) for r in rs)
         off = sum(bool(r["control"]["off_road"]) for r in rs)
         col = sum(r["control"]["collisions"] for r in rs)
         p95 = float(np.median([r["control"]["lane_offset_m"]["p95"] for r in rs]))
-        lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)} | {clean} ({100.0 * clean / len(rs):.0f} %) | {off} | "
-                     f"{col} | {p95:.2f} m | {np.mean([r['distance_m'] for r in rs]):.0f} m |")
+        lat = float(np.median([r["lateral_p95_m"] for r in rs if r.get("distance_m")] or [float("nan")]))
+        lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
+                     f"{steps} | {off} | {col} | {p95:.2f} m | {lat:.2f} m | "
+                     f"{np.mean([r.get('distance_m', 0.0) for r in rs]):.0f} m |")
     return "\n".join(lines)
 
 

@@ -111,6 +111,12 @@ def test_drift_in_closed_control_counts_departures_per_route(tmp_path):
     assert {r["seed"] for r in rows} == {0, 1}
     md = (out / "table.md").read_text()
     assert "Closed control:" in md and "| default | poor | oracle | filter | 2 |" in md
+    # The odometry's row sums its routes' departures and departed steps.
+    odo = [r for r in rows if r["localizer"] == "odometry"]
+    line = next(ln for ln in md.splitlines() if ln.startswith("| default | poor | odometry | replace | 2 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert int(cells[6]) == sum(r["control"]["lane_departures"] for r in odo)
+    assert int(cells[7]) == sum(r["control"]["departed_steps"] for r in odo) > 0
 
 
 def test_fan_out_over_processes_keeps_the_task_order():
