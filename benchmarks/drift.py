@@ -96,14 +96,14 @@ def control_table(rows: list[dict]) -> str:
     for (sc, odo, loc, fu), rs in groups.items():
         clean = sum(r["control"]["lane_departures"] == 0 for r in rs)
         deps = sum(r["control"]["lane_departures"] for r in rs)
-        steps = sum(r["control"].get("departed_steps", 0) for r in rs)
+        steps = sum(r["control"]["departed_steps"] for r in rs)
         off = sum(bool(r["control"]["off_road"]) for r in rs)
         col = sum(r["control"]["collisions"] for r in rs)
         p95 = float(np.median([r["control"]["lane_offset_m"]["p95"] for r in rs]))
-        lat = float(np.median([r["lateral_p95_m"] for r in rs if r.get("distance_m")] or [float("nan")]))
+        lat = float(np.median([r["lateral_p95_m"] for r in rs]))
         lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
                      f"{steps} | {off} | {col} | {p95:.2f} m | {lat:.2f} m | "
-                     f"{np.mean([r.get('distance_m', 0.0) for r in rs]):.0f} m |")
+                     f"{np.mean([r['distance_m'] for r in rs]):.0f} m |")
     return "\n".join(lines)
 
 

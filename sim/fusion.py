@@ -29,7 +29,6 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import math
 from dataclasses import dataclass
@@ -150,7 +149,7 @@ class ParticleFilter:
         sigma = math.radians(self.odo.yaw_rate_noise_dps) * self.p.process_inflation
         w = self.w * np.exp(-0.5 * ((measured_rate - self.bias) / sigma) ** 2)
         total = float(w.sum())
-        if total > 0.0 and np.isfinite(total):  # a reading no particle explains leaves the weights
+        if total > 0.0:  # a reading no particle explains leaves the weights
             self.w = w / total
             if self.ess() < self.p.resample_ess * self.p.n_particles:
                 self._resample(at_rest=True)
@@ -160,7 +159,9 @@ class ParticleFilter:
     def likelihood(self, fix: FixReport) -> np.ndarray:
         """[n] in [floor, 1]: the fix's likelihood at each particle (see the module's docstring)."""
         place = self._position_inlier(fix)
-        heading = self._heading_inlier(fix) if self.p.weigh_heading else np.ones_like(place)
+        if not self.p.weigh_heading:
+            return self._floored(place)
+        heading = self._heading_inlier(fix)
         if self.p.joint:
             return self._floored(place * heading)
         return self._floored(place) * self._floored(heading)
@@ -244,8 +245,6 @@ def make_fusion(mode: str, odometry: OdometryParams, n_particles: int = 1000, st
     if mode == FusionMode.REPLACE.value:
         return Replace()
     if mode == FusionMode.FILTER.value:
-        p = FilterParams(n_particles=n_particles)
-        if stated_rotation_deg is not None and 0.5 * stated_rotation_deg <= p.yaw_sigma_deg:
-            p = dataclasses.replace(p, weigh_heading=False)
-        return ParticleFilter(odometry, p)
+        weigh = stated_rotation_deg is None or 0.5 * stated_rotation_deg > FilterParams.yaw_sigma_deg
+        return ParticleFilter(odometry, FilterParams(n_particles=n_particles, weigh_heading=weigh))
     raise ValueError(f"unknown fusion mode {mode!r}; known: {[m.value for m in FusionMode]}")
