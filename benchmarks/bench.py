@@ -44,11 +44,11 @@ def env_steps_per_s(scenario: str, world: str | None, steps: int) -> float:
 
 
 def _model_localizers() -> list[str]:
-    """The model-based localizers whose shipped checkpoints exist."""
+    """The model-based localizers whose shipped checkpoints exist (and lm and seed+classical on the seed's)."""
     from localizer.seed import CHECKPOINT_DIR, SHIPPED
 
     have = [name for name, f in SHIPPED.items() if (CHECKPOINT_DIR / f).exists()]
-    return have + (["lm"] if "seed" in have else [])
+    return have + (["lm", "seed+classical"] if "seed" in have else [])
 
 
 def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, float]:

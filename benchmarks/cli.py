@@ -41,8 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
     r.add_argument("--world", default=None, help="world spec overriding the scenario's")
     r.add_argument("--localizer", default=None,
-                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | a .pt checkpoint "
-                        "(default: the scenario's)")
+                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | a .pt checkpoint, or "
+                        "two joined by '+' (seed+classical: their maps multiplied) (default: the scenario's)")
     r.add_argument("--fusion", default=None, choices=["replace", "filter"], help="estimate update (default: the scenario's)")
     r.add_argument("--control", default=None, choices=["open", "closed"], help="who drives (default: the scenario's)")
     r.add_argument("--seed", type=int, default=None, help="episode seed (default: the scenario's)")
@@ -66,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="the paper's single-query protocol on a stored split -> metrics.json")
     e.add_argument("--localizer", default="classical",
-                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm, or a comma-separated list "
+                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | seed+classical (maps "
+                        "multiplied, localizer/combined.py), or a comma-separated list "
                         "(then one metrics.json per localizer and split under --out and a combined table.md)")
     e.add_argument("--checkpoint", default=None, help="a trained seed model's checkpoint (overrides --localizer)")
     e.add_argument("--split", default="test2", help="test1 | test2 | path to a split file, or a comma-separated list")

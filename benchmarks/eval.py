@@ -174,6 +174,8 @@ def _request_id(name: str) -> str:
 
     from localizer.seed import CHECKPOINT_DIR, SHIPPED
 
+    if "+" in name:  # a map product: its members' ids
+        return "+".join(_request_id(part) for part in name.split("+"))
     model = "seed" if name == "lm" else name  # lm runs on the seed checkpoint's features
     path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if name.endswith(".pt") else None)
     if path is None or not path.is_file():
@@ -182,6 +184,8 @@ def _request_id(name: str) -> str:
 
 
 def _folder(name: str) -> str:
+    if "+" in name:
+        return "+".join(_folder(part) for part in name.split("+"))
     return f"checkpoint-{Path(name).stem}" if name.endswith(".pt") else name
 
 

@@ -80,6 +80,7 @@ class FusionRecorder:
         probs = np.zeros((len(self.fixes), S, S), np.float16)
         has_map = np.zeros(len(self.fixes), bool)
         geo = np.zeros((len(self.fixes), 5))
+        sigma = np.array([np.nan if f.map_sigma_m is None else f.map_sigma_m for _, f in self.fixes], float)
         for i, (_, f) in enumerate(self.fixes):
             if f.prob is not None and f.tile_geo is not None and f.prob.shape == (S, S) and np.any(f.prob > 0):
                 m = np.asarray(f.prob, np.float32)
@@ -94,7 +95,7 @@ class FusionRecorder:
             inc=np.array(self.incs, float).reshape(-1, 4), truth=truth, distance_m=dist,
             fix_at=np.array([k for k, _ in self.fixes], int),
             fix_pose=np.array([(*f.xy, f.yaw_rad, f.confidence) for _, f in self.fixes], float).reshape(-1, 4),
-            fix_prob=probs, fix_has_map=has_map, fix_geo=geo,
+            fix_prob=probs, fix_has_map=has_map, fix_geo=geo, fix_map_sigma=sigma,
             **({"start_particles": self.start["particles"], "start_rng": np.array(self.start["rng"])} if self.start else {}))
 
 
@@ -113,6 +114,7 @@ class FusionLog:
     start_particles: np.ndarray | None = None  # [n, 6] x, y, yaw, scale, bias, weight of the run's filter at its start
     start_rng: str | None = None  # the run's filter generator state (JSON)
     params: FilterParams = FilterParams()  # the run's filter (the defaults where the log does not say)
+    fix_map_sigma: np.ndarray | None = None  # [F] each fix's own map smoothing, NaN where it gave none
 
     def fix(self, i: int) -> FixReport:
         x, y, yaw, c = self.fix_pose[i]
@@ -120,7 +122,8 @@ class FusionLog:
             return FixReport(np.array([x, y]), float(yaw), float(c))
         cx, cy, mpp, size, rot = self.fix_geo[i]
         geo = frames.TileGeoref((float(cx), float(cy)), float(mpp), int(size), int(size), float(rot))
-        return FixReport(np.array([x, y]), float(yaw), float(c), self.fix_prob[i].astype(np.float32), geo)
+        s = None if self.fix_map_sigma is None or np.isnan(self.fix_map_sigma[i]) else float(self.fix_map_sigma[i])
+        return FixReport(np.array([x, y]), float(yaw), float(c), self.fix_prob[i].astype(np.float32), geo, s)
 
 
 def load_log(path: str | Path) -> FusionLog:
@@ -134,7 +137,8 @@ def load_log(path: str | Path) -> FusionLog:
             return FusionLog(meta, OdometryParams(*map(float, z["odometry"])), z["inc"],
                              z["truth"], z["distance_m"], z["fix_at"], z["fix_pose"], z["fix_prob"], z["fix_has_map"],
                              z["fix_geo"], z["start_particles"] if "start_particles" in z else None,
-                             str(z["start_rng"]) if "start_rng" in z else None, params)
+                             str(z["start_rng"]) if "start_rng" in z else None, params,
+                             z["fix_map_sigma"] if "fix_map_sigma" in z else None)
     except FileNotFoundError:
         raise CvloopError(f"fusion log not found: {path}") from None
     except (OSError, ValueError, KeyError) as exc:

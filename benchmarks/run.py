@@ -80,7 +80,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
                 loc_ms.append((time.perf_counter() - t0) * 1000.0)
                 d = fix.xy - q.prior_xy
                 action = env.make_action([d[0], d[1], frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), fix.confidence],
-                                         fix.prob)
+                                         fix.prob, fix.map_sigma_m)
                 asked = True
             t0 = time.perf_counter()
             obs, _reward, terminated, truncated, info = env.step(action)

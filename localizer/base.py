@@ -42,6 +42,9 @@ class Fix:
     confidence: float  # [0, 1]
     prob: np.ndarray | None = None  # [S, S] float32 on the tile grid (sums to 1), or None
     extras: dict = field(default_factory=dict)
+    # How much a consumer of ``prob`` should smooth it [m] (the particle filter: sim.fusion); None:
+    # the consumer's own default.
+    map_sigma_m: float | None = None
 
 
 class Localizer(Protocol):

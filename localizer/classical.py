@@ -37,7 +37,7 @@ def normalise(gray: np.ndarray, mask: np.ndarray | None = None, sigma_px: float 
     return (d / np.sqrt(var + 4.0)).astype(np.float32)
 
 
-def _parabola(a: float, b: float, c: float) -> float:
+def parabola_offset(a: float, b: float, c: float) -> float:
     """Offset in (-0.5, 0.5) of the extremum of the parabola through (-1, a), (0, b), (1, c)."""
     den = a - 2.0 * b + c
     return 0.0 if abs(den) < 1e-12 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
@@ -45,6 +45,7 @@ def _parabola(a: float, b: float, c: float) -> float:
 
 class ClassicalMatcher:
     name = "classical"
+    map_smoothing_m = 0.5  # its map is the coarse scores' softmax, at twice a 0.2 m/px tile's cells (combined.py)
 
     def __init__(self, min_range_m: float = 3.0, max_range_m: float = 25.0, max_lateral_m: float = 9.0,
                  coarse_step_deg: float = 2.0,
@@ -145,9 +146,9 @@ class ClassicalMatcher:
         centre_f = (int(round(off_c[0] * 2)), int(round(off_c[1] * 2)))
         sf = self._scores(q, gray, img_mask, tile_f, geo, fine_yaws, centre_f, half_f, sigma_m / geo.m_per_px)
         bi, bv, bu = np.unravel_index(int(np.argmax(sf)), sf.shape)
-        du = _parabola(*sf[bi, bv, bu - 1:bu + 2]) if 0 < bu < sf.shape[2] - 1 else 0.0
-        dv = _parabola(*sf[bi, bv - 1:bv + 2, bu]) if 0 < bv < sf.shape[1] - 1 else 0.0
-        dy = _parabola(*sf[bi - 1:bi + 2, bv, bu]) if 0 < bi < len(fine_yaws) - 1 else 0.0
+        du = parabola_offset(*sf[bi, bv, bu - 1:bu + 2]) if 0 < bu < sf.shape[2] - 1 else 0.0
+        dv = parabola_offset(*sf[bi, bv - 1:bv + 2, bu]) if 0 < bv < sf.shape[1] - 1 else 0.0
+        dy = parabola_offset(*sf[bi - 1:bi + 2, bv, bu]) if 0 < bi < len(fine_yaws) - 1 else 0.0
         off = np.array([bu - half_f + centre_f[0] + du, bv - half_f + centre_f[1] + dv])  # tile px from prior
         yaw = float(frames.wrap_pi(fine_yaws[bi] + dy * math.radians(self.fine_step_deg)))
         prior_uv = geo.uv_from_xy(q.prior_xy)

@@ -26,6 +26,12 @@ class SeedLocalizer:
         self.model = model.eval().to(memory_format=torch.channels_last)
         self.name = name
 
+    @property
+    def map_smoothing_m(self) -> float:
+        """How much a consumer of the map should smooth it (localizer.combined): 1.25 read-out cells (the
+        1/2 level's, twice the model's satellite m/px: 1.0 m in the CPU configuration)."""
+        return 1.25 * 2 * self.model.cfg.sat_m_per_px
+
     def sat_px_for(self, search_half_m: float) -> int:
         """The model's satellite input size for a search of +-``search_half_m``: the trained size, grown
         (fully convolutional, same m/px) so that the correlation template keeps its trained size."""

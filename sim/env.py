@@ -98,7 +98,9 @@ class CrossViewLoopEnv(gym.Env):
         fix_box = spaces.Box(np.array([-1000, -1000, -math.pi, 0], np.float32),
                              np.array([1000, 1000, math.pi, 1], np.float32))
         self.with_map = sc.localization.fusion == "filter"
-        self.action_space = spaces.Dict({"fix": fix_box, "prob": spaces.Box(0.0, 1.0, (S, S), np.float32)}) \
+        # With a map, also the localizer's smoothing for it (Fix.map_sigma_m; 0: the filter's own).
+        self.action_space = spaces.Dict({"fix": fix_box, "prob": spaces.Box(0.0, 1.0, (S, S), np.float32),
+                                         "map_sigma_m": spaces.Box(0.0, 10.0, (1,), np.float32)}) \
             if self.with_map else fix_box
         self._last: Observation | None = None
         self._steps = 0
@@ -125,27 +127,29 @@ class CrossViewLoopEnv(gym.Env):
         self._last, self._steps = o, 0
         return self._obs(o), self._info(o, info)
 
-    def make_action(self, correction, prob: np.ndarray | None = None):
-        """The action for a fix: ``correction`` (dx, dy, dyaw, confidence), plus the map where the
-        action space takes one."""
+    def make_action(self, correction, prob: np.ndarray | None = None, map_sigma_m: float | None = None):
+        """The action for a fix: ``correction`` (dx, dy, dyaw, confidence), plus the map and the
+        localizer's smoothing for it (None: the filter's own) where the action space takes one."""
         a = np.asarray(correction, np.float32)
         if not self.with_map:
             return a
         S = self.scenario.sensors.tile_px
         m = np.zeros((S, S), np.float32) if prob is None else np.clip(np.asarray(prob, np.float32), 0.0, 1.0)
-        return {"fix": a, "prob": m}
+        return {"fix": a, "prob": m, "map_sigma_m": np.array([map_sigma_m or 0.0], np.float32)}
 
     def step(self, action):
-        prob = None
+        prob = sigma = None
         if self.with_map:
             prob = np.asarray(action["prob"], np.float32)
             prob = prob if prob.any() else None
+            sigma = float(np.asarray(action.get("map_sigma_m", 0.0)).reshape(-1)[0]) or None
             action = action["fix"]
         a = np.asarray(action, dtype=np.float64)
         fix = None
         if self._last is not None and self._last.fix_due:
             p = self._last.prior
-            fix = FixReport(p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]), prob, self._last.tile_geo)
+            fix = FixReport(p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]), prob,
+                            self._last.tile_geo, sigma)
         o, info, done = self.core.step(fix)
         self._last = o
         self._steps += 1

@@ -63,6 +63,7 @@ class FixReport:
     confidence: float  # [0, 1]
     prob: np.ndarray | None = None  # [S, S] on the tile grid of ``tile_geo`` (sums to 1), or None
     tile_geo: frames.TileGeoref | None = None
+    map_sigma_m: float | None = None  # the localizer's smoothing for its map (None: FilterParams.map_sigma_m)
 
 
 class Replace:
@@ -88,7 +89,7 @@ class FilterParams:
     init_sigma_m: float = 0.3  # spread of the particles around the known start pose
     init_sigma_deg: float = 0.3
     process_inflation: float = 2.0  # the process noise is the preset's times this (robustness)
-    map_sigma_m: float = 1.0  # the probability map is smoothed with this Gaussian before use
+    map_sigma_m: float = 1.0  # the probability map is smoothed with this Gaussian before use (see fix_map_sigma)
     fix_sigma_m: float = 2.0  # a fix without a map is a Gaussian of this width
     yaw_sigma_deg: float = 2.0  # the fix's heading as a Gaussian of this width
     floor: float = 0.05  # likelihood anywhere the fix says nothing (outlier robustness)
@@ -106,6 +107,8 @@ class FilterParams:
     # range no wider than that Gaussian around the filter's own (see make_fusion): their heading is then
     # the filter's, handed back, and weighing it counts the filter's belief twice.
     weigh_heading: bool = True
+    # Smooth a fix's map by the fix's own FixReport.map_sigma_m where it gives one (False: map_sigma_m for all).
+    fix_map_sigma: bool = True
 
 
 class ParticleFilter:
@@ -177,8 +180,10 @@ class ParticleFilter:
             lik = np.exp(-0.5 * d2 / p.fix_sigma_m ** 2)
         else:
             geo = fix.tile_geo
-            sig_px = p.map_sigma_m / geo.m_per_px
-            m = cv2.GaussianBlur(np.asarray(fix.prob, np.float32), (0, 0), sig_px)
+            own = fix.map_sigma_m if p.fix_map_sigma else None
+            sig_px = (p.map_sigma_m if own is None else own) / geo.m_per_px
+            m = np.asarray(fix.prob, np.float32)
+            m = cv2.GaussianBlur(m, (0, 0), sig_px) if sig_px > 0 else m.copy()
             m /= max(float(m.max()), 1e-12)
             uv = geo.uv_from_xy(self.xy).astype(np.float32)
             lik = cv2.remap(m, uv[:, :1].copy(), uv[:, 1:].copy(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,

@@ -13,6 +13,7 @@ true pose and the satellite tile is cut around the *estimate*.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,7 +147,7 @@ class LoopCore:
             if self.scenario.localization.fusion == "filter" or \
                     fix.confidence >= self.scenario.localization.confidence_threshold:
                 if fix.prob is not None and fix.tile_geo is None:
-                    fix = FixReport(fix.xy, fix.yaw_rad, fix.confidence, fix.prob, self._tile_geo)
+                    fix = dataclasses.replace(fix, tile_geo=self._tile_geo)
                 self.fusion.update(fix)
                 self.estimate = self.fusion.pose
                 self.counts.accepted += 1

@@ -195,6 +195,23 @@ def test_a_fix_is_weighed_by_its_map_whatever_its_confidence_unless_tempered():
     assert 0.05 < pull(0.2, True) < 0.5 * pull(1.0, True)
 
 
+def test_a_fix_that_states_its_maps_smoothing_is_smoothed_by_it():
+    """A one-pixel map 1 m east of the truth: smoothed by the filter's 1 m it still reaches particles at the
+    truth; by the fix's own 0.3 m (a sharper map, localizer.combined) hardly; fix_map_sigma=False ignores it."""
+    geo = frames.TileGeoref((0.0, 0.0), 0.2, 101, 101)
+    prob = np.zeros((101, 101), np.float32)
+    u, v = np.round(geo.uv_from_xy(np.array([1.0, 0.0]))).astype(int)
+    prob[v, u] = 1.0
+
+    def at_truth(sigma, **params):
+        pf = ParticleFilter(PRESETS["consumer"], FilterParams(init_sigma_m=0.01, **params))
+        pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
+        return float(np.median(pf._position_inlier(FixReport(np.array([1.0, 0.0]), 0.0, 1.0, prob, geo, sigma))))
+
+    assert at_truth(None) == at_truth(0.3, fix_map_sigma=False) == at_truth(1.0) > 0.5
+    assert at_truth(0.3) < 0.01
+
+
 def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
     env = CrossViewLoopEnv("default", world="grid:seed=5,blocks=2,block_m=100",
                            overrides={"route": {"length_m": 200.0}, "localization": {"every_m": 5.0, "fusion": "filter",
@@ -213,7 +230,10 @@ def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
                 prob[v, u] = 1.0
                 moved = True
             d = np.array(info["true_pose"][:2]) - obs["prior"][:2]
-            obs, _r, term, trunc, info = env.step(env.make_action([*d, 0.0, 1.0], prob))
+            action = env.make_action([*d, 0.0, 1.0], prob, map_sigma_m=0.7)
+            if prob is not None:
+                assert action["map_sigma_m"][0] == np.float32(0.7)
+            obs, _r, term, trunc, info = env.step(action)
             if term or trunc:
                 break
         assert moved

@@ -21,7 +21,8 @@ def test_a_replay_from_the_recorded_start_reproduces_the_filter_and_a_variant_di
 
     def binary_line_map(truth_xy, yaw, rng):
         fix = _line_map(truth_xy, yaw, rng)
-        return type(fix)(fix.xy, fix.yaw_rad, 0.7, (fix.prob > 0.2 * fix.prob.max()).astype(np.float32), fix.tile_geo)
+        return type(fix)(fix.xy, fix.yaw_rad, 0.7, (fix.prob > 0.2 * fix.prob.max()).astype(np.float32), fix.tile_geo,
+                         0.6 if rng.random() < 0.5 else None)  # half of them state their map's smoothing
 
     rec = FusionRecorder(ParticleFilter(PRESETS["consumer"]))
     run = _drive(rec, poses, make_fix=binary_line_map, seed=3)
@@ -37,6 +38,9 @@ def test_a_replay_from_the_recorded_start_reproduces_the_filter_and_a_variant_di
     assert np.array_equal(again[same], run[same])
     other = replay(log, FilterParams(joint=False), seed=None)
     assert not np.array_equal(other[same], run[same])
+    # Each fix's own smoothing is in the log (NaN where it stated none) and the replay above used it.
+    assert np.isnan(log.fix_map_sigma).sum() == len(log.fix_at) - (log.fix_map_sigma == 0.6).sum() > 5
+    assert not np.array_equal(replay(log, FilterParams(fix_map_sigma=False), seed=None)[same], run[same])
     fresh = replay(log, FilterParams(), seed=11)  # another start: close, not equal
     assert not np.array_equal(fresh[same], run[same]) and np.median(np.abs(fresh[:, 1])) < 0.5
 
