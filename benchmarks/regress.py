@@ -45,13 +45,23 @@ def load_baseline(path: Path) -> dict:
     return base
 
 
+def split_name(name: str) -> tuple[str, str]:
+    """A baseline row's name as (localizer, fusion): ``classical+filter`` is the classical matcher with the
+    filter, ``seed+classical+filter`` the map product ``seed+classical`` with it, a bare name the
+    scenario's fusion ("")."""
+    from sim.fusion import FusionMode
+
+    loc, _, fusion = name.rpartition("+")
+    return (loc, fusion) if loc and fusion in {m.value for m in FusionMode} else (name, "")
+
+
 def measure(config: dict, progress: bool = False) -> dict[str, float]:
     """Run the benchmark of ``config``; metrics keyed ``<localizer>.<metric>``."""
     from benchmarks.run import run_episode
 
     out = {}
     for name in config["localizers"]:
-        loc, _, fusion = name.partition("+")  # "classical+filter": that localizer with that fusion
+        loc, fusion = split_name(name)
         overrides = {"route": {"length_m": float(config["route_m"])}}
         if fusion:
             overrides["localization"] = {"fusion": fusion}

@@ -186,3 +186,12 @@ def test_each_fix_is_told_the_heading_range_of_the_fusion_that_holds_the_prior(f
                 overrides={"route": {"length_m": 60.0}, "localization": {"fusion": fusion},
                            "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 2.0}})
     assert loc.ranges and set(loc.ranges) == {stated}
+
+
+def test_regress_rows_name_a_localizer_and_a_fusion():
+    from benchmarks.regress import split_name
+
+    assert split_name("classical+filter") == ("classical", "filter")
+    assert split_name("seed+classical+filter") == ("seed+classical", "filter")
+    assert split_name("seed+classical") == ("seed+classical", "")
+    assert split_name("odometry") == ("odometry", "")
