@@ -51,16 +51,15 @@ class MapProduct:
     def combine(self, q: Query, fixes: list[Fix]) -> Fix:
         """The combined fix of the members' ``fixes`` to ``q`` (see the module's docstring)."""
         geo, f = q.tile_geo, self.floor
+        mapped = [(x, s) for x, s in zip(fixes, self.smooth_m) if x.prob is not None and np.any(x.prob > 0)]
+        if len(mapped) < 2:  # nothing to combine: the first member with a map, or the first member
+            return mapped[0][0] if mapped else fixes[0]
         maps = []
-        for fix, s in zip(fixes, self.smooth_m):
-            if fix.prob is None or not np.any(fix.prob > 0):
-                continue
+        for fix, s in mapped:
             m = np.asarray(fix.prob, np.float32)
             if s > 0:
                 m = cv2.GaussianBlur(m, (0, 0), s / geo.m_per_px)
             maps.append(m / max(float(m.max()), 1e-12))
-        if len(maps) < 2:  # nothing to combine: the first member with a map, or the first member
-            return next((x for x in fixes if x.prob is not None and np.any(x.prob > 0)), fixes[0])
         # The first map is the support; each other reweighs inside it, floored (a map that misses the
         # support entirely leaves its shape: with a floor on both, two disjoint peaks would tie).
         prob = maps[0]
@@ -75,7 +74,7 @@ class MapProduct:
         conf = float(prob[max(0, v - r):v + r + 1, max(0, u - r):u + r + 1].sum())
         agree = [x for x in fixes if np.hypot(*(np.asarray(x.xy, float) - xy)) <= self.agree_m]
         yaw = agree[-1].yaw_rad if agree else fixes[0].yaw_rad
-        return Fix(xy, yaw, conf, prob.astype(np.float32),
+        return Fix(xy, yaw, conf, prob,
                    {"members": [{"xy": x.xy.tolist(), "yaw_rad": x.yaw_rad, "confidence": x.confidence}
                                 for x in fixes]}, map_sigma_m=self.map_sigma_m)
 
