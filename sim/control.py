@@ -92,6 +92,12 @@ class RouteFollower:
 
     A_LAT_MPS2 = 2.0  # lateral acceleration allowed in curves
     DECEL_MPS2 = 3.0  # comfortable braking for leaders and red lights
+    # Brake hold: asked to stop and slower than this, the car stands still. Without it the speed
+    # controller (on the wheel odometry's 0 m/s) crept the truth on at under 1 mm/s, below the wheel
+    # encoders' resolution, with the steering at full lock (highway-env's steering divides by the
+    # speed): the car turned 0.03 deg/s while the odometry said it stood, and a 20 s red light left the
+    # filter (whose heading a stop holds: sim.fusion) 0.7 deg off.
+    HOLD_MPS = 0.1
 
     def __init__(self, pieces: list[np.ndarray], lane_width_m: float, dt_s: float = 0.1,
                  internal: list[bool] | None = None) -> None:
@@ -155,10 +161,13 @@ class RouteFollower:
         v = min(self.target_speed_mps, self.curve_speed(self.k_est, lon))
         if stop_in_m is not None:
             v = min(v, math.sqrt(2.0 * self.DECEL_MPS2 * max(stop_in_m, 0.0)))
+        t = self.truth
+        if v < self.HOLD_MPS and t.speed < self.HOLD_MPS:  # brake hold (see HOLD_MPS)
+            t.speed = 0.0
+            return self.true_pose()
         action = {"steering": float(np.clip(c.steering_control(self._index(self.k_est)), -c.MAX_STEERING_ANGLE,
                                             c.MAX_STEERING_ANGLE)),
                   "acceleration": float(np.clip(c.speed_control(v), -2.0 * self.DECEL_MPS2, 2.0))}
-        t = self.truth
         t.act(action)
         t.step(self.dt_s)
         t.speed = max(0.0, t.speed)

@@ -51,6 +51,38 @@ def test_follower_lateral_is_positive_to_the_left_of_the_lane(small_world):
     assert f.truth_on_route()[1] < -0.5
 
 
+def _stop_and_wait(f: RouteFollower, start, yaw, stop_at_m: float, steps: int):
+    """Drive towards a stop ``stop_at_m`` ahead by an estimate 0.3 m right of the truth, then wait there.
+    Like the loop's: the speed the controller is told is the wheel encoders' (0 below 1 mm/s, as
+    sim.odometry) and the estimate does not move while they stand. Returns the truth's yaw at each step."""
+    f.reset(start, yaw, 5.0, 8.0)
+    yaws, est = [], None
+    for _ in range(steps):
+        xy, h, v = f.true_pose()
+        v = v if v >= 1e-3 else 0.0
+        if est is None or v > 0.0:
+            est = (xy - 0.3 * frames.heading_vector(h + np.pi / 2), h)
+        f.step(*est, v, stop_in_m=stop_at_m - float(np.linalg.norm(xy - start)))
+        yaws.append(f.true_pose()[1])
+    return np.unwrap(yaws)
+
+
+def test_a_car_asked_to_stop_stands_still_instead_of_creeping_at_full_lock(small_world):
+    route = plan_route(small_world.network, 300.0, np.random.default_rng(3))
+    pieces, internal, width = route_lane_pieces(small_world.network, route)
+    p = pieces[0]
+    t = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+    yaw = float(np.arctan2(t[1], t[0]))
+    start = p[0] + 2.0 * t
+    f = RouteFollower(pieces, width, internal=internal)
+    held = _stop_and_wait(f, start, yaw, 6.0, 300)  # stopped well within 10 s, then waits (a red light)
+    assert f.true_pose()[2] == 0.0
+    assert np.degrees(np.ptp(held[-150:])) < 1e-9  # the last 15 s: not the slightest turn
+    f.HOLD_MPS = 0.0  # without the brake hold the truth creeps on below the encoders' resolution, turning
+    crept = _stop_and_wait(f, start, yaw, 6.0, 300)
+    assert np.degrees(np.ptp(crept[-150:])) > 0.1
+
+
 def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leaves_the_road():
     class Truth:
         name = "truth"
