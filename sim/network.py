@@ -8,6 +8,7 @@ footprints and trees (:class:`OsmFeatures`).
 from __future__ import annotations
 
 import gzip
+import os
 import re
 import subprocess
 import zlib
@@ -18,7 +19,7 @@ import numpy as np
 
 import frames
 from sim.errors import NetworkBuildError
-from sim.paths import cache_dir, sumo_binary, sumo_tool_env
+from sim.paths import cache_dir, private_tmp, sumo_binary, sumo_tool_env
 from sim.spec import WorldKind, WorldSpec
 
 
@@ -127,7 +128,7 @@ def osm_xml_path(path: Path) -> Path:
 
     out = cache_dir("osm") / (path.name[:-4] + f".{zlib.crc32(path.read_bytes()):08x}.osm")
     if not out.exists():
-        tmp = out.with_suffix(".tmp.osm")
+        tmp = private_tmp(out)
         tmp.unlink(missing_ok=True)
         try:
             with osmium.SimpleWriter(str(tmp)) as writer:
@@ -135,7 +136,7 @@ def osm_xml_path(path: Path) -> Path:
                     writer.add(obj)
         except RuntimeError as exc:
             raise NetworkBuildError(f"cannot read {path}: {exc}") from None
-        tmp.rename(out)
+        os.replace(tmp, out)
     return out
 
 
@@ -205,7 +206,7 @@ def _highway_env_to_plain(layout: str, length_cap_m: float, stem: Path) -> tuple
 
 
 def _netconvert_highway(spec: WorldSpec, out: Path) -> None:
-    nod, edg = _highway_env_to_plain(spec.get("layout"), spec.get("length_m"), out.parent / "plain")
+    nod, edg = _highway_env_to_plain(spec.get("layout"), spec.get("length_m"), out.parent / f"plain-{os.getpid()}")
     _run_tool([sumo_binary("netconvert"), "-n", str(nod), "-e", str(edg), "-o", str(out),
                "--no-turnarounds", "true", "--offset.disable-normalization", "true"], "netconvert (highway-env)")
 
@@ -216,14 +217,14 @@ def build_net_file(spec: WorldSpec) -> Path:
     out = folder / "net.net.xml"
     if out.exists():
         return out
-    tmp = folder / "building.net.xml"
+    tmp = private_tmp(out)
     if spec.kind in (WorldKind.GRID, WorldKind.SPIDER, WorldKind.RANDOM):
         _netgenerate(spec, tmp)
     elif spec.kind is WorldKind.OSM:
         _netconvert_osm(spec, tmp)
     else:
         _netconvert_highway(spec, tmp)
-    tmp.rename(out)
+    os.replace(tmp, out)
     return out
 
 

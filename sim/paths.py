@@ -16,6 +16,14 @@ def cache_dir(*parts: str) -> Path:
     return path
 
 
+def private_tmp(out: Path) -> Path:
+    """A temporary name beside ``out`` that no other process uses (keeping its suffixes, which tools read
+    as the format): a cache entry is built there and moved
+    onto ``out`` with ``os.replace`` (atomic), so that worker processes building the same entry at once
+    neither read a half-written file nor move each other's away."""
+    return out.with_name(f".tmp-{os.getpid()}-{out.name}")
+
+
 def sumo_home() -> Path:
     """SUMO_HOME of the eclipse-sumo wheel (binaries and tools; libsumo's own points elsewhere)."""
     import sumo

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import enum
 import json
+import os
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +29,7 @@ from sim import geometry2d as g2
 from sim.errors import CvloopError
 from sim.materials import CAR_COLOURS, Mat
 from sim.network import RoadNetwork, build_net_file, load_network, read_osm_features
+from sim.paths import cache_dir, private_tmp
 from sim.spec import Style, WorldKind, WorldSpec, parse_world_spec
 
 GROUND_M_PER_PX = 0.1  # material raster resolution [m/px]
@@ -195,8 +198,6 @@ class World:
 
 def load_world(path: str | Path) -> World:
     """Reload a world saved with :meth:`World.save` (the SUMO network is written back to the cache)."""
-    from sim.paths import cache_dir
-
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
@@ -205,9 +206,12 @@ def load_world(path: str | Path) -> World:
         raise CvloopError(f"cannot load world {path}: {exc}") from None
     spec = parse_world_spec(meta["spec"]) if not meta["spec"].startswith("osm:") else _osm_spec_unchecked(meta["spec"])
     net_xml = bytes(z["net_xml"])
-    net_file = cache_dir("nets", f"loaded-{spec.kind.value}-{abs(hash(net_xml)) % 10**12}") / "net.net.xml"
+    # zlib.crc32, not hash(): hash() of bytes is salted per process, which made every load a new entry.
+    net_file = cache_dir("nets", f"loaded-{spec.kind.value}-{zlib.crc32(net_xml):08x}-{len(net_xml)}") / "net.net.xml"
     if not net_file.exists():
-        net_file.write_bytes(net_xml)
+        tmp = private_tmp(net_file)
+        tmp.write_bytes(net_xml)
+        os.replace(tmp, net_file)
     r = meta["raster"]
     solids = Solids(**{k: z[f"solids_{k}"] for k in Solids.__dataclass_fields__})
     return World(spec, tuple(meta["extent"]), load_network(net_file), frames.TileGeoref(

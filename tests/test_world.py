@@ -1,6 +1,8 @@
 """World building from the three network sources; save / reload; bad input."""
 
 import gzip
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,6 +44,53 @@ def test_save_and_reload_round_trip(small_world, tmp_path):
     for k, v in small_world.solids.arrays().items():
         assert np.array_equal(getattr(back.solids, k), v), k
     assert back.network.total_length_m == pytest.approx(small_world.network.total_length_m)
+
+
+def build_net_in_cache(t: dict) -> dict:  # top level: fan_out's worker processes import it
+    import os
+
+    from sim.network import build_net_file
+
+    os.environ["CVLOOP_CACHE"] = t["cache"]
+    time.sleep(max(0.0, t["start_at"] - time.time()))  # both workers start building at the same moment
+    return {"net": str(build_net_file(parse_world_spec(t["spec"])))}
+
+
+def test_worker_processes_building_the_same_network_at_once_share_it(tmp_path):
+    """A fresh cache, two drift workers on one scenario: each builds under its own temporary name and
+    moves it into place. Before, both wrote one temporary file; where one's move fell between the
+    other's write and move, the other's failed (a 4-scenario drift run lost its second default row)."""
+    from benchmarks.fanout import fan_out
+    from sim.network import load_network
+
+    spec = "grid:seed=7,blocks=3,block_m=90"
+    start_at = time.time() + 6.0  # after both spawned workers have imported what they need
+    tasks = [{"cache": str(tmp_path / "cache"), "spec": spec, "start_at": start_at} for _ in range(2)]
+    nets = {r["net"] for r in fan_out(build_net_in_cache, tasks, workers=2, progress=False)}
+    assert len(nets) == 1
+    net = Path(nets.pop())
+    assert len(load_network(net).edges) > 10
+    assert [p.name for p in net.parent.iterdir()] == ["net.net.xml"]  # no temporary left behind
+
+
+def reload_world_in_cache(t: dict) -> dict:
+    import os
+
+    os.environ["CVLOOP_CACHE"] = t["cache"]
+    return {"edges": len(load_world(t["path"]).network.edges)}
+
+
+def test_reloading_a_world_in_other_processes_reuses_one_cache_entry(small_world, tmp_path):
+    """The entry is named by a checksum of the network: hash() of bytes, salted per process, named a
+    new entry in every process that loaded the world."""
+    from benchmarks.fanout import fan_out
+
+    path, cache = small_world.save(tmp_path / "w.npz"), tmp_path / "cache"
+    tasks = [{"cache": str(cache), "path": str(path)} for _ in range(2)]
+    rows = fan_out(reload_world_in_cache, tasks, workers=2, progress=False)
+    assert [r["edges"] for r in rows] == [len(small_world.network.edges)] * 2
+    entries = list((cache / "nets").iterdir())
+    assert len(entries) == 1 and (entries[0] / "net.net.xml").read_bytes() == small_world.net_xml
 
 
 @pytest.mark.parametrize("spec", ["spider:seed=2,arms=5,circles=2,radius_m=60", "random:seed=3,iterations=15"])
