@@ -85,15 +85,20 @@ def tasks_for(scenarios, presets, localizers, fusions, seed, route_m, out: Path,
 def control_table(rows: list[dict]) -> str:
     """Closed control, per combination: routes without a lane departure, off-road endings, collisions."""
     groups: dict = {}
-    for r in rows:
-        if r.get("control"):
+    for r in rows:  # a row that failed holds only its mode's name, not the events
+        if isinstance(r.get("control"), dict) or r.get("control") == "closed":
             groups.setdefault((r["scenario"], r["odometry"], r["localizer"], r["fusion"]), []).append(r)
     if not groups:
         return ""
     lines = ["| scenario | odometry | localizer | fusion | routes | no lane departure | lane departures (all routes) | "
              "steps departed | left the road | collisions | lane offset p95 (median over routes) | "
              "estimate lateral p95 (median over routes) | distance driven (mean) |", "|---|---|---|---|" + "---|" * 9]
-    for (sc, odo, loc, fu), rs in groups.items():
+    for (sc, odo, loc, fu), all_rs in groups.items():
+        rs = [r for r in all_rs if isinstance(r.get("control"), dict)]
+        failed = f" ({len(all_rs) - len(rs)} failed)" if len(rs) < len(all_rs) else ""
+        if not rs:
+            lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(all_rs)}{failed} |" + " |" * 8)
+            continue
         clean = sum(r["control"]["lane_departures"] == 0 for r in rs)
         deps = sum(r["control"]["lane_departures"] for r in rs)
         steps = sum(r["control"]["departed_steps"] for r in rs)
@@ -101,7 +106,7 @@ def control_table(rows: list[dict]) -> str:
         col = sum(r["control"]["collisions"] for r in rs)
         p95 = float(np.median([r["control"]["lane_offset_m"]["p95"] for r in rs]))
         lat = float(np.median([r["lateral_p95_m"] for r in rs]))
-        lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
+        lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)}{failed} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
                      f"{steps} | {off} | {col} | {p95:.2f} m | {lat:.2f} m | "
                      f"{np.mean([r['distance_m'] for r in rs]):.0f} m |")
     return "\n".join(lines)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.drift import tasks_for
+from benchmarks.drift import control_table, tasks_for
 from benchmarks.fanout import fan_out
 from benchmarks.sweep import PAPER, prior_widths, redraw_priors
 from localizer.protocol import load_split
@@ -117,6 +117,20 @@ def test_drift_in_closed_control_counts_departures_per_route(tmp_path):
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert int(cells[6]) == sum(r["control"]["lane_departures"] for r in odo)
     assert int(cells[7]) == sum(r["control"]["departed_steps"] for r in odo) > 0
+
+
+def test_the_closed_control_table_counts_failed_routes_and_skips_failed_open_rows():
+    key = {"scenario": "default", "odometry": "consumer", "localizer": "seed", "fusion": "filter", "seed": 0}
+    ok = {**key, "lateral_p95_m": 0.4, "distance_m": 1000.0,
+          "control": {"lane_departures": 2, "departed_steps": 7, "off_road": False, "collisions": 1,
+                      "lane_offset_m": {"p95": 0.5}}}
+    rows = [ok, {**key, "seed": 1, "control": "closed", "complete": False, "error": "boom"},
+            {**key, "fusion": "replace", "control": "open", "complete": False, "error": "boom"}]
+    lines = control_table(rows).splitlines()
+    assert len(lines) == 3  # the header, its rule and the closed group; the open row is not a closed route
+    cells = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert cells[4] == "1 (1 failed)" and cells[5] == "0 (0 %)" and cells[6] == "2" and cells[7] == "7"
+    assert control_table(rows[2:]) == ""
 
 
 def test_fan_out_over_processes_keeps_the_task_order():
