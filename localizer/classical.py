@@ -156,6 +156,48 @@ class ClassicalMatcher:
         prob, conf = self._probability(sc, half_c, centre_c, geo_c, geo)
         return Fix(xy, yaw, conf, prob, {"score": float(sf[bi, bv, bu]), "coarse_yaw_rad": yaw_c})
 
+    def fine_window(self, q: Query, half_m: float = 2.0) -> np.ndarray:
+        """[H, W] in [0, 1] on the tile grid: where across the road the full-resolution match peaks near
+        the prior, and nothing about where along it.
+
+        The match (the fine stage's headings around the prior's, the best per position, a softmax of the
+        NCC peak-normalised) covers a disc of ``half_m`` around the prior position, at the tile's 0.2 m
+        cells, where a filter's particles lie (the coarse map's cells are 0.4 m). Each row along the
+        prior's heading (0.2 m wide) is divided by its own maximum, and outside the disc the window is 1:
+        every along-road position keeps the same best value, so the window sharpens the lateral position
+        without pulling the longitudinal one toward the prior (the fix is the filter's evidence; a window
+        that favoured the prior's surroundings counted the filter's own belief twice: with raw values in
+        a box, 0 outside, the drift benchmark's suburb and osm longitudinal p95 rose 0.94 -> 1.34 and
+        0.64 -> 1.13 m). All 1 (no information) where no heading has a template.
+        """
+        geo = q.tile_geo
+        out = np.ones((geo.height, geo.width), np.float32)
+        gray, img_mask = _gray(q.ground), self._image_mask(q)
+        sigma_m = 1.2
+        tile_f = normalise(_gray(q.tile), sigma_px=sigma_m / geo.m_per_px)
+        yaws = q.prior_yaw_rad + np.radians(np.arange(-2, 3) * self.fine_step_deg)
+        half = int(math.ceil(half_m / geo.m_per_px))
+        s = self._scores(q, gray, img_mask, tile_f, geo, yaws, (0, 0), half, sigma_m / geo.m_per_px).max(axis=0)
+        if s.max() <= -1.0:
+            return out
+        w = np.exp((s - s.max()) / self.temperature)
+        # Offsets (du, dv) from the prior in tile pixels; the prior's heading as a tile-pixel direction.
+        prior_uv = geo.uv_from_xy(q.prior_xy)
+        along = geo.uv_from_xy(q.prior_xy + np.array([math.cos(q.prior_yaw_rad), math.sin(q.prior_yaw_rad)])) - prior_uv
+        along /= np.hypot(*along)
+        dv, du = np.mgrid[-half:half + 1, -half:half + 1]
+        disc = du ** 2 + dv ** 2 <= half ** 2
+        row = np.clip(np.round(du * along[0] + dv * along[1]).astype(int) + half, 0, 2 * half)  # in the disc
+        row_max = np.zeros(2 * half + 1)
+        np.maximum.at(row_max, row[disc], w[disc])
+        win = np.where(disc, w / np.maximum(row_max[row], 1e-30), 1.0).astype(np.float32)
+        u0, v0 = (int(c) - half for c in np.round(prior_uv))  # the window's corner on the tile
+        a0, b0 = max(0, u0), max(0, v0)
+        a1, b1 = min(geo.width, u0 + win.shape[1]), min(geo.height, v0 + win.shape[0])
+        if a1 > a0 and b1 > b0:
+            out[b0:b1, a0:a1] = win[b0 - v0:b1 - v0, a0 - u0:a1 - u0]
+        return out
+
     def _probability(self, sc, half_c, centre_c, geo_c, geo):
         """Softmax of the best-over-headings coarse scores, on the tile grid, and a confidence.
 

@@ -24,6 +24,24 @@ Its confidence is the product map's mass within 2 m of the peak, as the seed's i
 fix asks the particle filter to smooth its sharper map by 0.5 m (``Fix.map_sigma_m``; the filter's
 own 1.0 m suits the seed's 0.8 m cells): in closed control (20 routes x 1000 m, default scenario)
 lane departures 27 -> 19, steps departed 815 -> 575, lane offset p95 0.61 -> 0.54 m against 1.0 m.
+
+A member with a ``fine_window`` (the classical matcher) also matches at full resolution (0.2 m, the
+tile's, where the filter's particles lie; its coarse map's cells are 0.4 m) within ``window_m`` of
+the prior, at headings around the prior's: where across the road it peaks, each along-road row
+scaled to the same best value, 1 outside (see ``ClassicalMatcher.fine_window``). The product is
+multiplied by ``1 + window_boost * window``: it sharpens the lateral position where the prior is
+already close, as the filter's is, and pulls nothing along the road. On 150 test2 queries with the
+prior above, an earlier form of the window (raw values in a box, 0 outside) with boost 0 / 1 / 3 /
+10: lateral median 0.219 / 0.193 / 0.180 / 0.140 m, p90 0.52 / 0.44 / 0.43 / 0.40 m; but that one
+pulled fixes toward the prior (suburb and osm longitudinal p95 in the drift benchmark 0.94 -> 1.34
+and 0.64 -> 1.13 m). With the lateral-only window (boost 3; cvloop drift, consumer, filter), position
+median / p95 and longitudinal p95 against none: default 0.35 / 0.74, 0.57 -> 0.30 / 0.63, 0.50;
+suburb 0.43 / 1.04, 0.94 -> 0.35 / 0.90, 0.78; highway 0.28 / 0.88, 0.42 -> 0.26 / 0.93, 0.49; osm
+0.38 / 0.88, 0.64 -> 0.32 / 0.76, 0.59 m. In closed control (20 routes x 1000 m) no lane departure
+11 -> 13 of 20, lane departures 23 -> 8, steps departed 275 -> 110, lane offset p95 0.51 -> 0.40 m.
+Under the paper's protocol (test2, 300 queries, +-20 m, +-10 deg) it changes nothing: lateral /
+longitudinal / heading < 1 82.33 / 17.67 / 51.67 % against 82.33 / 17.67 / 52.00 %. About 30 ms a
+query.
 """
 
 from __future__ import annotations
@@ -37,7 +55,8 @@ from localizer.classical import parabola_offset
 
 class MapProduct:
     def __init__(self, members: list[Localizer], smooth_m: list[float], floor: float = 0.05,
-                 confidence_radius_m: float = 2.0, agree_m: float = 2.0, map_sigma_m: float = 0.5) -> None:
+                 confidence_radius_m: float = 2.0, agree_m: float = 2.0, map_sigma_m: float = 0.5,
+                 window_boost: float = 3.0, window_m: float = 2.0) -> None:
         if len(members) < 2 or len(smooth_m) != len(members):
             raise ValueError("a map product needs two or more members and one smoothing per member")
         if not 0.0 < floor < 1.0:
@@ -46,10 +65,13 @@ class MapProduct:
         self.confidence_radius_m = confidence_radius_m
         self.agree_m = agree_m
         self.map_sigma_m = map_sigma_m
+        self.window_boost, self.window_m = window_boost, window_m
         self.name = "+".join(m.name for m in members)
 
-    def combine(self, q: Query, fixes: list[Fix]) -> Fix:
-        """The combined fix of the members' ``fixes`` to ``q`` (see the module's docstring)."""
+    def combine(self, q: Query, fixes: list[Fix], windows: list[np.ndarray] | None = None) -> Fix:
+        """The combined fix of the members' ``fixes`` to ``q`` (see the module's docstring); ``windows``:
+        members' lateral windows around the prior (``fine_window``), each multiplying the product by
+        ``1 + window_boost * window``."""
         geo, f = q.tile_geo, self.floor
         mapped = [(x, s) for x, s in zip(fixes, self.smooth_m) if x.prob is not None and np.any(x.prob > 0)]
         if len(mapped) < 2:  # nothing to combine: the first member with a map, or the first member
@@ -65,6 +87,8 @@ class MapProduct:
         prob = maps[0]
         for m in maps[1:]:
             prob = prob * (f + (1.0 - f) * m)
+        for w in windows or []:
+            prob = prob * (1.0 + self.window_boost * w)
         prob /= float(prob.sum())
         v, u = np.unravel_index(int(np.argmax(prob)), prob.shape)
         du = parabola_offset(*prob[v, u - 1:u + 2]) if 0 < u < prob.shape[1] - 1 else 0.0
@@ -79,4 +103,7 @@ class MapProduct:
                                 for x in fixes]}, map_sigma_m=self.map_sigma_m)
 
     def localize(self, q: Query) -> Fix:
-        return self.combine(q, [m.localize(q) for m in self.members])
+        fixes = [m.localize(q) for m in self.members]
+        windows = [m.fine_window(q, self.window_m) for m in self.members
+                   if self.window_boost > 0 and hasattr(m, "fine_window")]
+        return self.combine(q, fixes, windows)

@@ -30,6 +30,17 @@ def _on_a_lane(world, k=3):
     return p0 + 0.5 * (p1 - p0), math.atan2(*(p1 - p0)[::-1])
 
 
+def _filter_like_queries(flat):
+    """(k, truth xy, truth yaw, query) on two lanes: the prior 1 m off and 0.3 deg off, told +-1 deg."""
+    world, cam, sat = flat
+    for k in (1, 3):
+        xy, yaw = _on_a_lane(world, k)
+        g = cam.render(xy, yaw, rng=np.random.default_rng(k)).image
+        prior = xy + np.array([0.8, -0.6])
+        tile, geo = sat.tile(prior, 512)
+        yield k, xy, yaw, Query(g, tile, geo, prior, yaw + math.radians(0.3), cam.K, cam.mount, 40.0, 2.0)
+
+
 def test_classical_recovers_a_known_offset_on_flat_ground(flat):
     world, cam, sat = flat
     for k in (1, 3, 5):
@@ -112,19 +123,31 @@ def test_a_map_product_keeps_the_sharp_peak_inside_the_robust_band_and_falls_bac
 
 
 def test_seed_and_classical_combined_on_a_real_rendering(flat):
-    world, cam, sat = flat
     loc = make_localizer("seed+classical")
     assert loc.name == "seed+classical" and [m.map_smoothing_m for m in loc.members] == [1.0, 0.5]
-    for k in (1, 3):
-        xy, yaw = _on_a_lane(world, k)
-        g = cam.render(xy, yaw, rng=np.random.default_rng(k)).image
-        prior = xy + np.array([0.8, -0.6])
-        tile, geo = sat.tile(prior, 512)
-        q = Query(g, tile, geo, prior, yaw + math.radians(0.3), cam.K, cam.mount, 40.0, 2.0)
+    for k, xy, yaw, q in _filter_like_queries(flat):
         fixes = [m.localize(q) for m in loc.members]
         fix = loc.combine(q, fixes)
         lat = abs(frames.pose_errors(fix.xy, fix.yaw_rad, xy, yaw)[1])
         assert lat < 0.5, (k, lat)
         agrees = np.hypot(*(fixes[1].xy - fix.xy)) <= 2.0
-        assert fix.yaw_rad == fixes[1 if agrees else 0].yaw_rad and fix.prob.shape == tile.shape[:2]
+        assert fix.yaw_rad == fixes[1 if agrees else 0].yaw_rad and fix.prob.shape == q.tile.shape[:2]
         assert fix.prob.sum() == pytest.approx(1.0, 1e-4) and 0.0 < fix.confidence <= 1.0
+
+
+def test_the_classical_fine_window_peaks_across_the_road_at_the_truth(flat):
+    m = ClassicalMatcher()
+    for k, xy, yaw, q in _filter_like_queries(flat):
+        geo = q.tile_geo
+        w = m.fine_window(q, 2.0)
+        assert w.shape == q.tile.shape[:2] and w.max() == pytest.approx(1.0) and w.min() < 0.01
+        v, u = np.mgrid[:w.shape[0], :w.shape[1]]
+        cell_xy = geo.xy_from_uv(np.stack([u.ravel(), v.ravel()], 1).astype(float)).reshape(*w.shape, 2)
+        from_prior = np.hypot(*(cell_xy - q.prior_xy).transpose(2, 0, 1))
+        assert from_prior[w < 1.0].max() < 2.0 + geo.m_per_px  # it says something only near the prior
+        # Every along-road row holds the same best value (1): nothing pulls along the road. Where the
+        # rows peak, they peak at the truth's lateral position.
+        lats = [frames.pose_errors(c, yaw, xy, yaw)[1] for c in cell_xy[(w == 1.0) & (from_prior < 1.5)]]
+        assert len(lats) > 10 and np.median(np.abs(lats)) < 0.3, (k, np.median(np.abs(lats)))
+        fix = make_localizer("seed+classical").localize(q)  # the product with the default boost
+        assert abs(frames.pose_errors(fix.xy, fix.yaw_rad, xy, yaw)[1]) < 0.3
