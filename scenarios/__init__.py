@@ -120,12 +120,14 @@ class SensorConfig:
     camera: str = "default"  # "default" (128 x 512) or "paper" (256 x 1024)
     tile_px: int = 512
     tile_m_per_px: float = 0.2
+    tile_snap_m: float = 0.8  # the tile's centre on a world grid of this step (0: at the estimate); see sim.loop
 
     def __post_init__(self):
         if self.camera not in ("default", "paper"):
             raise ScenarioError(f"sensors.camera={self.camera!r} is not one of ['default', 'paper']")
         _range("sensors.tile_px", self.tile_px, 64, 2048)
         _range("sensors.tile_m_per_px", self.tile_m_per_px, 0.05, 2.0)
+        _range("sensors.tile_snap_m", self.tile_snap_m, 0.0, 10.0)
 
 
 @dataclass(frozen=True)

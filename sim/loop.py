@@ -9,6 +9,14 @@ filter with the fix's probability map); SUMO advances; the odometry measures the
 the increment predicts the estimate and moves a fix-free odometry-only track (the in-run baseline); a fix becomes due every
 ``every_m`` metres of odometry distance or ``every_s`` seconds; the ground camera renders at the
 true pose and the satellite tile is cut around the *estimate*.
+
+The tile's centre is the estimate rounded to a world grid of ``sensors.tile_snap_m`` (0.8 m: a
+multiple of the seed's read-out cells, the classical matcher's and the tile's pixels). Every
+localizer's map has its cells on the tile's grid, and a sub-cell peak refinement locks toward
+cell centres; with the tile centred on the estimate itself, those centres sat at the estimate, so
+fixes were pulled toward it, which the filter, weighing each fix as new evidence, then counted
+twice (the main job: a fix's lateral error followed the estimate's by a slope of 0.27; on the grid,
+-0.01).
 """
 
 from __future__ import annotations
@@ -221,7 +229,8 @@ class LoopCore:
             ego: EgoState = self._ego
             ground = self.camera.render(ego.xy, ego.yaw_rad, traffic=self.sim.traffic_around(), rng=self._rng)
             s = self.scenario.sensors
-            tile, geo = self.satellite.tile(self.estimate.xy, s.tile_px, s.tile_m_per_px)
+            centre = self.estimate.xy if s.tile_snap_m <= 0 else np.round(self.estimate.xy / s.tile_snap_m) * s.tile_snap_m
+            tile, geo = self.satellite.tile(centre, s.tile_px, s.tile_m_per_px)
             self._tile_geo = geo
         return Observation(ground, tile, geo, self.estimate.copy(), inc, self.fix_due)
 

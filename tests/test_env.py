@@ -90,3 +90,31 @@ def test_a_fix_below_the_threshold_is_rejected(env):
     obs, _, _, _, info = env.step(np.array([5.0, 5.0, 0.0, 0.0], np.float32))
     assert info["fix_applied"] is False
     assert np.linalg.norm(obs["prior"][:2] - before[:2]) < 3.0  # moved by odometry only
+
+
+def _fix_tiles(env, seed, n=3):
+    """(prior, tile georeference, tile) of the first ``n`` fixes."""
+    obs, info = env.reset(seed=seed)
+    out = []
+    while len(out) < n:
+        obs, _, term, trunc, info = env.step(np.zeros(4, np.float32))
+        assert not (term or trunc)
+        if obs["fix_due"]:
+            out.append((obs["prior"][:2].astype(float), info["tile_geo"], obs["tile"]))
+    return out
+
+
+def test_the_tile_is_centred_on_a_world_grid_near_the_prior(env):
+    """The localizers' maps have cells fixed in the world, not at the prior (see sim.loop)."""
+    step = env.scenario.sensors.tile_snap_m
+    assert step == pytest.approx(0.8)
+    for prior, geo, tile in _fix_tiles(env, 5):
+        c = np.asarray(geo.center_xy)
+        assert np.allclose(c / step, np.round(c / step), atol=1e-6) and np.abs(c - prior).max() <= step / 2 + 1e-6
+        assert np.array_equal(tile, env.core.satellite.tile(c, tile.shape[0], geo.m_per_px)[0])
+    env.close()  # one libsumo per process; the fixture's next reset starts its own again
+    e = CrossViewLoopEnv("default", world=SMALL, overrides={**SHORT, "sensors": {"tile_snap_m": 0.0}})
+    try:
+        assert all(np.allclose(geo.center_xy, prior) for prior, geo, _ in _fix_tiles(e, 5))
+    finally:
+        e.close()
