@@ -46,6 +46,7 @@ def parabola_offset(a: float, b: float, c: float) -> float:
 class ClassicalMatcher:
     name = "classical"
     map_smoothing_m = 0.5  # its map is the coarse scores' softmax, at twice a 0.2 m/px tile's cells (combined.py)
+    NORM_SIGMA_M = 1.2  # local-contrast normalisation scale [m], the same at both resolutions
 
     def __init__(self, min_range_m: float = 3.0, max_range_m: float = 25.0, max_lateral_m: float = 9.0,
                  coarse_step_deg: float = 2.0,
@@ -58,6 +59,7 @@ class ClassicalMatcher:
         self.fine_step_deg = fine_step_deg
         self.fine_window_m = fine_window_m
         self.temperature = temperature
+        self._last: tuple | None = None  # (query, its _prepared inputs)
         self.distinct_m = distinct_m
         self.margin_scale = margin_scale
 
@@ -117,15 +119,22 @@ class ClassicalMatcher:
             out[i] = np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0)
         return out
 
+    def _prepared(self, q: Query) -> tuple:
+        """(ground gray, image mask, tile gray, full-resolution normalised tile) of ``q``, kept for the
+        last query: localizer.combined asks both ``localize`` and ``fine_window`` of one query."""
+        if self._last is None or self._last[0] is not q:
+            tile_gray = _gray(q.tile)
+            tile_f = normalise(tile_gray, sigma_px=self.NORM_SIGMA_M / q.tile_geo.m_per_px)
+            self._last = (q, (_gray(q.ground), self._image_mask(q), tile_gray, tile_f))
+        return self._last[1]
+
     # -- the fix -------------------------------------------------------------------------------
     def localize(self, q: Query) -> Fix:
         geo = q.tile_geo
-        gray = _gray(q.ground)
-        img_mask = self._image_mask(q)
-        tile_gray = _gray(q.tile)
+        gray, img_mask, tile_gray, tile_f = self._prepared(q)
         # Coarse: half resolution, every heading of the prior's range.
         geo_c = frames.TileGeoref(geo.center_xy, geo.m_per_px * 2, geo.width // 2, geo.height // 2, geo.rotation_rad)
-        sigma_m = 1.2  # local-contrast normalisation scale [m], the same at both resolutions
+        sigma_m = self.NORM_SIGMA_M
         tile_c = normalise(cv2.resize(tile_gray, (geo_c.width, geo_c.height), interpolation=cv2.INTER_AREA),
                            sigma_px=sigma_m / geo_c.m_per_px)
         half_rng = math.radians(q.rotation_range_deg) / 2
@@ -140,7 +149,6 @@ class ClassicalMatcher:
         yaw_c = float(yaws[best[0]])
         off_c = np.array([best[2] - half_c + centre_c[0], best[1] - half_c + centre_c[1]], float)  # coarse px
         # Fine: full resolution, headings around the coarse one, a small window around its position.
-        tile_f = normalise(tile_gray, sigma_px=sigma_m / geo.m_per_px)
         fine_yaws = yaw_c + np.radians(np.arange(-2, 3) * self.fine_step_deg)
         half_f = int(math.ceil(self.fine_window_m / geo.m_per_px))
         centre_f = (int(round(off_c[0] * 2)), int(round(off_c[1] * 2)))
@@ -172,12 +180,11 @@ class ClassicalMatcher:
         """
         geo = q.tile_geo
         out = np.ones((geo.height, geo.width), np.float32)
-        gray, img_mask = _gray(q.ground), self._image_mask(q)
-        sigma_m = 1.2
-        tile_f = normalise(_gray(q.tile), sigma_px=sigma_m / geo.m_per_px)
+        gray, img_mask, _, tile_f = self._prepared(q)
         yaws = q.prior_yaw_rad + np.radians(np.arange(-2, 3) * self.fine_step_deg)
         half = int(math.ceil(half_m / geo.m_per_px))
-        s = self._scores(q, gray, img_mask, tile_f, geo, yaws, (0, 0), half, sigma_m / geo.m_per_px).max(axis=0)
+        sigma_px = self.NORM_SIGMA_M / geo.m_per_px
+        s = self._scores(q, gray, img_mask, tile_f, geo, yaws, (0, 0), half, sigma_px).max(axis=0)
         if s.max() <= -1.0:
             return out
         w = np.exp((s - s.max()) / self.temperature)

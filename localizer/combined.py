@@ -40,8 +40,8 @@ suburb 0.43 / 1.04, 0.94 -> 0.35 / 0.90, 0.78; highway 0.28 / 0.88, 0.42 -> 0.26
 0.38 / 0.88, 0.64 -> 0.32 / 0.76, 0.59 m. In closed control (20 routes x 1000 m) no lane departure
 11 -> 13 of 20, lane departures 23 -> 8, steps departed 275 -> 110, lane offset p95 0.51 -> 0.40 m.
 Under the paper's protocol (test2, 300 queries, +-20 m, +-10 deg) it changes nothing: lateral /
-longitudinal / heading < 1 82.33 / 17.67 / 51.67 % against 82.33 / 17.67 / 52.00 %. About 30 ms a
-query.
+longitudinal / heading < 1 82.33 / 17.67 / 51.67 % against 82.33 / 17.67 / 52.00 %. About 10 ms a
+query after the classical fix, whose prepared images it reuses (``ClassicalMatcher._prepared``).
 """
 
 from __future__ import annotations

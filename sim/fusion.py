@@ -14,8 +14,9 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
   (smoothed by ``FilterParams.map_sigma_m``, 1.0 m for the seed's 0.8 m cells, or by what the fix
   asks, ``FixReport.map_sigma_m``: 0.5 m for the sharper maps of localizer.combined; normalised to
   its peak) times a Gaussian on the fix's heading, as one inlier term beside an outlier floor:
-  ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a whole (a wrong place comes with a wrong heading), so a fix whose map misses every particle says
-  nothing about their headings either; floored separately (``FilterParams.joint = False``), a run of
+  ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a whole (a wrong place
+  comes with a wrong heading), so a fix whose map misses every particle says nothing about their
+  headings either; floored separately (``FilterParams.joint = False``), a run of
   such fixes (the seed on one suburb stretch: 20 fixes one lane off and 4-5 deg off) dragged the
   heading and the cloud off the road for good. Fixes told the heading within the heading Gaussian's
   width of the filter's own (the shipped scenarios' +-1 deg) answer with that heading handed back,

@@ -206,9 +206,14 @@ def _highway_env_to_plain(layout: str, length_cap_m: float, stem: Path) -> tuple
 
 
 def _netconvert_highway(spec: WorldSpec, out: Path) -> None:
-    nod, edg = _highway_env_to_plain(spec.get("layout"), spec.get("length_m"), out.parent / f"plain-{os.getpid()}")
-    _run_tool([sumo_binary("netconvert"), "-n", str(nod), "-e", str(edg), "-o", str(out),
-               "--no-turnarounds", "true", "--offset.disable-normalization", "true"], "netconvert (highway-env)")
+    plain = out.parent / f"plain-{os.getpid()}"  # this process's own, as the output's name (sim.paths.private_tmp)
+    nod, edg = _highway_env_to_plain(spec.get("layout"), spec.get("length_m"), plain)
+    try:
+        _run_tool([sumo_binary("netconvert"), "-n", str(nod), "-e", str(edg), "-o", str(out),
+                   "--no-turnarounds", "true", "--offset.disable-normalization", "true"], "netconvert (highway-env)")
+    finally:
+        for f in (nod, edg):
+            f.unlink(missing_ok=True)
 
 
 def build_net_file(spec: WorldSpec) -> Path:

@@ -17,10 +17,10 @@ def cache_dir(*parts: str) -> Path:
 
 
 def private_tmp(out: Path) -> Path:
-    """A temporary name beside ``out`` that no other process uses (keeping its suffixes, which tools read
-    as the format): a cache entry is built there and moved
-    onto ``out`` with ``os.replace`` (atomic), so that worker processes building the same entry at once
-    neither read a half-written file nor move each other's away."""
+    """A temporary name beside ``out`` that no other process uses (keeping its suffixes, which tools
+    read as the format): a cache entry is built there and moved onto ``out`` with ``os.replace``
+    (atomic), so that worker processes building the same entry at once neither read a half-written
+    file nor move each other's away."""
     return out.with_name(f".tmp-{os.getpid()}-{out.name}")
 
 
