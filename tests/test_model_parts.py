@@ -66,6 +66,35 @@ def test_cross_attention_is_the_softmax_over_each_cells_gathered_columns():
     assert torch.allclose(bias[0, 0, :Wg].exp(), torch.tensor([2.0, 1.0] + [0.0] * (Wg - 2)))  # columns 0, 0, 1
 
 
+def test_attention_over_the_seen_cells_equals_attention_over_the_whole_grid():
+    """Computing only the cells in the mask (the unseen ones as one zero token weighted by their number)
+    gives what nn.MultiheadAttention and the masked dense cross-attention give over the whole grid, with
+    the features outside the mask taken as zero."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(2)
+    att = GeometryGuidedCrossAttention(dim=8, heads=2, radius=1).eval()
+    B, C, H, W, Hg, Wg = 3, 8, 5, 6, 4, 12
+    mask = (torch.rand(B, 1, H, W) < 0.3).float()
+    mask[1] = 1.0  # all seen
+    mask[2, :, 1:] = 0.0  # one row seen
+    gp, ground = torch.randn(B, C, H, W), torch.randn(B, C, Hg, Wg)  # nonzero outside the mask too
+    u = torch.rand(B, H, W) * (Wg + 2) - 1
+    with torch.no_grad():
+        got = att(gp, ground, u, mask)
+        tokens = (gp * mask).flatten(2).transpose(1, 2)
+        qn = att.norm_q(tokens)
+        q = tokens + att.self_attn(qn, qn, qn, need_weights=False)[0]
+        g = att.norm_kv(ground.flatten(2).transpose(1, 2))
+        heads = lambda x: x.reshape(B, x.shape[1], 2, 4).transpose(1, 2)  # noqa: E731
+        o = F.scaled_dot_product_attention(heads(att.q_proj(q)), heads(att.k_proj(g)), heads(att.v_proj(g)),
+                                           attn_mask=att.column_bias(u.reshape(B, -1), Hg, Wg)[:, None])
+        x = q + att.out_proj(o.transpose(1, 2).reshape(B, H * W, C))
+        want = (x + att.mlp(att.norm_mlp(x))).transpose(1, 2).reshape(B, C, H, W) * mask
+    assert 0 < float(mask[0].mean()) < 1
+    assert torch.allclose(got, want, atol=1e-5)
+
+
 def test_masked_cells_are_zero():
     att = GeometryGuidedCrossAttention(dim=8, heads=2)
     mask = torch.zeros(1, 1, 3, 3)
