@@ -14,7 +14,8 @@ computed. An unseen cell's features are zero, so every unseen token is the same 
 the self-attention: they enter as one token whose logit carries log(their number), which is the
 softmax over all of them exactly; unseen cells' outputs are zero, as the mask makes them. Against
 the dense form over all cells (same outputs to 5e-7): the attention's share of the seed's query
-149 -> 25 ms, the query 369 -> 256 ms (2 threads, an AVX2 machine, 20 queries of the default scenario).
+149 -> 25 ms, the query 393 -> 256 ms (both forms alternating in one process; 2 threads, an AVX2
+machine, 20 queries of the default scenario).
 """
 
 from __future__ import annotations
@@ -56,14 +57,13 @@ class GeometryGuidedCrossAttention(nn.Module):
         """gp [B, C, H, W], ground [B, C, Hg, Wg], u [B, H, W] projected columns, mask [B, 1, H, W]: the
         cells seen (features outside it are taken as zero). Returns [B, C, H, W], zero outside the mask."""
         B, C, H, W = gp.shape
-        N, heads, d = H * W, self.heads, C // self.heads
+        N = H * W
         Hg, Wg = ground.shape[-2:]
         g = self.norm_kv(ground.flatten(2).transpose(1, 2))  # [B, Hg Wg, C]
         keys, values = self.k_proj(g), self.v_proj(g)
         tokens = (gp * mask).flatten(2).transpose(1, 2)  # [B, N, C]
         seen = mask.flatten(1) > 0
         unseen = self.norm_q(tokens.new_zeros(1, 1, C))  # what every unseen (zero) token normalises to
-        heads_of = lambda x: x.reshape(1, x.shape[1], heads, d).transpose(1, 2)  # noqa: E731  [1, h, L, d]
         out = tokens.new_zeros(B, N, C)
         for b in range(B):
             idx = seen[b].nonzero().squeeze(1)
@@ -80,8 +80,8 @@ class GeometryGuidedCrossAttention(nn.Module):
                 kv, bias = qn, None
             q = t + self._self_attention(qn, kv, bias)
             cb = self.column_bias(u[b].reshape(1, -1)[:, idx], Hg, Wg)[:, None]  # [1, 1, n, Hg Wg]
-            att = F.scaled_dot_product_attention(heads_of(self.q_proj(q)), heads_of(keys[b:b + 1]),
-                                                 heads_of(values[b:b + 1]), attn_mask=cb)  # [1, h, n, d]
+            att = F.scaled_dot_product_attention(self._heads(self.q_proj(q)), self._heads(keys[b:b + 1]),
+                                                 self._heads(values[b:b + 1]), attn_mask=cb)  # [1, h, n, d]
             x = q + self.out_proj(att.transpose(1, 2).reshape(1, n, C))
             x = x + self.mlp(self.norm_mlp(x))
             out = out.index_put((torch.full_like(idx, b), idx), x[0])
@@ -92,7 +92,11 @@ class GeometryGuidedCrossAttention(nn.Module):
         additive logit ``bias`` [1, 1, 1, m] per key (or None)."""
         sa, C = self.self_attn, q.shape[-1]
         w, b = sa.in_proj_weight, sa.in_proj_bias
-        heads_of = lambda x: x.reshape(1, x.shape[1], self.heads, C // self.heads).transpose(1, 2)  # noqa: E731
-        o = F.scaled_dot_product_attention(heads_of(F.linear(q, w[:C], b[:C])), heads_of(F.linear(kv, w[C:2 * C], b[C:2 * C])),
-                                           heads_of(F.linear(kv, w[2 * C:], b[2 * C:])), attn_mask=bias)
+        o = F.scaled_dot_product_attention(self._heads(F.linear(q, w[:C], b[:C])),
+                                           self._heads(F.linear(kv, w[C:2 * C], b[C:2 * C])),
+                                           self._heads(F.linear(kv, w[2 * C:], b[2 * C:])), attn_mask=bias)
         return sa.out_proj(o.transpose(1, 2).reshape(1, q.shape[1], C))
+
+    def _heads(self, x: torch.Tensor) -> torch.Tensor:
+        """[1, L, C] -> [1, heads, L, C / heads]."""
+        return x.reshape(1, x.shape[1], self.heads, x.shape[-1] // self.heads).transpose(1, 2)
