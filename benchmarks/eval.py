@@ -46,9 +46,8 @@ class _Sensors:
     """The world and sensors of the current (world, capture time); queries come grouped by them, so
     only one world's sensors are held at a time."""
 
-    def __init__(self, times, tile_px: int, tile_m_per_px: float) -> None:
+    def __init__(self, times) -> None:
         self.times = times
-        self.tile_px, self.tile_mpp = tile_px, tile_m_per_px
         self._worlds: dict = {}
         self._cams: dict = {}
 
@@ -104,26 +103,38 @@ def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: flo
                      truth_lateral_m: float = 0.0) -> dict:
     """Metrics of ``localizer`` on ``queries`` (QuerySpec) under a prior of +-shift_m, +-rot_deg, each
     truth moved ``truth_lateral_m`` sideways (see the module doc)."""
+    return evaluate_query_sets(localizer, doc, [(queries, shift_m, rot_deg)], progress, truth_lateral_m)[0]
+
+
+def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth_lateral_m: float = 0.0) -> list[dict]:
+    """:func:`evaluate_queries` for each ``(queries, shift_m, rot_deg)`` of ``sets`` (a prior sweep's
+    points), in one pass over the split's worlds: each (world, capture time) is built once for all sets."""
     if not -5.0 <= truth_lateral_m <= 5.0:
         raise CvloopError(f"truth lateral offset {truth_lateral_m} m: within +-5 m of the lane centre")
-    queries = sorted((moved_sideways(q, truth_lateral_m) for q in queries), key=lambda q: (q.world, q.time))
+    jobs = sorted(((moved_sideways(q, truth_lateral_m), k) for k, (queries, _, _) in enumerate(sets) for q in queries),
+                  key=lambda j: (j[0].world, j[0].time))
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
-    sensors = _Sensors(doc["times"], tile_px_for(shift_m), 0.2)
-    lon, lat, head, ms = [], [], [], []
-    for q in tqdm(queries, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
+    sensors = _Sensors(doc["times"])
+    errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
+    for q, k in tqdm(jobs, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
+        _, shift_m, rot_deg = sets[k]
         cam, sat = sensors.get(q.world, q.time)
         (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
         ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
-        tile, geo = sat.tile(pxy, sensors.tile_px, sensors.tile_mpp)
+        tile, geo = sat.tile(pxy, tile_px_for(shift_m), 0.2)
         query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m,
                       rotation_range_deg=2 * rot_deg, truth=(txy, tyaw))
         t0 = time.perf_counter()
         fix = loc.localize(query)
-        ms.append((time.perf_counter() - t0) * 1000.0)
-        e = frames.pose_errors(fix.xy, fix.yaw_rad, txy, tyaw)
-        lon.append(e[0]), lat.append(e[1]), head.append(e[2])
-    lon, lat = np.array(lon), np.array(lat)
-    return {"split": doc["split"], "localizer": loc.name, "n": len(queries),
+        ms = (time.perf_counter() - t0) * 1000.0
+        errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, txy, tyaw), ms))
+    return [_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m)
+            for e, (_, shift_m, rot_deg) in zip(errs, sets)]
+
+
+def _metrics(split: str, name: str, e: np.ndarray, shift_m: float, rot_deg: float, truth_lateral_m: float) -> dict:
+    lon, lat, head, ms = e.T
+    return {"split": split, "localizer": name, "n": len(e),
             "lateral_m": _block(lat), "longitudinal_m": _block(lon), "heading_deg": _block(head),
             "position_m": _block(np.hypot(lon, lat)),
             "lateral_bias_m": float(np.median(lat)),

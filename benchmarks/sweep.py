@@ -6,8 +6,10 @@ localizer and split, the split's queries (truth poses, capture times, rendering 
 drawn afresh at that noise (deterministic in ``--seed``), and the single-query protocol of
 ``cvloop eval`` measures them. Writes ``table.json`` (every metrics block), ``table.md`` (the paper's
 layout, with the paper's own numbers from ``benchmarks/data/paper_sweeps.json`` beside ours) and
-``recall_<kind>.png`` (recall at 1 m / 1 deg against the noise, per localizer). Tasks fan out over
-``--workers`` processes or a Ray cluster (``--ray ADDRESS``, ``local`` for a local instance).
+``recall_<kind>.png`` (recall at 1 m / 1 deg against the noise, per localizer). A task is one
+(localizer, split) with a share of the values and builds each world of its queries once for all of
+them; tasks fan out over ``--workers`` processes or a Ray cluster (``--ray ADDRESS``, ``local`` for
+a local instance).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.eval import PAPER_NUMBERS as PAPER, THRESHOLDS, evaluate_queries, paper_cells
+from benchmarks.eval import PAPER_NUMBERS as PAPER, THRESHOLDS, evaluate_query_sets, paper_cells
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
 from localizer.protocol import load_split
@@ -47,29 +49,39 @@ def redraw_priors(queries, shift_m: float, rot_deg: float, seed: int):
     return out
 
 
-def run_task(task: dict) -> dict:
-    """One (kind, value, localizer, split) point; top level so that worker processes can import it."""
+def run_task(task: dict) -> list[dict]:
+    """One (kind, localizer, split) with some of the sweep's values, in one pass over the split's
+    worlds (each built once for all of them); top level so that worker processes can import it."""
     doc = load_split(task["split"])
     queries = doc["queries"]
     queries = queries[::max(1, len(queries) // task["n"])][:task["n"]]  # spread over the split's worlds
-    shift_m, rot_deg = prior_widths(task["kind"], task["value"])
-    queries = redraw_priors(queries, shift_m, rot_deg, [task["seed"], int(task["value"]), task["kind"] == "range"])
-    m = evaluate_queries(task["localizer"], doc, queries, shift_m, rot_deg, progress=False)
-    m.update({"kind": task["kind"], "value": task["value"], "localizer_arg": task["localizer"]})
-    return m
+    sets = []
+    for value in task["values"]:
+        shift_m, rot_deg = prior_widths(task["kind"], value)
+        sets.append((redraw_priors(queries, shift_m, rot_deg, [task["seed"], int(value), task["kind"] == "range"]),
+                     shift_m, rot_deg))
+    rows = evaluate_query_sets(task["localizer"], doc, sets, progress=False)
+    for m, value in zip(rows, task["values"]):
+        m.update({"kind": task["kind"], "value": value, "localizer_arg": task["localizer"]})
+    return rows
 
 
 def sweep(kind: str, localizers: list[str], splits: list[str], values: list[float], n: int, seed: int = 0,
           workers: int = 1, ray_address: str | None = None, progress: bool = True) -> list[dict]:
+    """Every (value, localizer, split) point's metrics. A task is one (localizer, split) with a share of
+    the values: as many shares as keep ``workers`` busy (one value each on Ray), since a task builds
+    each of its queries' worlds once, however many values it measures."""
     if kind not in DEFAULT_VALUES:
         raise CvloopError(f"--kind {kind!r} is not one of {sorted(DEFAULT_VALUES)}")
     if kind == "rotation" and any(not 0 < v <= 360 for v in values):
         raise CvloopError("rotation noise values must lie in (0, 360] degrees")
     if kind == "range" and any(not 0 < v <= 200 for v in values):
         raise CvloopError("search range values must lie in (0, 200] metres")
-    tasks = [{"kind": kind, "value": float(v), "localizer": loc, "split": s, "n": n, "seed": seed}
-             for loc in localizers for s in splits for v in values]
-    return fan_out(run_task, tasks, workers, ray_address, progress, desc=f"sweep {kind}")
+    pairs = [(loc, s) for loc in localizers for s in splits]
+    shares = len(values) if ray_address else min(len(values), -(-max(workers, 1) // len(pairs)))
+    tasks = [{"kind": kind, "values": [float(v) for v in values[i::shares]], "localizer": loc, "split": s, "n": n,
+              "seed": seed} for loc, s in pairs for i in range(shares)]
+    return [m for rows in fan_out(run_task, tasks, workers, ray_address, progress, desc=f"sweep {kind}") for m in rows]
 
 
 def _cells(m: dict | None) -> list[str]:

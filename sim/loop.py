@@ -29,7 +29,8 @@ import numpy as np
 import frames
 from sim.fusion import FixReport, Pose, make_fusion
 from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion, true_sideslip_mps
-from sim.sensors import GroundCamera, GroundFrame, SatelliteCamera
+from sim.sensors import GroundCamera, GroundConditions, GroundFrame, SatelliteCamera, SatelliteCapture
+from sim.spec import parse_world_spec
 from sim.traffic import EgoState, Route, TrafficSim, plan_route
 from sim.world import World, build_world
 
@@ -81,6 +82,32 @@ class FixCounts:
     rejected: int = 0
 
 
+def _intrinsics(camera: str) -> frames.Intrinsics:
+    return frames.Intrinsics.paper() if camera == "paper" else frames.Intrinsics.kitti_like()
+
+
+_SCENE: dict = {}  # this process's last scene: {key: (world, ground camera, satellite camera)}
+
+
+def scene(world_spec, camera: str, ground: GroundConditions, satellite: SatelliteCapture) \
+        -> tuple[World, GroundCamera, SatelliteCamera]:
+    """The world of ``world_spec`` with its ground camera (``camera``: "default" or "paper", under
+    ``ground``) and satellite camera (``satellite``), kept for the next call in this process.
+
+    A world is a pure function of its spec and the cameras of their settings, and an episode only
+    reads them, so consecutive episodes of one scene (a drift benchmark's routes in a worker, the
+    regression benchmark's localizers) share one build (the default scenario's: 15 s and 600 MB).
+    One scene is kept: a different one replaces it, the old one released before the new one is built.
+    """
+    key = (str(parse_world_spec(world_spec)), camera, ground, satellite)
+    if key not in _SCENE:
+        _SCENE.clear()
+        world = build_world(key[0])
+        _SCENE[key] = (world, GroundCamera(world, _intrinsics(camera), conditions=ground),
+                       SatelliteCamera(world, satellite))
+    return _SCENE[key]
+
+
 @dataclass
 class LoopCore:
     """One scenario's world, sensors and an episode at a time. ``images``: "always" or "on_fix"."""
@@ -93,10 +120,10 @@ class LoopCore:
     def __post_init__(self) -> None:
         sc = self.scenario
         if self.world is None:
-            self.world = build_world(sc.world)
-        K = frames.Intrinsics.paper() if sc.sensors.camera == "paper" else frames.Intrinsics.kitti_like()
-        self.camera = GroundCamera(self.world, K, conditions=sc.ground)
-        self.satellite = SatelliteCamera(self.world, sc.satellite)
+            self.world, self.camera, self.satellite = scene(sc.world, sc.sensors.camera, sc.ground, sc.satellite)
+        else:
+            self.camera = GroundCamera(self.world, _intrinsics(sc.sensors.camera), conditions=sc.ground)
+            self.satellite = SatelliteCamera(self.world, sc.satellite)
         self.sim: TrafficSim | None = None
         self.route: Route | None = None
         self.dt_s = 0.1

@@ -195,3 +195,22 @@ def test_regress_rows_name_a_localizer_and_a_fusion():
     assert split_name("seed+classical+filter") == ("seed+classical", "filter")
     assert split_name("seed+classical") == ("seed+classical", "")
     assert split_name("odometry") == ("odometry", "")
+
+
+def test_an_episode_on_the_process_s_kept_scene_equals_one_on_a_fresh_build():
+    from sim import loop
+
+    ov = {"route": {"length_m": 120.0}, "localization": {"fusion": "filter"}}
+    loop._SCENE.clear()
+    fresh = run_episode("default", "classical", seed=1, out=None, progress=False, world=SMALL, overrides=ov)
+    kept = loop._SCENE[next(iter(loop._SCENE))]
+    # Another episode on the same scene renders and localizes on it first, then the first again.
+    run_episode("default", "classical", seed=4, out=None, progress=False, world=SMALL, overrides=ov)
+    assert loop._SCENE[next(iter(loop._SCENE))] is kept
+    again = run_episode("default", "classical", seed=1, out=None, progress=False, world=SMALL, overrides=ov)
+    assert again["fixes"]["accepted"] == fresh["fixes"]["accepted"] > 5
+    assert again["errors"] == fresh["errors"]
+    # A different scene replaces the kept one.
+    run_episode("default", "odometry", seed=1, out=None, progress=False, world="grid:seed=6,blocks=2,block_m=100",
+                overrides={"route": {"length_m": 50.0}})
+    assert len(loop._SCENE) == 1 and loop._SCENE[next(iter(loop._SCENE))] is not kept
