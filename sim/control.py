@@ -4,10 +4,10 @@ The route's lane centreline (one rightmost-possible lane per edge, joined throug
 junction lanes) becomes a chain of highway-env lanes (``PolyLaneFixedWidth``, one per piece, in
 highway-env's mirrored frame through :mod:`frames`). Each step:
 
-1. highway-env's ``ControlledVehicle`` is placed at the estimate (with the wheel-odometry speed) and
-   its lateral controller (``steering_control``) and speed controller (``speed_control``) give a
-   steering angle and an acceleration; the target speed is the route's speed, limited in curves
-   (lateral acceleration) and by SUMO's view ahead (leader gap, red traffic lights);
+1. highway-env's ``ControlledVehicle`` is placed at the estimate (with the wheel-odometry speed); its
+   speed controller (``speed_control``) gives the acceleration, toward the route's speed limited in
+   curves (lateral acceleration) and by SUMO's view ahead (leader gap, red traffic lights), and its
+   steering law, with two changes (:meth:`RouteFollower.steering`), the steering angle;
 2. highway-env's kinematic bicycle model (``Vehicle.step``) moves the *true* vehicle with them;
 3. the caller places SUMO's ego at the true pose (``moveToXY``), so that traffic reacts to it.
 
@@ -98,6 +98,11 @@ class RouteFollower:
     # speed): the car turned 0.03 deg/s while the odometry said it stood, and a 20 s red light left the
     # filter (whose heading a stop holds: sim.fusion) 0.7 deg off.
     HOLD_MPS = 0.1
+    LOOKAHEAD_S = 0.3  # the steering's reference heading this far ahead along the chain (see steering)
+    KAPPA_HALF_M = 2.0  # the path's curvature for the side slip: its heading change over +-this
+    TANGENT_HALF_M = 1.0  # the path's heading: its chord over +-this (see steering)
+    # The sine of the largest side slip of highway-env's bicycle model: at full lock (60 deg), atan(tan(60 deg) / 2).
+    SLIP_MAX = math.sin(math.atan(0.5 * math.tan(math.pi / 3)))
 
     def __init__(self, pieces: list[np.ndarray], lane_width_m: float, dt_s: float = 0.1,
                  internal: list[bool] | None = None) -> None:
@@ -146,6 +151,49 @@ class RouteFollower:
         kappa = max(abs(frames.wrap_pi(b - a)) / 10.0 for a, b in zip(heads, heads[1:]))
         return math.sqrt(self.A_LAT_MPS2 / max(kappa, 1e-4))
 
+    def steering(self) -> float:
+        """highway-env's lateral control (``ControlledVehicle.steering_control``: lateral offset -> heading
+        reference -> heading rate -> steering angle, its gains) with three changes for the route's tight
+        junction arcs:
+
+        - the reference heading is the chain's (across its pieces: highway-env's looks along the current
+          piece only) ``LOOKAHEAD_S`` ahead: its own 0.1 s plus the 0.2 s of steady heading error its
+          proportional heading loop needs to turn at the path's rate (``TAU_HEADING``);
+        - the reference is for the direction of motion: the body's heading is the path's minus the side
+          slip the bicycle model has on an arc of the path's curvature (``asin(kappa * L / 2)``, within
+          what full lock gives; highway-env steers the body onto the path's heading, and the car cuts
+          the corner);
+        - headings are the chain's chords over +-``TANGENT_HALF_M`` (:meth:`_tangent_at`), not the
+          heading of its 1 m samples: those step at every sample, and the curvature from them swung
+          the car 0.4-0.5 m wide out of some tight right turns.
+
+        Fed the truth (no estimate error, no traffic), the worst lane offset of a route (lane pieces,
+        where a departure counts; a wheel is over the edge at 0.7 m): default scenario, 12 routes of
+        1000 m, median 0.23 -> 0.08 m, max 0.32 -> 0.13 m; the tests' small grid at 12 m/s, 10 routes
+        of 600 m, 0.25 -> 0.11 m, max 0.45 -> 0.18 m (the session note has the held-out routes)."""
+        c = self.ctrl
+        lon, lat = self.lanes[self.k_est].local_coordinates(c.position)
+        s = self.offsets[self.k_est] + lon
+        v = max(float(c.speed), 1e-3)
+        kappa = frames.wrap_pi(self._tangent_at(s + self.KAPPA_HALF_M) - self._tangent_at(s - self.KAPPA_HALF_M)) \
+            / (2.0 * self.KAPPA_HALF_M)
+        slip = math.asin(float(np.clip(0.5 * c.LENGTH * kappa, -self.SLIP_MAX, self.SLIP_MAX)))
+        heading_cmd = math.asin(float(np.clip(-c.KP_LATERAL * lat / v, -1.0, 1.0)))
+        ref = self._tangent_at(s + v * self.LOOKAHEAD_S) - slip + float(np.clip(heading_cmd, -math.pi / 4, math.pi / 4))
+        rate = c.KP_HEADING * frames.wrap_pi(ref - c.heading)
+        beta = math.asin(float(np.clip(0.5 * c.LENGTH / v * rate, -1.0, 1.0)))
+        return float(np.clip(math.atan(2.0 * math.tan(beta)), -c.MAX_STEERING_ANGLE, c.MAX_STEERING_ANGLE))
+
+    def _point_at(self, s: float) -> np.ndarray:
+        """The chain's point ``s`` metres along it (highway-env frame; linear within its pieces)."""
+        k = int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lanes) - 1))
+        return np.asarray(self.lanes[k].curve(float(s - self.offsets[k])), float)
+
+    def _tangent_at(self, s: float) -> float:
+        """The chain's heading at ``s`` as the chord over +-TANGENT_HALF_M (highway-env frame)."""
+        d = self._point_at(s + self.TANGENT_HALF_M) - self._point_at(s - self.TANGENT_HALF_M)
+        return math.atan2(float(d[1]), float(d[0]))
+
     def _heading_at(self, s: float) -> float:
         k = int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lanes) - 1))
         return float(self.lanes[k].heading_at(float(np.clip(s - self.offsets[k], 0.0, self.lanes[k].length))))
@@ -165,8 +213,7 @@ class RouteFollower:
         if v < self.HOLD_MPS and t.speed < self.HOLD_MPS:  # brake hold (see HOLD_MPS)
             t.speed = 0.0
             return self.true_pose()
-        action = {"steering": float(np.clip(c.steering_control(self._index(self.k_est)), -c.MAX_STEERING_ANGLE,
-                                            c.MAX_STEERING_ANGLE)),
+        action = {"steering": self.steering(),
                   "acceleration": float(np.clip(c.speed_control(v), -2.0 * self.DECEL_MPS2, 2.0))}
         t.act(action)
         t.step(self.dt_s)

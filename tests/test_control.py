@@ -132,23 +132,26 @@ def test_closed_control_run_records_the_lane_offset_in_rerun(tmp_path):
     assert "lane_offset_m" in (tmp_path / "series.csv").read_text().splitlines()[0]
 
 
-@pytest.mark.parametrize("route_seed", [2, 3])
+@pytest.mark.parametrize("route_seed", [2, 8])
 def test_steering_by_the_truth_keeps_a_wheel_inside_the_lane_through_junction_turns(small_world, route_seed):
-    """With a perfect estimate the controller must not cause a departure itself: through the grid's
-    tight junction arcs (radius ~6 m) the truth stays within the departure margin of the lane centre
-    (0.7 m; the bicycle model with the whole car length as its wheelbase ran 0.87 m wide here)."""
+    """With a perfect estimate the controller must not cause a departure itself, nor eat much of the
+    margin an estimate's error needs: out of the grid's tight junction arcs (radius ~6 m, some right
+    turns ~2 m) the truth stays within 0.25 m of the lane centre on the lane pieces (highway-env's own
+    steering law: 0.33 and 0.45 m on these routes) and within the departure margin (0.7 m) throughout."""
     route = plan_route(small_world.network, 600.0, np.random.default_rng(route_seed))
     pieces, internal, width = route_lane_pieces(small_world.network, route)
     assert any(internal)
     f = RouteFollower(pieces, width, internal=internal)
     d = pieces[0][1] - pieces[0][0]
     f.reset(pieces[0][0], float(np.arctan2(d[1], d[0])), 0.0, 12.0)
-    lats, s = [], 0.0
+    lats, on_lane, s = [], [], 0.0
     for _ in range(1500):
         f.step(*f.true_pose())
         s, lat = f.truth_on_route()
         lats.append(abs(lat))
+        on_lane.append(not f.internal[f.k_true])
         if f.reached_end(s):
             break
     assert s > 0.95 * f.length_m
     assert max(lats) < 0.5 * (width - 1.8)
+    assert max(a for a, lane in zip(lats, on_lane) if lane) < 0.25
