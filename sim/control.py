@@ -7,7 +7,7 @@ highway-env's mirrored frame through :mod:`frames`). Each step:
 1. highway-env's ``ControlledVehicle`` is placed at the estimate (with the wheel-odometry speed); its
    speed controller (``speed_control``) gives the acceleration, toward the route's speed limited in
    curves (lateral acceleration) and by SUMO's view ahead (leader gap, red traffic lights), and its
-   steering law, with two changes (:meth:`RouteFollower.steering`), the steering angle;
+   steering law, on a reference of the whole chain (:meth:`RouteFollower.steering`), the steering angle;
 2. highway-env's kinematic bicycle model (``Vehicle.step``) moves the *true* vehicle with them;
 3. the caller places SUMO's ego at the true pose (``moveToXY``), so that traffic reacts to it.
 
@@ -151,7 +151,7 @@ class RouteFollower:
         kappa = max(abs(frames.wrap_pi(b - a)) / 10.0 for a, b in zip(heads, heads[1:]))
         return math.sqrt(self.A_LAT_MPS2 / max(kappa, 1e-4))
 
-    def steering(self) -> float:
+    def steering(self, s: float, lat: float) -> float:
         """highway-env's lateral control (``ControlledVehicle.steering_control``: lateral offset -> heading
         reference -> heading rate -> steering angle, its gains) with three changes for the route's tight
         junction arcs:
@@ -170,10 +170,11 @@ class RouteFollower:
         Fed the truth (no estimate error, no traffic), the worst lane offset of a route (lane pieces,
         where a departure counts; a wheel is over the edge at 0.7 m): default scenario, 12 routes of
         1000 m, median 0.23 -> 0.08 m, max 0.32 -> 0.13 m; the tests' small grid at 12 m/s, 10 routes
-        of 600 m, 0.25 -> 0.11 m, max 0.45 -> 0.18 m (the session note has the held-out routes)."""
+        of 600 m, 0.25 -> 0.11 m, max 0.45 -> 0.18 m (the session note has the held-out routes).
+
+        ``s``, ``lat``: the estimate's distance along the chain and offset from its piece's centre
+        (highway-env's frame)."""
         c = self.ctrl
-        lon, lat = self.lanes[self.k_est].local_coordinates(c.position)
-        s = self.offsets[self.k_est] + lon
         v = max(float(c.speed), 1e-3)
         kappa = frames.wrap_pi(self._tangent_at(s + self.KAPPA_HALF_M) - self._tangent_at(s - self.KAPPA_HALF_M)) \
             / (2.0 * self.KAPPA_HALF_M)
@@ -184,9 +185,13 @@ class RouteFollower:
         beta = math.asin(float(np.clip(0.5 * c.LENGTH / v * rate, -1.0, 1.0)))
         return float(np.clip(math.atan(2.0 * math.tan(beta)), -c.MAX_STEERING_ANGLE, c.MAX_STEERING_ANGLE))
 
+    def _piece(self, s: float) -> int:
+        """The index of the chain's piece that holds ``s`` (the first or last beyond the chain)."""
+        return int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lanes) - 1))
+
     def _point_at(self, s: float) -> np.ndarray:
         """The chain's point ``s`` metres along it (highway-env frame; linear within its pieces)."""
-        k = int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lanes) - 1))
+        k = self._piece(s)
         return np.asarray(self.lanes[k].curve(float(s - self.offsets[k])), float)
 
     def _tangent_at(self, s: float) -> float:
@@ -195,7 +200,7 @@ class RouteFollower:
         return math.atan2(float(d[1]), float(d[0]))
 
     def _heading_at(self, s: float) -> float:
-        k = int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lanes) - 1))
+        k = self._piece(s)
         return float(self.lanes[k].heading_at(float(np.clip(s - self.offsets[k], 0.0, self.lanes[k].length))))
 
     def step(self, est_xy, est_yaw_rad: float, measured_speed_mps: float, stop_in_m: float | None = None):
@@ -205,7 +210,7 @@ class RouteFollower:
         c.heading = float(frames.yaw_from_highway_env(est_yaw_rad))
         c.speed = float(measured_speed_mps)
         self.k_est = self._advance(self.k_est, c.position)
-        lon = self.lanes[self.k_est].local_coordinates(c.position)[0]
+        lon, lat = self.lanes[self.k_est].local_coordinates(c.position)
         v = min(self.target_speed_mps, self.curve_speed(self.k_est, lon))
         if stop_in_m is not None:
             v = min(v, math.sqrt(2.0 * self.DECEL_MPS2 * max(stop_in_m, 0.0)))
@@ -213,7 +218,7 @@ class RouteFollower:
         if v < self.HOLD_MPS and t.speed < self.HOLD_MPS:  # brake hold (see HOLD_MPS)
             t.speed = 0.0
             return self.true_pose()
-        action = {"steering": self.steering(),
+        action = {"steering": self.steering(self.offsets[self.k_est] + lon, lat),
                   "acceleration": float(np.clip(c.speed_control(v), -2.0 * self.DECEL_MPS2, 2.0))}
         t.act(action)
         t.step(self.dt_s)

@@ -82,8 +82,10 @@ class FixCounts:
     rejected: int = 0
 
 
-def _intrinsics(camera: str) -> frames.Intrinsics:
-    return frames.Intrinsics.paper() if camera == "paper" else frames.Intrinsics.kitti_like()
+def _cameras(world: World, camera: str, ground: GroundConditions, satellite: SatelliteCapture) \
+        -> tuple[GroundCamera, SatelliteCamera]:
+    K = frames.Intrinsics.paper() if camera == "paper" else frames.Intrinsics.kitti_like()
+    return GroundCamera(world, K, conditions=ground), SatelliteCamera(world, satellite)
 
 
 _SCENE: dict = {}  # this process's last scene: {key: (world, ground camera, satellite camera)}
@@ -103,8 +105,7 @@ def scene(world_spec, camera: str, ground: GroundConditions, satellite: Satellit
     if key not in _SCENE:
         _SCENE.clear()
         world = build_world(key[0])
-        _SCENE[key] = (world, GroundCamera(world, _intrinsics(camera), conditions=ground),
-                       SatelliteCamera(world, satellite))
+        _SCENE[key] = (world, *_cameras(world, camera, ground, satellite))
     return _SCENE[key]
 
 
@@ -122,8 +123,7 @@ class LoopCore:
         if self.world is None:
             self.world, self.camera, self.satellite = scene(sc.world, sc.sensors.camera, sc.ground, sc.satellite)
         else:
-            self.camera = GroundCamera(self.world, _intrinsics(sc.sensors.camera), conditions=sc.ground)
-            self.satellite = SatelliteCamera(self.world, sc.satellite)
+            self.camera, self.satellite = _cameras(self.world, sc.sensors.camera, sc.ground, sc.satellite)
         self.sim: TrafficSim | None = None
         self.route: Route | None = None
         self.dt_s = 0.1
