@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("regress", help="small fixed benchmark vs the committed baseline (exit 1 on a regression)")
     g.add_argument("--baseline", default=None, help="baseline JSON (default: benchmarks/baselines/regress.json)")
     g.add_argument("--update", action="store_true", help="rewrite the baseline's values from this run")
+    g.add_argument("--workers", type=int, default=1, help="worker processes for its episodes (one libsumo each)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=_regress)
     t = sub.add_parser("train", help="train the seed model on simulator data (torchrun for DDP)")

@@ -55,20 +55,29 @@ def split_name(name: str) -> tuple[str, str]:
     return (loc, fusion) if loc and fusion in {m.value for m in FusionMode} else (name, "")
 
 
-def measure(config: dict, progress: bool = False) -> dict[str, float]:
-    """Run the benchmark of ``config``; metrics keyed ``<localizer>.<metric>``."""
+def _measure_one(task: dict) -> dict[str, float]:
+    """One baseline row's episode (a fan-out task): its metrics keyed ``<name>.<metric>``."""
     from benchmarks.run import run_episode
 
-    out = {}
-    for name in config["localizers"]:
-        loc, fusion = split_name(name)
-        overrides = {"route": {"length_m": float(config["route_m"])}}
-        if fusion:
-            overrides["localization"] = {"fusion": fusion}
-        s = run_episode(config["scenario"], loc, seed=int(config["seed"]), out=None, progress=progress,
-                        world=config["world"], overrides=overrides)
-        for key, (path, _direction) in METRICS.items():
-            out[f"{name}.{key}"] = _get(s, path)
+    config, name = task["config"], task["name"]
+    loc, fusion = split_name(name)
+    overrides = {"route": {"length_m": float(config["route_m"])}}
+    if fusion:
+        overrides["localization"] = {"fusion": fusion}
+    s = run_episode(config["scenario"], loc, seed=int(config["seed"]), out=None, progress=task["progress"],
+                    world=config["world"], overrides=overrides)
+    return {f"{name}.{key}": _get(s, path) for key, (path, _direction) in METRICS.items()}
+
+
+def measure(config: dict, progress: bool = False, workers: int = 1) -> dict[str, float]:
+    """Run the benchmark of ``config`` (its rows' episodes over ``workers`` processes); metrics keyed
+    ``<localizer>.<metric>``."""
+    from benchmarks.fanout import fan_out
+
+    tasks = [{"config": config, "name": name, "progress": progress and workers <= 1} for name in config["localizers"]]
+    out: dict[str, float] = {}
+    for row in fan_out(_measure_one, tasks, workers=workers, progress=progress and workers > 1, desc="regress"):
+        out.update(row)
     return out
 
 
@@ -105,7 +114,7 @@ def regress_command(args) -> int:
     path = Path(args.baseline) if args.baseline else DEFAULT_BASELINE
     baseline = load_baseline(path)
     t0 = time.perf_counter()
-    current = measure(baseline["config"], progress=not args.quiet)
+    current = measure(baseline["config"], progress=not args.quiet, workers=args.workers)
     elapsed = time.perf_counter() - t0
     if args.update:
         for key in baseline["metrics"]:

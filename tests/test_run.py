@@ -161,6 +161,19 @@ def test_regress_fails_when_a_metric_gets_worse(tmp_path, capsys):
     assert "0 regressed" in capsys.readouterr().out
 
 
+def test_regress_measures_the_same_over_worker_processes():
+    from benchmarks.regress import measure
+
+    config = {"scenario": "default", "world": SMALL, "route_m": 150.0, "seed": 0,
+              "localizers": ["odometry+replace", "classical+filter"]}
+    serial = measure(config)
+    assert set(serial) == {f"{n}.{k}" for n in config["localizers"] for k in
+                           ("position_median_m", "position_p95_m", "lateral_median_m", "longitudinal_median_m",
+                            "heading_median_deg", "accepted_fixes")}
+    assert serial["classical+filter.accepted_fixes"] > 0
+    assert measure(config, workers=2) == serial
+
+
 def test_regress_bad_baseline(tmp_path, capsys):
     p = tmp_path / "b.json"
     p.write_text("{}")
