@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--localizers", default="classical", help="comma-separated localizer names (default: classical)")
     w.add_argument("--splits", default="test1,test2", help="comma-separated splits (default: test1,test2)")
     w.add_argument("--values", default=None, help="comma-separated full widths [deg or m] (default: the paper's)")
+    w.add_argument("--world", default=None, help="only the splits' queries on this world")
     w.add_argument("--n", type=int, default=100, help="queries per split and value (default 100)")
     w.add_argument("--seed", type=int, default=0, help="seed of the redrawn priors")
     w.add_argument("--workers", type=int, default=1, help="worker processes (one libsumo / model each)")

@@ -70,19 +70,26 @@ class _Sensors:
 def evaluate(localizer, split: str, n: int | None = None, world: str | None = None, progress: bool = True,
              truth_lateral_m: float = 0.0) -> dict:
     doc = load_split(split)
-    queries = doc["queries"]
-    if world is not None:
-        from sim.spec import parse_world_spec
-
-        want = str(parse_world_spec(world))
-        queries = [q for q in queries if q.world == want]
-        if not queries:
-            raise ValueError(f"split {split} has no query on world {want}")
+    queries = queries_on(doc, world)
     queries = queries[:n] if n else queries
     m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress, truth_lateral_m)
     m["world"] = world or "all"
     m["protocol"].update({"split_command": doc["command"], "split_seed": doc["seed"]})
     return m
+
+
+def queries_on(doc: dict, world: str | None) -> list:
+    """The split's queries on ``world`` (a world spec, in any spelling that parses to one of the split's
+    worlds), or all of them (None)."""
+    if world is None:
+        return doc["queries"]
+    from sim.spec import parse_world_spec
+
+    want = str(parse_world_spec(world))
+    queries = [q for q in doc["queries"] if q.world == want]
+    if not queries:
+        raise CvloopError(f"split {doc['split']} has no query on world {want}")
+    return queries
 
 
 def tile_px_for(shift_m: float, m_per_px: float = 0.2) -> int:

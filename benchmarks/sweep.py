@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.eval import PAPER_NUMBERS as PAPER, THRESHOLDS, evaluate_query_sets, paper_cells
+from benchmarks.eval import PAPER_NUMBERS as PAPER, THRESHOLDS, evaluate_query_sets, paper_cells, queries_on
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
 from localizer.protocol import load_split
@@ -53,8 +53,8 @@ def run_task(task: dict) -> list[dict]:
     """One (kind, localizer, split) with some of the sweep's values, in one pass over the split's
     worlds (each built once for all of them); top level so that worker processes can import it."""
     doc = load_split(task["split"])
-    queries = doc["queries"]
-    queries = queries[::max(1, len(queries) // task["n"])][:task["n"]]  # spread over the split's worlds
+    queries = queries_on(doc, task.get("world"))
+    queries = queries[::max(1, len(queries) // task["n"])][:task["n"]]  # spread over the split's (or one) worlds
     sets = []
     for value in task["values"]:
         shift_m, rot_deg = prior_widths(task["kind"], value)
@@ -67,8 +67,9 @@ def run_task(task: dict) -> list[dict]:
 
 
 def sweep(kind: str, localizers: list[str], splits: list[str], values: list[float], n: int, seed: int = 0,
-          workers: int = 1, ray_address: str | None = None, progress: bool = True) -> list[dict]:
-    """Every (value, localizer, split) point's metrics. A task is one (localizer, split) with a share of
+          workers: int = 1, ray_address: str | None = None, progress: bool = True,
+          world: str | None = None) -> list[dict]:
+    """Every (value, localizer, split) point's metrics (``world``: only the splits' queries on it). A task is one (localizer, split) with a share of
     the values: as many shares as keep ``workers`` busy (one value each on Ray), since a task builds
     each of its queries' worlds once, however many values it measures."""
     if kind not in DEFAULT_VALUES:
@@ -80,7 +81,7 @@ def sweep(kind: str, localizers: list[str], splits: list[str], values: list[floa
     pairs = [(loc, s) for loc in localizers for s in splits]
     shares = len(values) if ray_address else min(len(values), -(-max(workers, 1) // len(pairs)))
     tasks = [{"kind": kind, "values": [float(v) for v in values[i::shares]], "localizer": loc, "split": s, "n": n,
-              "seed": seed} for loc, s in pairs for i in range(shares)]
+              "seed": seed, "world": world} for loc, s in pairs for i in range(shares)]
     return [m for rows in fan_out(run_task, tasks, workers, ray_address, progress, desc=f"sweep {kind}") for m in rows]
 
 
@@ -154,14 +155,15 @@ def sweep_command(args) -> int:
     localizers = args.localizers.split(",")
     splits = args.splits.split(",")
     for s in splits:
-        load_split(s)  # fail early on an unknown split
+        queries_on(load_split(s), args.world)  # fail early on an unknown split or a world not in it
     from localizer.registry import make_localizer
 
     for loc in localizers:
         make_localizer(loc)  # fail early on an unknown localizer or a missing checkpoint
     rows = sweep(args.kind, localizers, splits, values, args.n, args.seed, args.workers, args.ray,
-                 progress=not args.quiet)
-    (out / "table.json").write_text(json.dumps({"kind": args.kind, "n": args.n, "seed": args.seed, "rows": rows},
+                 progress=not args.quiet, world=args.world)
+    (out / "table.json").write_text(json.dumps({"kind": args.kind, "n": args.n, "seed": args.seed,
+                                                "world": args.world or "all", "rows": rows},
                                                indent=1))
     md = table_md(args.kind, rows)
     (out / "table.md").write_text(md)

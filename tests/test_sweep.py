@@ -45,10 +45,15 @@ def test_paper_numbers_are_complete():
 
 def test_sweep_writes_tables_and_plots_and_the_odometry_error_follows_the_prior(tmp_path):
     out = tmp_path / "sweep"
+    # The split's queries on its highway world (one quick world build instead of the split's four).
+    world = next(q.world for q in load_split("test2")["queries"] if q.world.startswith("highway:"))
     rc = main(["sweep", "--kind", "rotation", "--localizers", "odometry", "--splits", "test2", "--values", "20,180",
-               "--n", "4", "--quiet", "--out", str(out)])
+               "--world", world, "--n", "4", "--quiet", "--out", str(out)])
     assert rc == 0
-    rows = json.loads((out / "table.json").read_text())["rows"]
+    table = json.loads((out / "table.json").read_text())
+    assert table["world"] == world
+    rows = table["rows"]
+    assert {r["n"] for r in rows} == {4}
     by = {r["value"]: r for r in rows}
     # The odometry localizer answers its prior: heading errors uniform within +-10 deg / +-90 deg.
     assert by[20.0]["heading_deg"]["mean"] <= 10.0
@@ -62,6 +67,10 @@ def test_sweep_rejects_bad_values(tmp_path, capsys):
     rc = main(["sweep", "--kind", "range", "--localizers", "odometry", "--values", "-5", "--out", str(tmp_path)])
     assert rc == 2
     assert "range values" in capsys.readouterr().err
+    rc = main(["sweep", "--kind", "range", "--localizers", "odometry", "--splits", "test2", "--world", "grid:seed=999",
+               "--out", str(tmp_path)])
+    assert rc == 2
+    assert "has no query on world" in capsys.readouterr().err
 
 
 def test_drift_runs_every_combination_once(tmp_path):
