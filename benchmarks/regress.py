@@ -4,7 +4,9 @@ The baseline file (``benchmarks/baselines/regress.json``) holds the benchmark's 
 per metric, the baseline value, the direction that is better and a tolerance
 (``abs + rel * |baseline|``). A metric that is worse than its baseline by more than its tolerance
 is a regression: the command prints a table of every metric and exits 1. ``--update`` rewrites the
-baseline's values from the current run (tolerances and configuration are kept).
+baseline's values from the current run (tolerances and configuration are kept). ``--workers N`` runs
+the rows' episodes over N worker processes (:func:`benchmarks.fanout.fan_out`); the values are the
+serial run's.
 """
 
 from __future__ import annotations

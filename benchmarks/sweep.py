@@ -6,7 +6,8 @@ localizer and split, the split's queries (truth poses, capture times, rendering 
 drawn afresh at that noise (deterministic in ``--seed``), and the single-query protocol of
 ``cvloop eval`` measures them. Writes ``table.json`` (every metrics block), ``table.md`` (the paper's
 layout, with the paper's own numbers from ``benchmarks/data/paper_sweeps.json`` beside ours) and
-``recall_<kind>.png`` (recall at 1 m / 1 deg against the noise, per localizer). A task is one
+``recall_<kind>.png`` (recall at 1 m / 1 deg against the noise, per localizer); ``--world W`` keeps
+the splits' queries on one of their worlds (as ``cvloop eval --world``). A task is one
 (localizer, split) with a share of the values and builds each world of its queries once for all of
 them; tasks fan out over ``--workers`` processes or a Ray cluster (``--ray ADDRESS``, ``local`` for
 a local instance).
@@ -53,7 +54,7 @@ def run_task(task: dict) -> list[dict]:
     """One (kind, localizer, split) with some of the sweep's values, in one pass over the split's
     worlds (each built once for all of them); top level so that worker processes can import it."""
     doc = load_split(task["split"])
-    queries = queries_on(doc, task.get("world"))
+    queries = queries_on(doc, task["world"])
     queries = queries[::max(1, len(queries) // task["n"])][:task["n"]]  # spread over the split's (or one) worlds
     sets = []
     for value in task["values"]:
@@ -69,9 +70,10 @@ def run_task(task: dict) -> list[dict]:
 def sweep(kind: str, localizers: list[str], splits: list[str], values: list[float], n: int, seed: int = 0,
           workers: int = 1, ray_address: str | None = None, progress: bool = True,
           world: str | None = None) -> list[dict]:
-    """Every (value, localizer, split) point's metrics (``world``: only the splits' queries on it). A task is one (localizer, split) with a share of
-    the values: as many shares as keep ``workers`` busy (one value each on Ray), since a task builds
-    each of its queries' worlds once, however many values it measures."""
+    """Every (value, localizer, split) point's metrics (``world``: only the splits' queries on it). A
+    task is one (localizer, split) with a share of the values: as many shares as keep ``workers`` busy
+    (one value each on Ray), since a task builds each of its queries' worlds once, however many values
+    it measures."""
     if kind not in DEFAULT_VALUES:
         raise CvloopError(f"--kind {kind!r} is not one of {sorted(DEFAULT_VALUES)}")
     if kind == "rotation" and any(not 0 < v <= 360 for v in values):
