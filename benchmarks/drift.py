@@ -82,8 +82,12 @@ def tasks_for(scenarios, presets, localizers, fusions, seed, route_m, out: Path,
     return tasks
 
 
+AFTER_JUNCTION_M = 30.0  # a departure that starts this close after a junction's exit counts as the turn's
+
+
 def control_table(rows: list[dict]) -> str:
-    """Closed control, per combination: routes without a lane departure, off-road endings, collisions."""
+    """Closed control, per combination: routes without a lane departure, off-road endings, collisions, and
+    where the departures began (after a junction or not; the estimate's error there)."""
     groups: dict = {}
     for r in rows:  # a row that failed holds only its mode's name, not the events
         if isinstance(r.get("control"), dict) or r.get("control") == "closed":
@@ -92,12 +96,14 @@ def control_table(rows: list[dict]) -> str:
         return ""
     lines = ["| scenario | odometry | localizer | fusion | routes | no lane departure | lane departures (all routes) | "
              "steps departed | left the road | collisions | lane offset p95 (median over routes) | "
-             "estimate lateral p95 (median over routes) | distance driven (mean) |", "|---|---|---|---|" + "---|" * 9]
+             "estimate lateral p95 (median over routes) | distance driven (mean) | departures within "
+             f"{AFTER_JUNCTION_M:.0f} m after a junction | estimate's longitudinal / lateral error at a departure's "
+             "start (median of abs) |", "|---|---|---|---|" + "---|" * 11]
     for (sc, odo, loc, fu), all_rs in groups.items():
         rs = [r for r in all_rs if isinstance(r.get("control"), dict)]
         failed = f" ({len(all_rs) - len(rs)} failed)" if len(rs) < len(all_rs) else ""
         if not rs:
-            lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(all_rs)}{failed} |" + " |" * 8)
+            lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(all_rs)}{failed} |" + " |" * 10)
             continue
         clean = sum(r["control"]["lane_departures"] == 0 for r in rs)
         deps = sum(r["control"]["lane_departures"] for r in rs)
@@ -106,9 +112,13 @@ def control_table(rows: list[dict]) -> str:
         col = sum(r["control"]["collisions"] for r in rs)
         p95 = float(np.median([r["control"]["lane_offset_m"]["p95"] for r in rs]))
         lat = float(np.median([r["lateral_p95_m"] for r in rs]))
+        ds = [d for r in rs for d in r["control"].get("departures", [])]
+        near = sum(d["after_junction_m"] is not None and d["after_junction_m"] <= AFTER_JUNCTION_M for d in ds)
+        err = (f"{np.median([abs(d['longitudinal_m']) for d in ds]):.2f} / "
+               f"{np.median([abs(d['lateral_m']) for d in ds]):.2f} m") if ds else "-"
         lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)}{failed} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
                      f"{steps} | {off} | {col} | {p95:.2f} m | {lat:.2f} m | "
-                     f"{np.mean([r['distance_m'] for r in rs]):.0f} m |")
+                     f"{np.mean([r['distance_m'] for r in rs]):.0f} m | {near} of {len(ds)} | {err} |")
     return "\n".join(lines)
 
 

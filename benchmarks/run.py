@@ -267,7 +267,21 @@ def _control_line(summary: dict) -> str:
     return (f"Closed control: {c['lane_departures']} lane departures ({c['departed_steps']} steps), "
             f"{c['collisions']} collisions, {off}; offset from the lane centre median "
             f"{c['lane_offset_m']['median']:.2f} m, p95 {c['lane_offset_m']['p95']:.2f} m, max "
-            f"{c['lane_offset_m']['max']:.2f} m.\n\n")
+            f"{c['lane_offset_m']['max']:.2f} m.\n\n" + _departures_md(c.get("departures", [])))
+
+
+def _departures_md(deps: list[dict]) -> str:
+    """One row per lane departure: where it began, the estimate's error there, the junction before it."""
+    if not deps:
+        return ""
+    num = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    lines = ["| began at (driven) | steps | worst offset | estimate lon / lat / heading error at its start | "
+             "after a junction's exit | that junction's turn |", "|---|---|---|---|---|---|"]
+    for d in deps:
+        lines.append(f"| {d['distance_m']:.1f} m | {d['steps']} | {d['max_offset_m']:+.2f} m | "
+                     f"{d['longitudinal_m']:+.2f} m / {d['lateral_m']:+.2f} m / {d['heading_deg']:+.2f} deg | "
+                     f"{num(d['after_junction_m'], '.1f')} m | {num(d['junction_turn_deg'], '+.0f')} deg |")
+    return "\n".join(lines) + "\n\n"
 
 
 def report(summary: dict) -> str:

@@ -77,11 +77,28 @@ class ControlEvents:
     collisions: int = 0  # times the ego's box started to overlap another vehicle's
     off_road: bool = False
     lateral_m: list = field(default_factory=list)  # per step, truth's offset from the lane centre (+ left)
+    # One record per lane departure (see ``departure``): where it began, the estimate's error there, the
+    # junction before it; its steps and its worst offset grow while it lasts.
+    departures: list = field(default_factory=list)
+
+    def departure(self, onset: bool, offset_m: float, **where) -> None:
+        """Count a departed step (the truth ``offset_m`` off its lane centre); ``onset`` starts a new record
+        from ``where``: distance_m, route_progress_m, the estimate's longitudinal_m / lateral_m / heading_deg
+        errors (frames.pose_errors), after_junction_m and junction_turn_deg (RouteFollower.junction_before)."""
+        self.lane_departures += int(onset)
+        self.departed_steps += 1
+        if onset or not self.departures:
+            self.departures.append({**{k: float(v) if v is not None else None for k, v in where.items()},
+                                    "steps": 0, "max_offset_m": 0.0})
+        d = self.departures[-1]
+        d["steps"] += 1
+        if abs(offset_m) > abs(d["max_offset_m"]):
+            d["max_offset_m"] = float(offset_m)
 
     def as_dict(self) -> dict:
         lat = np.abs(np.asarray(self.lateral_m, float))
         return {"lane_departures": self.lane_departures, "departed_steps": self.departed_steps,
-                "collisions": self.collisions, "off_road": self.off_road,
+                "collisions": self.collisions, "off_road": self.off_road, "departures": list(self.departures),
                 "lane_offset_m": {"median": float(np.median(lat)) if lat.size else float("nan"),
                                   "p95": float(np.percentile(lat, 95)) if lat.size else float("nan"),
                                   "max": float(lat.max()) if lat.size else float("nan")}}
@@ -240,6 +257,17 @@ class RouteFollower:
     def departed(self, lateral_m: float) -> bool:
         """A wheel over the lane's edge, on a lane piece (junction interiors have no lane to leave)."""
         return not self.internal[self.k_true] and abs(lateral_m) > 0.5 * (self.lane_width_m - CAR_WIDTH_M)
+
+    def junction_before(self, s: float) -> tuple[float, float] | None:
+        """The last junction interior the chain has entered by ``s``: (metres from its exit to ``s``, negative
+        inside it; the chain's heading change across it [deg], + left), or None before the first."""
+        ks = [k for k in range(len(self.lanes)) if self.internal[k] and self.offsets[k] <= s]
+        if not ks:
+            return None
+        k = ks[-1]
+        a, b = self.offsets[k], self.offsets[k + 1]
+        turn = frames.wrap_pi(self._tangent_at(b + self.TANGENT_HALF_M) - self._tangent_at(a - self.TANGENT_HALF_M))
+        return float(s - b), -math.degrees(float(turn))  # highway-env's headings are mirrored
 
     def reached_end(self, progress_m: float) -> bool:
         """Has the truth, ``progress_m`` along the chain (from :meth:`truth_on_route`), reached its end?"""

@@ -67,6 +67,21 @@ def _stop_and_wait(f: RouteFollower, start, yaw, stop_at_m: float, steps: int):
     return np.unwrap(yaws)
 
 
+def test_the_junction_before_a_point_of_the_chain_and_its_turn():
+    # 30 m east, a left quarter circle of radius 10 m (a junction interior), 30 m north
+    arc = np.array([[30.0 + 10.0 * np.sin(a), 10.0 - 10.0 * np.cos(a)] for a in np.linspace(0, np.pi / 2, 16)])
+    pieces = [np.array([[0.0, 0.0], [30.0, 0.0]]), arc, np.array([[40.0, 10.0], [40.0, 40.0]])]
+    f = RouteFollower(pieces, 3.2, internal=[False, True, False])
+    exit_m = f.offsets[2]
+    assert f.junction_before(10.0) is None
+    after, turn = f.junction_before(exit_m + 12.0)
+    assert after == pytest.approx(12.0, abs=1e-6)
+    assert turn == pytest.approx(90.0, abs=3.0)  # + left
+    assert f.junction_before(f.offsets[1] + 2.0)[0] < 0.0  # inside it
+    mirrored = RouteFollower([p * [1.0, -1.0] for p in pieces], 3.2, internal=[False, True, False])
+    assert mirrored.junction_before(exit_m + 12.0)[1] == pytest.approx(-90.0, abs=3.0)
+
+
 def test_a_car_asked_to_stop_stands_still_instead_of_creeping_at_full_lock(small_world):
     route = plan_route(small_world.network, 300.0, np.random.default_rng(3))
     pieces, internal, width = route_lane_pieces(small_world.network, route)
@@ -102,7 +117,16 @@ def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leave
     lost = run_episode(poor, "odometry", seed=1, world=SMALL, progress=False)
     assert lost["control"]["off_road"]  # terminated: the episode ends where the ego left the road
     assert lost["distance_m"] < 0.8 * good["distance_m"]
-    assert lost["control"]["lane_departures"] >= 1
+    c = lost["control"]
+    assert c["lane_departures"] >= 1
+    # one record per departure, its steps and worst offset (a wheel over the edge: beyond 0.7 m here)
+    assert len(c["departures"]) == c["lane_departures"]
+    assert sum(d["steps"] for d in c["departures"]) == c["departed_steps"]
+    assert all(abs(d["max_offset_m"]) > 0.5 for d in c["departures"])
+    first = c["departures"][0]
+    assert 0.0 < first["distance_m"] <= lost["distance_m"]
+    assert np.hypot(first["longitudinal_m"], first["lateral_m"]) > 0.3  # odometry alone: the estimate was off
+    assert len(good["control"]["departures"]) == good["control"]["lane_departures"]
 
 
 def test_sumo_ego_follows_the_true_pose_in_closed_mode():

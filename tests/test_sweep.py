@@ -126,6 +126,13 @@ def test_drift_in_closed_control_counts_departures_per_route(tmp_path):
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert int(cells[6]) == sum(r["control"]["lane_departures"] for r in odo)
     assert int(cells[7]) == sum(r["control"]["departed_steps"] for r in odo) > 0
+    # ... and where they began: one record per departure, those within 30 m after a junction counted
+    deps = [d for r in odo for d in r["control"]["departures"]]
+    assert len(deps) == int(cells[6])
+    near = sum(d["after_junction_m"] is not None and d["after_junction_m"] <= 30.0 for d in deps)
+    assert cells[13] == f"{near} of {len(deps)}"
+    assert cells[14].endswith(" m") and float(cells[14].split(" / ")[0]) == pytest.approx(
+        np.median([abs(d["longitudinal_m"]) for d in deps]), abs=0.006)
 
 
 def test_the_closed_control_table_counts_failed_routes_and_skips_failed_open_rows():
