@@ -232,6 +232,9 @@ def plot_errors(path: Path, rows: list[dict], summary: dict) -> None:
         if odo_max > lim:
             ax.text(0.99, 0.9, f"odometry only reaches {odo_max:.0f}", transform=ax.transAxes, ha="right",
                     fontsize=7, color="tab:orange")
+        for k, dep in enumerate((summary.get("control") or {}).get("departures", [])):  # closed control
+            ax.axvspan(dep["distance_m"] / 1000.0, dep.get("until_m", dep["distance_m"]) / 1000.0 + 1e-3,
+                       color="tab:red", alpha=0.2, lw=0, label="lane departure" if k == 0 else None)
         ax.set_ylabel(label)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.grid(alpha=0.3)
@@ -274,13 +277,13 @@ def _departures_md(deps: list[dict]) -> str:
     """One row per lane departure: where it began, the estimate's error there, the junction before it."""
     if not deps:
         return ""
-    num = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    num = lambda v, f, unit: "-" if v is None else format(v, f) + unit  # noqa: E731
     lines = ["| began at (driven) | steps | worst offset | estimate lon / lat / heading error at its start | "
              "after a junction's exit | that junction's turn |", "|---|---|---|---|---|---|"]
     for d in deps:
         lines.append(f"| {d['distance_m']:.1f} m | {d['steps']} | {d['max_offset_m']:+.2f} m | "
                      f"{d['longitudinal_m']:+.2f} m / {d['lateral_m']:+.2f} m / {d['heading_deg']:+.2f} deg | "
-                     f"{num(d['after_junction_m'], '.1f')} m | {num(d['junction_turn_deg'], '+.0f')} deg |")
+                     f"{num(d['after_junction_m'], '.1f', ' m')} | {num(d['junction_turn_deg'], '+.0f', ' deg')} |")
     return "\n".join(lines) + "\n\n"
 
 

@@ -81,17 +81,20 @@ class ControlEvents:
     # junction before it; its steps and its worst offset grow while it lasts.
     departures: list = field(default_factory=list)
 
-    def departure(self, onset: bool, offset_m: float, **where) -> None:
-        """Count a departed step (the truth ``offset_m`` off its lane centre); ``onset`` starts a new record
-        from ``where``: distance_m, route_progress_m, the estimate's longitudinal_m / lateral_m / heading_deg
-        errors (frames.pose_errors), after_junction_m and junction_turn_deg (RouteFollower.junction_before)."""
+    def departure(self, onset: bool, offset_m: float, distance_m: float, **where) -> None:
+        """Count a departed step (the truth ``offset_m`` off its lane centre, ``distance_m`` driven); ``onset``
+        starts a new record from ``where``: route_progress_m, the estimate's longitudinal_m / lateral_m /
+        heading_deg errors (frames.pose_errors), after_junction_m and junction_turn_deg
+        (RouteFollower.junction_before). A record's ``distance_m`` is where it began, ``until_m`` its last step."""
         self.lane_departures += int(onset)
         self.departed_steps += 1
         if onset or not self.departures:
-            self.departures.append({**{k: float(v) if v is not None else None for k, v in where.items()},
+            self.departures.append({"distance_m": float(distance_m),
+                                    **{k: float(v) if v is not None else None for k, v in where.items()},
                                     "steps": 0, "max_offset_m": 0.0})
         d = self.departures[-1]
         d["steps"] += 1
+        d["until_m"] = float(distance_m)
         if abs(offset_m) > abs(d["max_offset_m"]):
             d["max_offset_m"] = float(offset_m)
 

@@ -241,10 +241,10 @@ class LoopCore:
                 est = self.estimate
                 e_lon, e_lat, e_head = frames.pose_errors(est.xy, est.yaw_rad, xy, yaw)
                 j = self.follower.junction_before(s)
-                where = {"distance_m": self._distance_m, "route_progress_m": s, "longitudinal_m": e_lon,
+                where = {"route_progress_m": s, "longitudinal_m": e_lon,
                          "lateral_m": e_lat, "heading_deg": e_head, "after_junction_m": j[0] if j else None,
                          "junction_turn_deg": j[1] if j else None}
-            ev.departure(onset, lat, **where)
+            ev.departure(onset, lat, self._distance_m, **where)
         ev.collisions += int(colliding and not self._colliding)
         ev.off_road = ev.off_road or off
         self._departed, self._colliding = departed, colliding

@@ -124,9 +124,14 @@ def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leave
     assert sum(d["steps"] for d in c["departures"]) == c["departed_steps"]
     assert all(abs(d["max_offset_m"]) > 0.5 for d in c["departures"])
     first = c["departures"][0]
-    assert 0.0 < first["distance_m"] <= lost["distance_m"]
+    assert 0.0 < first["distance_m"] <= first["until_m"] <= lost["distance_m"]
     assert np.hypot(first["longitudinal_m"], first["lateral_m"]) > 0.3  # odometry alone: the estimate was off
     assert len(good["control"]["departures"]) == good["control"]["lane_departures"]
+    from benchmarks.run import report  # report.md lists them, one row each
+
+    rows = [ln for ln in report(lost).splitlines() if ln.startswith("| ") and ln.split("|")[1].strip().endswith(" m")
+            and "began" not in ln]
+    assert [float(ln.split("|")[1].split()[0]) for ln in rows] == [round(d["distance_m"], 1) for d in c["departures"]]
 
 
 def test_sumo_ego_follows_the_true_pose_in_closed_mode():
