@@ -88,7 +88,7 @@ class ControlEvents:
         (RouteFollower.junction_before). A record's ``distance_m`` is where it began, ``until_m`` its last step."""
         self.lane_departures += int(onset)
         self.departed_steps += 1
-        if onset or not self.departures:
+        if onset:  # a departure's first step (the loop's flag starts each episode clear)
             self.departures.append({"distance_m": float(distance_m),
                                     **{k: float(v) if v is not None else None for k, v in where.items()},
                                     "steps": 0, "max_offset_m": 0.0})
