@@ -73,6 +73,8 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
     queries = queries_on(doc, world)
     queries = queries[:n] if n else queries
     m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress, truth_lateral_m)
+    if not Path(split).suffix:  # a stored split by name: its name labels it (test2-junction is of split test2)
+        m["split"] = split
     m["world"] = world or "all"
     m["protocol"].update({"split_command": doc["command"], "split_seed": doc["seed"]})
     return m

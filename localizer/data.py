@@ -1,6 +1,7 @@
 """Training pairs generated on the fly from simulator worlds, deterministic in a seed.
 
-Each sample: a true pose on a lane of one of the worlds (up to ``lateral_m`` off its centreline), a
+Each sample: a true pose on a lane of one of the worlds (up to ``lateral_m`` off its centreline; a share
+``junction_share`` of them near a junction, see :func:`localizer.protocol.sample_poses`), a
 prior offset uniform within +-``shift_m`` (lateral and longitudinal, true vehicle frame) and
 +-``rot_deg``, the ground image at the truth (that sample's capture time), the satellite tile around
 the prior (the same time's satellite capture), both resized to the model's input sizes. Samples come
@@ -33,11 +34,13 @@ class Batch:
 
 class PairGenerator:
     def __init__(self, cfg: SeedConfig, worlds: list[str], times=None, seed: int = 0, shift_m: float = 20.0,
-                 rot_deg: float = 10.0, run: int = 32, lateral_m: float = 0.5) -> None:
+                 rot_deg: float = 10.0, run: int = 32, lateral_m: float = 0.5, junction_share: float = 0.0,
+                 junction_m: float = 30.0) -> None:
         self.cfg, self.worlds = cfg, list(worlds)
         self.times = times or SPLIT_TIMES["train"]
         self.rng = np.random.default_rng(seed)
         self.shift_m, self.rot_deg, self.run, self.lateral_m = shift_m, rot_deg, run, lateral_m
+        self.junction_share, self.junction_m = junction_share, junction_m
         self._key = None
         self._left = 0
         self._built: dict = {}
@@ -72,7 +75,7 @@ class PairGenerator:
     def sample(self):
         cfg = self.cfg
         world, (cam, sat) = self._sensors()
-        (x, y, yaw), = sample_poses(world, 1, self.rng, self.lateral_m)
+        (x, y, yaw), = sample_poses(world, 1, self.rng, self.lateral_m, self.junction_share, self.junction_m)
         d_lon, d_lat = self.rng.uniform(-self.shift_m, self.shift_m, 2)
         d_yaw = float(self.rng.uniform(-self.rot_deg, self.rot_deg))
         truth = np.array([x, y])

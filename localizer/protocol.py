@@ -8,7 +8,9 @@ localizer is measured on the same offsets.
 
 * ``train``: worlds of several kinds (the training worlds);
 * ``test1``: the training worlds, other places (another sampling seed) and other capture times;
-* ``test2``: worlds of seeds and kinds never seen in training (and other capture times).
+* ``test2``: worlds of seeds and kinds never seen in training (and other capture times);
+* ``test2-junction`` (a file of split test2): test2's worlds and times, every truth near a junction (on its
+  interior lanes or within 30 m of a lane's end or start, which the others never draw).
 
 Imports sim only to generate the data (worlds, renderings).
 """
@@ -68,27 +70,50 @@ class QuerySpec:
         return xy, float(frames.wrap_pi(self.yaw_rad + math.radians(self.d_yaw_deg)))
 
 
-def sample_poses(world, n: int, rng: np.random.Generator, lateral_m: float = 0.5) -> list[tuple[float, float, float]]:
+def sample_poses(world, n: int, rng: np.random.Generator, lateral_m: float = 0.5, junction_share: float = 0.0,
+                 junction_m: float = 30.0) -> list[tuple[float, float, float]]:
     """n poses on lanes (length-weighted), heading along the lane, up to ``lateral_m`` off the centreline
-    (uniform; the test splits keep the default 0.5 m, a vehicle keeping its lane)."""
+    (uniform; the test splits keep the default 0.5 m, a vehicle keeping its lane).
+
+    A lane's pose lies 10-90 % along it, so the last and first metres of a road before and after a junction
+    are never drawn. With probability ``junction_share`` a pose is drawn near a junction instead: a third of
+    those on a junction's interior lanes (anywhere along them), the rest within ``junction_m`` of a lane's end
+    or of its start (even odds). ``junction_share = 0`` draws exactly what it always did from ``rng``."""
     from sim import geometry2d as g2
 
-    lanes = [lane for e in sorted(world.network.edges.values(), key=lambda e: e.id) for lane in e.lanes]
-    lengths = np.array([g2.polyline_length(lane.shape) for lane in lanes])
-    p = lengths / lengths.sum()
+    def by_length(lanes):
+        lengths = np.array([g2.polyline_length(lane.shape) for lane in lanes])
+        return lanes, lengths, lengths / lengths.sum()
+
+    lanes, lengths, p = by_length([lane for e in sorted(world.network.edges.values(), key=lambda e: e.id)
+                                   for lane in e.lanes])
+    inner = [lane for lane in sorted(world.network.internal_lanes, key=lambda lane: lane.id)
+             if g2.polyline_length(lane.shape) >= 1.0] if junction_share > 0 else []
+    inner = by_length(inner) if inner else None
     out = []
     for _ in range(n):
-        lane = lanes[int(rng.choice(len(lanes), p=p))]
-        length = g2.polyline_length(lane.shape)
-        c, t = g2.point_at(lane.shape, rng.uniform(0.1, 0.9) * length)
+        near = junction_share > 0 and rng.random() < junction_share
+        if near and inner is not None and rng.random() < 1 / 3:
+            k = int(rng.choice(len(inner[0]), p=inner[2]))
+            lane, at = inner[0][k], rng.uniform(0.0, 1.0) * inner[1][k]
+        else:
+            k = int(rng.choice(len(lanes), p=p))
+            lane, length = lanes[k], lengths[k]
+            if near:
+                back = rng.uniform(0.0, min(junction_m, length))
+                at = length - back if rng.random() < 0.5 else back
+            else:
+                at = rng.uniform(0.1, 0.9) * length
+        c, t = g2.point_at(lane.shape, at)
         c = c + np.array([-t[1], t[0]]) * rng.uniform(-lateral_m, lateral_m)
         out.append((float(c[0]), float(c[1]), float(math.atan2(t[1], t[0]))))
     return out
 
 
 def make_split(split: str, n: int, seed: int | None = None, shift_m: float = 20.0, rot_deg: float = 10.0,
-               worlds: list[str] | None = None) -> list[QuerySpec]:
-    """Queries of a split, deterministic in ``seed`` (default: the split's own)."""
+               worlds: list[str] | None = None, junction_share: float = 0.0) -> list[QuerySpec]:
+    """Queries of a split, deterministic in ``seed`` (default: the split's own); ``junction_share`` of the
+    truths near a junction (:func:`sample_poses`; the stored test1 / test2 have none)."""
     from sim.world import build_world
 
     if split not in SPLIT_WORLDS:
@@ -100,7 +125,7 @@ def make_split(split: str, n: int, seed: int | None = None, shift_m: float = 20.
     out = []
     for spec, k in zip(worlds, per):
         w = build_world(spec)
-        for x, y, yaw in sample_poses(w, k, rng):
+        for x, y, yaw in sample_poses(w, k, rng, junction_share=junction_share):
             out.append(QuerySpec(str(w.spec), x, y, yaw, float(rng.uniform(-shift_m, shift_m)),
                                  float(rng.uniform(-shift_m, shift_m)), float(rng.uniform(-rot_deg, rot_deg)),
                                  int(rng.integers(len(SPLIT_TIMES[split]))), int(rng.integers(2**31 - 1))))
@@ -142,10 +167,14 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--shift-m", type=float, default=20.0)
     p.add_argument("--rot-deg", type=float, default=10.0)
+    p.add_argument("--junction-share", type=float, default=0.0,
+                   help="share of the truths near a junction (0..1; its interiors and 30 m either side)")
     p.add_argument("--out", default=None, help="default: localizer/splits/<split>.json")
     args = p.parse_args(argv)
     seed = SPLIT_SEEDS[args.split] if args.seed is None else args.seed
-    queries = make_split(args.split, args.n, seed, args.shift_m, args.rot_deg)
+    if not 0.0 <= args.junction_share <= 1.0:
+        p.error(f"--junction-share {args.junction_share}: 0..1")
+    queries = make_split(args.split, args.n, seed, args.shift_m, args.rot_deg, junction_share=args.junction_share)
     out = Path(args.out) if args.out else SPLIT_DIR / f"{args.split}.json"
     command = "python -m localizer.protocol " + " ".join(sys.argv[1:] if argv is None else argv)
     print(save_split(out, args.split, queries, command, seed, args.shift_m, args.rot_deg))

@@ -72,6 +72,12 @@ class TrainConfig:
     # 1 m off the centre 0.4-0.6 m back towards it (eighth session) — in closed control, where the truth
     # is wherever the estimate's error put it, that bias is a lateral error. 1.6 m covers a whole lane.
     truth_lateral_m: float = 0.5
+    # The share of training truths drawn near a junction (``localizer.protocol.sample_poses``: on its interior
+    # lanes or within ``near_junction_m`` of a lane's end or start). The uniform draw keeps 10 % of each lane's
+    # length off either end, so the metres just before and after a junction, where closed control's turns
+    # turn a longitudinal error into a lateral one, were never trained (eighteenth / nineteenth session).
+    near_junction_share: float = 0.0
+    near_junction_m: float = 30.0
 
     def __post_init__(self) -> None:
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
@@ -81,6 +87,9 @@ class TrainConfig:
                               f"{list(self.rotation_negative_deg)}: a count >= 0 and 0 < min <= max [deg]")
         if not 0.0 <= self.truth_lateral_m <= 5.0:
             raise CvloopError(f"truth_lateral_m {self.truth_lateral_m}: 0..5 m off the lane centreline")
+        if not 0.0 <= self.near_junction_share <= 1.0 or self.near_junction_m <= 0.0:
+            raise CvloopError(f"near_junction_share {self.near_junction_share} / near_junction_m {self.near_junction_m}: "
+                              "a share 0..1 and metres > 0")
         if self.triplet_at not in ("estimate", "truth"):
             raise CvloopError(f"triplet_at {self.triplet_at!r}: 'estimate' or 'truth'")
         if bad or LEVELS[-1] not in self.triplet_levels:
@@ -199,7 +208,8 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     step = 0
     ckpt_path = out / "checkpoint.pt"
     gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run,
-                        lateral_m=tc.truth_lateral_m)
+                        lateral_m=tc.truth_lateral_m, junction_share=tc.near_junction_share,
+                        junction_m=tc.near_junction_m)
     if tc.init_from and not resume:
         init_weights(model, kendall, tc.init_from)
     if resume:

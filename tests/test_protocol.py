@@ -61,6 +61,38 @@ def test_training_truths_can_spread_over_the_whole_lane_while_test_truths_keep_i
         TrainConfig(truth_lateral_m=-1.0)
 
 
+def _from_junction_m(world, xy) -> float:
+    """Distance of a point from the nearest junction polygon (0 inside one)."""
+    import cv2
+
+    best = np.inf
+    for j in world.network.junctions:
+        if len(j.shape) >= 3:
+            d = cv2.pointPolygonTest(np.asarray(j.shape, np.float32).reshape(-1, 1, 2), tuple(map(float, xy)), True)
+            best = min(best, max(0.0, -d))
+    return float(best)
+
+
+def test_training_truths_can_be_drawn_near_junctions_while_the_default_draw_is_unchanged():
+    from localizer.protocol import sample_poses
+    from localizer.train import TrainConfig
+    from sim.world import build_world
+
+    w = build_world(SMALL)
+    plain = sample_poses(w, 40, np.random.default_rng(3))
+    again = sample_poses(w, 40, np.random.default_rng(3), junction_share=0.0, junction_m=5.0)
+    assert plain == again  # share 0: the same draw from the same generator (the stored splits stay valid)
+    far = [_from_junction_m(w, np.array(p[:2])) for p in plain]
+    near = [_from_junction_m(w, np.array(p[:2])) for p in sample_poses(w, 40, np.random.default_rng(3),
+                                                                       junction_share=1.0, junction_m=10.0)]
+    assert min(far) > 6.0  # 10-90 % along lanes of ~80 m: never the last / first 8 m before / after a junction
+    assert max(near) <= 10.0 + 0.6  # within 10 m of a lane's end or start (+ the 0.5 m lateral spread), or inside
+    assert np.mean(np.array(near) < 6.0) > 0.5 and min(near) == 0.0  # interiors and the metres next to them
+    assert TrainConfig().near_junction_share == 0.0
+    with pytest.raises(CvloopError, match="near_junction_share"):
+        TrainConfig(near_junction_share=1.5)
+
+
 def test_eval_can_move_the_truths_off_the_lane_centre_and_measures_the_pull_back(split_file, tmp_path):
     """A localizer that answers the lane centre the split put each truth near (the bias a model trained on
     centred cars learns) has a lateral bias of minus the offset; the truth moved, the prior offset kept."""
@@ -170,3 +202,20 @@ def test_a_map_products_stored_results_are_keyed_by_its_members_checkpoints():
     assert "@" in seed  # the shipped checkpoint's hash
     assert _request_id("seed+classical") == f"{seed}+classical"
     assert _folder("runs/x/cand.pt+classical") == "checkpoint-cand+classical"
+
+
+def test_a_stored_split_named_by_its_name_labels_its_metrics_and_table_column(split_file, monkeypatch):
+    """A split file of split test2 stored under another name (test2-junction) is its own column, not test2's."""
+    import shutil
+
+    import localizer.protocol
+    from benchmarks.eval import evaluate
+
+    shutil.copy(split_file, split_file.parent / "tiny-junction.json")
+    monkeypatch.setattr(localizer.protocol, "SPLIT_DIR", split_file.parent)
+    named = evaluate("odometry", "tiny-junction", n=2, progress=False)
+    by_path = evaluate("odometry", str(split_file), n=2, progress=False)
+    assert named["split"] == "tiny-junction" and by_path["split"] == "test2"
+    assert named["longitudinal_m"] == by_path["longitudinal_m"]  # the same queries
+    table = paper_table([named], paper=True)
+    assert "tiny-junction lat 1" in table and "(paper, KITTI)" not in table  # KITTI has no junction split

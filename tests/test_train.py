@@ -444,13 +444,15 @@ def test_training_samples_its_truths_as_wide_as_its_config_says(tmp_path, monkey
     asked = []
     real = localizer.data.sample_poses
 
-    def recording(world, n, rng, lateral_m=0.5):
-        asked.append(lateral_m)
-        return real(world, n, rng, lateral_m)
+    def recording(world, n, rng, lateral_m=0.5, junction_share=0.0, junction_m=30.0):
+        asked.append((lateral_m, junction_share, junction_m))
+        return real(world, n, rng, lateral_m, junction_share, junction_m)
 
     monkeypatch.setattr(localizer.data, "sample_poses", recording)
     cfg = tmp_path / "wide.toml"
-    cfg.write_text(TINY.replace("STEPS", "1").replace("[train]", "[train]\ntruth_lateral_m = 1.25"))
+    cfg.write_text(TINY.replace("STEPS", "1").replace("[train]", "[train]\ntruth_lateral_m = 1.25\n"
+                                                                "near_junction_share = 0.25\nnear_junction_m = 12.0"))
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "w"), "--quiet"]) == 0
-    assert asked and set(asked) == {1.25}  # every training truth drawn up to 1.25 m off its lane centre
+    # every training truth drawn up to 1.25 m off its lane centre, a quarter within 12 m of a junction
+    assert asked and set(asked) == {(1.25, 0.25, 12.0)}
     assert load_checkpoint(tmp_path / "w" / "checkpoint.pt")["config"]["train"]["truth_lateral_m"] == 1.25
