@@ -376,13 +376,18 @@ def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_serv
     _is_fine_tune_served_with_the_search(SHIPPED["seed"], "seed-rot.toml", "seed-cpu.pt")
 
 
-def test_the_lane_wide_candidate_is_its_config_fine_tuned_from_the_shipped_seed():
-    """localizer/checkpoints/seed-cpu-lat.pt (not the default; see localizer/configs/seed-lat.toml)."""
+@pytest.mark.parametrize("checkpoint, config, field, value", [
+    ("seed-cpu-lat.pt", "seed-lat.toml", "truth_lateral_m", 1.6),
+    ("seed-cpu-junction.pt", "seed-junction.toml", "near_junction_share", 0.5),
+])
+def test_each_candidate_is_its_config_fine_tuned_from_the_shipped_seed(checkpoint, config, field, value):
+    """The candidates in localizer/checkpoints that are not the default (see their configs' headers): the
+    lane-wide one and the one trained with half its truths near junctions."""
     from localizer.seed import SHIPPED
 
-    assert SHIPPED["seed"] != "seed-cpu-lat.pt"
-    cand, cfg = _is_fine_tune_served_with_the_search("seed-cpu-lat.pt", "seed-lat.toml", SHIPPED["seed"])
-    assert cand["config"]["train"]["truth_lateral_m"] == cfg.train.truth_lateral_m == 1.6
+    assert SHIPPED["seed"] != checkpoint
+    cand, cfg = _is_fine_tune_served_with_the_search(checkpoint, config, SHIPPED["seed"])
+    assert cand["config"]["train"][field] == getattr(cfg.train, field) == value
 
 
 @pytest.mark.parametrize("name", ["seed-gp", "seed-nounc"])
