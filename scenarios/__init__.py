@@ -68,6 +68,12 @@ class LocalizationConfig:
     localizer: str = "classical"  # default localizer of `cvloop run` (--localizer overrides)
     every_m: float = 10.0  # a fix every this many metres of odometry distance (0: off)
     every_s: float = 0.0  # ... or every this many seconds (0: off)
+    # Near a turn of the route (the estimate within turn_within_m of a junction interior whose heading
+    # changes by turn_min_deg or more) a fix every turn_every_m metres instead (0: off). In a turn the
+    # estimate's along-road error becomes an error across the new lane (see LoopCore.step).
+    turn_every_m: float = 0.0
+    turn_within_m: float = 10.0
+    turn_min_deg: float = 30.0
     confidence_threshold: float = 0.2  # fixes below this confidence are rejected (fusion "replace")
     fusion: str = "replace"  # sim.fusion.FusionMode: "replace" (each fix replaces the estimate) or "filter"
     particles: int = 1000  # particles of the "filter" fusion
@@ -81,6 +87,9 @@ class LocalizationConfig:
         _range("localization.particles", self.particles, 10, 100_000)
         _range("localization.every_m", self.every_m, 0.0, 10_000.0)
         _range("localization.every_s", self.every_s, 0.0, 10_000.0)
+        _range("localization.turn_every_m", self.turn_every_m, 0.0, 10_000.0)
+        _range("localization.turn_within_m", self.turn_within_m, 0.0, 1_000.0)
+        _range("localization.turn_min_deg", self.turn_min_deg, 0.0, 180.0)
         _range("localization.confidence_threshold", self.confidence_threshold, 0.0, 1.0)
         if self.every_m == 0.0 and self.every_s == 0.0:
             raise ScenarioError("localization: set every_m or every_s (both are 0)")

@@ -70,6 +70,30 @@ def route_lane_pieces(net: RoadNetwork, route: Route) -> tuple[list[np.ndarray],
     return cleaned, internal, width
 
 
+
+def route_turn_points(pieces: list[np.ndarray], internal: list[bool], min_turn_deg: float) -> np.ndarray:
+    """Points (world metres, at most 1 m apart) of the route's junction interiors whose heading change
+    (from the lane before to the lane after) is at least ``min_turn_deg``; shape (N, 2), N = 0 without any.
+    ``pieces`` and ``internal`` as :func:`route_lane_pieces` returns them."""
+    out, k = [], 0
+    while k < len(pieces):
+        if not internal[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(pieces) and internal[j + 1]:
+            j += 1
+        before, after = pieces[max(k - 1, 0)], pieces[min(j + 1, len(pieces) - 1)]
+        d0, d1 = before[-1] - before[-2], after[1] - after[0]
+        turn = frames.wrap_pi(math.atan2(d1[1], d1[0]) - math.atan2(d0[1], d0[0]))
+        if abs(math.degrees(turn)) >= min_turn_deg:
+            for p in pieces[k:j + 1]:
+                for a, b in zip(p[:-1], p[1:]):
+                    n = max(1, int(math.ceil(float(np.linalg.norm(b - a)))))
+                    out.append(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a))
+        k = j + 1
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
 @dataclass
 class ControlEvents:
     lane_departures: int = 0  # times a wheel went over the lane edge outside junctions (counted on entry)

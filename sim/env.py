@@ -22,7 +22,8 @@ class CrossViewLoopEnv(gym.Env):
     SUMO drives the ego along a route of the scenario's world (``control.mode = "closed"``:
     highway-env's controllers steer it by the *estimate*, see :mod:`sim.control`). Each step is 0.1 s. The ego's
     estimate starts at the true pose and is dead-reckoned from noisy wheel-speed and gyro odometry.
-    Every ``localization.every_m`` metres (or ``every_s`` seconds) a *fix* is due: the observation
+    Every ``localization.every_m`` metres (``turn_every_m`` near a turn of the route, when set; or every
+    ``every_s`` seconds) a *fix* is due: the observation
     then carries the ground image (rendered at the true pose) and the satellite tile cut around the
     current estimate, and the next action should be a localizer's answer. With ``fusion = "replace"``
     fixes whose confidence is below ``localization.confidence_threshold`` are rejected; the filter

@@ -6,9 +6,10 @@
 Per step (0.1 s of SUMO): the previous step's fix, if one was due and is confident enough, updates
 the estimate through the scenario's fusion (:mod:`sim.fusion`: replace it, or weigh a particle
 filter with the fix's probability map); SUMO advances; the odometry measures the true motion and
-the increment predicts the estimate and moves a fix-free odometry-only track (the in-run baseline); a fix becomes due every
-``every_m`` metres of odometry distance or ``every_s`` seconds; the ground camera renders at the
-true pose and the satellite tile is cut around the *estimate*.
+the increment predicts the estimate and moves a fix-free odometry-only track (the in-run baseline);
+a fix becomes due every ``every_m`` metres of odometry distance (``turn_every_m`` near the route's
+turns, when set) or ``every_s`` seconds; the ground camera renders at the true pose and the
+satellite tile is cut around the *estimate*.
 
 The tile's centre is the estimate rounded to a world grid of ``sensors.tile_snap_m`` (0.8 m: a
 multiple of the seed's read-out cells, the classical matcher's and the tile's pixels). Every
@@ -145,10 +146,17 @@ class LoopCore:
         self._ego = ego
         self.closed = sc.control.mode == "closed"
         self.follower, self.events, self._departed, self._colliding = None, None, False, False
-        if self.closed:
-            from sim.control import ControlEvents, RouteFollower, route_lane_pieces
+        loc = sc.localization
+        if self.closed or loc.turn_every_m > 0:
+            from sim.control import route_lane_pieces, route_turn_points
 
             pieces, internal, width = route_lane_pieces(self.world.network, self.route)
+        # The places where fixes come every turn_every_m (see step); none when that is off.
+        self._turn_xy = route_turn_points(pieces, internal, loc.turn_min_deg) if loc.turn_every_m > 0 \
+            else np.zeros((0, 2))
+        if self.closed:
+            from sim.control import ControlEvents, RouteFollower
+
             self.follower = RouteFollower(pieces, width, self.dt_s, internal)
             self.follower.reset(ego.xy, ego.yaw_rad, 0.0, sc.route.speed_mps)
             self.events = ControlEvents()
@@ -207,10 +215,24 @@ class LoopCore:
         self.odometry_only = Pose(*apply_increment(self.odometry_only.xy, self.odometry_only.yaw_rad, inc))
         self._since_fix_m += abs(inc.forward_m)
         self._since_fix_s += self.dt_s
-        loc = self.scenario.localization
-        self.fix_due = (loc.every_m > 0 and self._since_fix_m >= loc.every_m) or \
-                       (loc.every_s > 0 and self._since_fix_s >= loc.every_s - 1e-9)
+        every_m, every_s = self._fix_spacing_m(), self.scenario.localization.every_s
+        self.fix_due = (every_m > 0 and self._since_fix_m >= every_m) or \
+                       (every_s > 0 and self._since_fix_s >= every_s - 1e-9)
         return self._observe(inc), self._info(applied), done
+
+    def _fix_spacing_m(self) -> float:
+        """The odometry distance between fixes here (0: none by distance): ``every_m``, or ``turn_every_m``
+        where the estimate lies within ``turn_within_m`` of a junction interior of the route that turns
+        (``turn_min_deg`` or more). In a turn the estimate's along-road error becomes an error across the
+        new lane, which the controller then drives (closed control departs just after a turn's exit
+        when it was entered about 0.7 m off along the road), and a fix's across-road evidence is its
+        best; fixes in and around turns catch it there."""
+        loc = self.scenario.localization
+        if loc.turn_every_m > 0 and len(self._turn_xy):
+            d2 = np.min(np.sum((self._turn_xy - self.estimate.xy) ** 2, axis=1))
+            if d2 <= loc.turn_within_m ** 2:
+                return min(loc.every_m, loc.turn_every_m) if loc.every_m > 0 else loc.turn_every_m
+        return loc.every_m
 
     def _follow_sumo(self) -> tuple[EgoState | None, bool]:
         """Open control: SUMO drives the ego along its route."""

@@ -184,3 +184,57 @@ def test_steering_by_the_truth_keeps_a_wheel_inside_the_lane_through_junction_tu
     assert s > 0.95 * f.length_m
     assert max(lats) < 0.5 * (width - 1.8)
     assert max(a for a, lane in zip(lats, on_lane) if lane) < 0.25
+
+
+def test_turn_points_are_the_turning_junctions_of_the_route(small_world):
+    from sim.control import route_turn_points
+
+    route = plan_route(small_world.network, 600.0, np.random.default_rng(2))
+    pieces, internal, _ = route_lane_pieces(small_world.network, route)
+    pts = route_turn_points(pieces, internal, 30.0)
+    assert len(pts) > 0 and len(route_turn_points(pieces, internal, 181.0)) == 0
+    assert np.linalg.norm(np.diff(pts, axis=0), axis=1).min() <= 1.0 + 1e-9
+    inner = np.concatenate([p for p, j in zip(pieces, internal) if j])
+    outer = np.concatenate([p for p, j in zip(pieces, internal) if not j])
+    # On the junction interiors (their points or between them), none out on the lanes between junctions.
+    to_inner = np.min(np.linalg.norm(pts[:, None] - inner[None], axis=2), axis=1)
+    assert to_inner.max() < 10.0
+    far_out = outer[np.min(np.linalg.norm(outer[:, None] - inner[None], axis=2), axis=1) > 15.0]
+    assert len(far_out) and np.min(np.linalg.norm(far_out[:, None] - pts[None], axis=2)) > 10.0
+
+
+def test_fixes_come_more_often_near_turns_when_asked(small_world):
+    """``localization.turn_every_m``: within ``turn_within_m`` of a turning junction the fixes come at that
+    spacing, elsewhere at ``every_m``; off, the spacing is ``every_m`` everywhere."""
+    from sim.control import route_turn_points
+    from sim.loop import LoopCore
+
+    def fixes(**loc):
+        sc = load_scenario("default").replace(route={"length_m": 400.0}, traffic={"density_per_lane_km": 0.0},
+                                              localization={"every_m": 10.0, "fusion": "replace", **loc})
+        core = LoopCore(sc, world=small_world, images="on_fix")
+        obs, _ = core.reset(np.random.default_rng(4))
+        pieces, internal, _ = route_lane_pieces(small_world.network, core.route)
+        turns = route_turn_points(pieces, internal, 30.0)
+        at, since = [], 0.0
+        try:
+            for _ in range(5000):
+                obs, info, done = core.step(None)
+                since += abs(obs.odometry.forward_m)
+                if obs.fix_due:
+                    near = np.min(np.linalg.norm(turns - obs.prior.xy, axis=1)) <= 8.0
+                    at.append((since, near))
+                    since = 0.0
+                if done:
+                    break
+        finally:
+            core.close()
+        return at
+
+    plain, dense = fixes(), fixes(turn_every_m=3.0, turn_within_m=8.0)
+    assert len(dense) > len(plain) + 3
+    step = 1.2  # the ego moves up to ~1.1 m a step: a fix is due on the first step at or past its spacing
+    assert all(10.0 <= d <= 10.0 + step for d, _ in plain[1:])
+    near = [d for d, n in dense[1:] if n]
+    assert near and 3.0 <= min(near) and np.median(near) < 3.0 + step
+    assert all(d <= 10.0 + step for d, _ in dense[1:]) and any(d >= 10.0 for d, n in dense[1:] if not n)
