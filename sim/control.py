@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import frames
+from sim import geometry2d as g2
 from sim.materials import Mat
 from sim.network import RoadNetwork
 from sim.traffic import Route
@@ -70,7 +71,6 @@ def route_lane_pieces(net: RoadNetwork, route: Route) -> tuple[list[np.ndarray],
     return cleaned, internal, width
 
 
-
 def route_turn_points(pieces: list[np.ndarray], internal: list[bool], min_turn_deg: float) -> np.ndarray:
     """Points (world metres, at most 1 m apart) of the route's junction interiors whose heading change
     (from the lane before to the lane after) is at least ``min_turn_deg``; shape (N, 2), N = 0 without any.
@@ -87,12 +87,10 @@ def route_turn_points(pieces: list[np.ndarray], internal: list[bool], min_turn_d
         d0, d1 = before[-1] - before[-2], after[1] - after[0]
         turn = frames.wrap_pi(math.atan2(d1[1], d1[0]) - math.atan2(d0[1], d0[0]))
         if abs(math.degrees(turn)) >= min_turn_deg:
-            for p in pieces[k:j + 1]:
-                for a, b in zip(p[:-1], p[1:]):
-                    n = max(1, int(math.ceil(float(np.linalg.norm(b - a)))))
-                    out.append(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a))
+            out += [np.vstack([g2.resample(p, 1.0)[0], p[-1:]]) for p in pieces[k:j + 1]]
         k = j + 1
     return np.concatenate(out) if out else np.zeros((0, 2))
+
 
 @dataclass
 class ControlEvents:
