@@ -153,7 +153,9 @@ def test_fan_out_over_processes_keeps_the_task_order():
     tasks = [{"x": x} for x in range(6)]
     res = fan_out(square, tasks, workers=2, progress=False)
     assert [r["x"] for r in res] == [x * x for x in range(6)]
-    assert len({r["pid"] for r in res}) >= 2  # really other processes
+    # Ran in worker processes (how the pool spreads six quick tasks over its two is its own affair: under
+    # load one worker can take all of them before the other has started, which made ">= 2 pids" flaky).
+    assert all(r["pid"] != os.getpid() for r in res)
 
 
 def test_fan_out_on_a_local_ray_instance():
