@@ -8,6 +8,11 @@ increments and fixes through :class:`sim.fusion.ParticleFilter` with the recorde
 :class:`sim.fusion.FilterParams` (the defaults for a log that has none) and with each variant (changes
 to them), over several filter seeds, and prints the errors against the recorded truth.
 
+Besides the errors over all steps, each row has the errors where closed control's lane departures begin
+(:func:`turn_stats`): the longitudinal error at each turn's entry (a 90 deg turn entered that far off leaves
+the car that far off its new lane's centre, and at 0.7 m a wheel is over the edge) and the largest lateral
+error on the road after it. With several logs, each variant also gets a row ``all`` pooled over the logs.
+
 A replay is not a run: the fixes were computed from the recorded run's priors (the tile is cut around
 its estimate) and, in closed control, the trajectory followed its estimate. It ranks filter variants on
 the same fixes; a variant that wins is then measured with ``cvloop run`` / ``cvloop drift``.
@@ -178,6 +183,60 @@ def replay(log: FusionLog, params: FilterParams | None = None, seed: int | None 
     return errs
 
 
+# Turns as turn_entries finds them in the truth, and what turn_stats reads there.
+TURN_DEG = 40.0  # a turn: the heading changes by more than this ...
+TURN_WITHIN_M = 15.0  # ... within this distance ahead
+TURN_START_DEG = 5.0  # its entry: the last pose whose heading is still within this of the approach's
+TURN_SPACING_M = 45.0  # one turn per this distance (a junction's turn is not found twice)
+AFTER_TURN_M = (15.0, 40.0)  # "after the turn": this far past the entry (a 90 deg turn of 8-15 m radius is 13-24 m long)
+ENTRY_EDGE_M = 0.6  # turn_stats counts the entries with a longitudinal error over this
+
+
+def turn_entries(truth: np.ndarray) -> np.ndarray:
+    """Indices into ``truth`` [N, 3] (x, y, yaw) where a turn begins: the last pose whose heading is within
+    TURN_START_DEG of the approach's, for each place where the heading changes by more than TURN_DEG within
+    TURN_WITHIN_M; the next turn is looked for TURN_SPACING_M after one."""
+    truth = np.asarray(truth, float)
+    n = len(truth)
+    if n < 2:
+        return np.zeros(0, int)
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(truth[:, :2], axis=0).T))]
+    ahead = np.searchsorted(s, s + TURN_WITHIN_M).clip(0, n - 1)
+    turning = np.abs(frames.wrap_pi(truth[ahead, 2] - truth[:, 2])) > np.radians(TURN_DEG)
+    out, k = [], 0
+    while k < n - 1:
+        if not turning[k]:
+            k += 1
+            continue
+        j = k
+        while j < ahead[k] and abs(frames.wrap_pi(truth[j, 2] - truth[k, 2])) <= np.radians(TURN_START_DEG):
+            j += 1
+        out.append(max(j - 1, k))
+        k = max(int(np.searchsorted(s, s[k] + TURN_SPACING_M)), k + 1)
+    return np.array(out, int)
+
+
+def turn_stats(errs: list[np.ndarray], entries: list[np.ndarray], distance: list[np.ndarray]) -> dict[str, float]:
+    """Over one or more replays (``errs[i]`` as :func:`replay` returns, row k the error at truth row k + 1;
+    ``entries[i]`` from :func:`turn_entries` on that log's truth, ``distance[i]`` its odometer per truth row):
+    the number of turns, the p90 of |longitudinal error| at their entries, the share of entries over
+    ENTRY_EDGE_M, and the p90 over turns of the largest |lateral error| AFTER_TURN_M past the entry.
+    NaN where no log has a turn."""
+    at, after = [], []
+    for e, ks, d in zip(errs, entries, distance):
+        for k in ks:
+            at.append(abs(e[max(k - 1, 0), 0]))
+            a, b = np.searchsorted(d, d[k] + np.array(AFTER_TURN_M))
+            lat = np.abs(e[max(a - 1, 0):max(b - 1, 0), 1])
+            if len(lat):
+                after.append(lat.max())
+    nan = float("nan")
+    return {"turns": len(at),
+            "turn_entry_longitudinal_p90_m": float(np.percentile(at, 90)) if at else nan,
+            "turn_entries_over_edge": float(np.mean(np.array(at) > ENTRY_EDGE_M)) if at else nan,
+            "after_turn_lateral_p90_m": float(np.percentile(after, 90)) if after else nan}
+
+
 def error_stats(errs: np.ndarray) -> dict[str, float]:
     a = np.abs(errs)
     pos = np.hypot(errs[:, 0], errs[:, 1])
@@ -209,14 +268,25 @@ def parse_variant(text: str) -> dict:
 
 
 def compare(logs: dict[str, FusionLog], variants: dict[str, dict], seeds: int) -> list[dict]:
-    """One row per (log, variant): each statistic's median over the filter seeds, and the worst seed's
-    position p95. A variant is changes to each log's own filter parameters."""
+    """One row per (log, variant): each statistic of :func:`error_stats` and :func:`turn_stats` as its
+    median over the filter seeds, and the worst seed's position p95; with two or more logs, also one row
+    per variant with log ``all``: the statistics over every log's steps and turns together (per seed; the
+    median over seeds), where a turn statistic has many more turns to go on than one log's five or so.
+    A variant is changes to each log's own filter parameters."""
+    entries = {lname: turn_entries(log.truth) for lname, log in logs.items()}
     rows = []
     for name, changes in variants.items():
-        for lname, log in logs.items():
-            params = dataclasses.replace(log.params, **changes)
-            per_seed = [error_stats(replay(log, params, s)) for s in range(seeds)]
-            row = {"log": lname, "variant": name}
+        runs = {lname: [replay(log, dataclasses.replace(log.params, **changes), s) for s in range(seeds)]
+                for lname, log in logs.items()}
+        groups = [(lname, [lname]) for lname in logs] + ([("all", list(logs))] if len(logs) > 1 else [])
+        for label, names in groups:
+            per_seed = []
+            for s in range(seeds):
+                errs = [runs[n][s] for n in names]
+                stats = error_stats(np.concatenate(errs))
+                stats.update(turn_stats(errs, [entries[n] for n in names], [logs[n].distance_m for n in names]))
+                per_seed.append(stats)
+            row = {"log": label, "variant": name}
             row.update({k: float(np.median([p[k] for p in per_seed])) for k in per_seed[0]})
             row["position_p95_m_worst_seed"] = max(p["position_p95_m"] for p in per_seed)
             rows.append(row)
@@ -225,13 +295,20 @@ def compare(logs: dict[str, FusionLog], variants: dict[str, dict], seeds: int) -
 
 def table(rows: list[dict], seeds: int) -> str:
     head = (f"| log | variant | position median / p95 (worst of {seeds} seeds) | longitudinal median / p95 | "
-            "lateral median / p95 | heading median |\n|---|---|---|---|---|---|")
+            f"lateral median / p95 | heading median | turns: entry \\|lon\\| p90 / share > {ENTRY_EDGE_M} m | "
+            "after a turn: max \\|lat\\| p90 |\n|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
+        if r["turns"] > 0:
+            entry = (f"{r['turn_entry_longitudinal_p90_m']:.2f} / {100 * r['turn_entries_over_edge']:.1f} % "
+                     f"({r['turns']:.0f})")
+            after = f"{r['after_turn_lateral_p90_m']:.2f}"
+        else:
+            entry, after = "no turn", "-"
         lines.append(f"| {r['log']} | {r['variant']} | {r['position_median_m']:.2f} / {r['position_p95_m']:.2f} "
                      f"({r['position_p95_m_worst_seed']:.2f}) | {r['longitudinal_median_m']:.2f} / "
                      f"{r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} / {r['lateral_p95_m']:.2f} | "
-                     f"{r['heading_median_deg']:.2f} |")
+                     f"{r['heading_median_deg']:.2f} | {entry} | {after} |")
     return "\n".join(lines)
 
 

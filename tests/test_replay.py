@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.replay import FusionRecorder, load_log, parse_variant, replay
+from benchmarks.replay import FusionRecorder, compare, load_log, parse_variant, replay, table, turn_entries
 from sim.fusion import FilterParams, ParticleFilter
 from tests.test_fusion import _drive, _l_route, _line_map
 from tests.test_run import SMALL
@@ -65,7 +65,7 @@ def test_cvloop_run_records_a_fusion_log_that_cvloop_replay_replays(tmp_path, ca
     printed = capsys.readouterr().out
     rows = json.loads((tmp_path / "rows.json").read_text())["rows"]
     assert [r["variant"] for r in rows] == ["default", "joint=false,yaw_sigma_deg=3"]
-    assert "| oracle | default |" in printed
+    assert "| oracle | default |" in printed and "turns: entry" in printed
     assert rows[0]["position_median_m"] < 0.5
 
 
@@ -91,3 +91,48 @@ def test_a_variant_parses_into_filter_params():
     p = parse_variant("joint=false, yaw_sigma_deg=3,n_particles=200")
     assert p == {"joint": False, "yaw_sigma_deg": 3.0, "n_particles": 200}
     assert isinstance(p["yaw_sigma_deg"], float) and isinstance(p["n_particles"], int)
+
+
+def test_turn_entries_are_where_the_truth_starts_to_turn():
+    poses = _l_route()  # 150 m east, a left turn of radius 15 m from x = 150 m, 150 m north
+    (k,) = turn_entries(poses)
+    assert 150.0 <= poses[k, 0] <= 151.5 and poses[k, 1] < 0.1  # 5 deg into the arc is 1.3 m
+    assert len(turn_entries(poses[:140])) == 0  # the straight approach alone (1 m a pose)
+    bend = poses.copy()
+    bend[:, 2] = np.where(bend[:, 2] > np.radians(30), np.radians(30), bend[:, 2])  # a 30 deg bend: no turn
+    assert len(turn_entries(bend)) == 0
+    back = np.concatenate([poses, poses[::-1] + [0.0, 0.0, np.pi]])  # the L there and back, 1 m a pose
+    left, u_turn, right = turn_entries(back)  # and the U-turn at its end
+    assert left == k and u_turn == len(poses) - 1
+    assert np.hypot(*(back[right, :2] - [165.0, 15.0])) < 1.5  # the arc's end, where the way back turns
+
+
+def test_the_replay_rows_read_the_turns_and_pool_the_logs(tmp_path):
+    """Two logs of the L route (one turn each): each row has its turn's entry error and the error after it,
+    the pooled row has both turns, and the table prints them."""
+    from sim.odometry import PRESETS
+
+    poses = _l_route()
+    logs = {}
+    for seed in (1, 2):
+        rec = FusionRecorder(ParticleFilter(PRESETS["consumer"], FilterParams(n_particles=300)))
+        _drive(rec, poses, seed=seed)
+        rows = [{"true_pose": list(p), "distance_m": float(i)} for i, p in enumerate(poses)]
+        rec.save(tmp_path / f"l{seed}.npz", rows, PRESETS["consumer"], {})
+        logs[f"l{seed}"] = load_log(tmp_path / f"l{seed}.npz")
+    out = compare(logs, {"default": {}}, seeds=1)
+    assert [r["log"] for r in out] == ["l1", "l2", "all"]
+    k = turn_entries(poses)[0]
+    for r, name in zip(out, logs):  # compare's one seed is filter seed 0: the same replay, read by hand
+        again = replay(logs[name], seed=0)  # row j: the error at truth row j + 1
+        assert r["turns"] == 1
+        assert r["turn_entry_longitudinal_p90_m"] == pytest.approx(abs(again[k - 1, 0]))
+        assert r["turn_entries_over_edge"] == float(abs(again[k - 1, 0]) > 0.6)
+        d = logs[name].distance_m
+        after = np.flatnonzero((d >= d[k] + 15.0) & (d < d[k] + 40.0))
+        assert r["after_turn_lateral_p90_m"] == pytest.approx(np.abs(again[after - 1, 1]).max())
+    assert out[2]["turns"] == 2
+    assert out[2]["turn_entry_longitudinal_p90_m"] <= max(out[0]["turn_entry_longitudinal_p90_m"],
+                                                          out[1]["turn_entry_longitudinal_p90_m"])
+    printed = table(out, 1)
+    assert "| all | default |" in printed and "(2) |" in printed
