@@ -47,7 +47,8 @@ def run_task(t: dict) -> dict:
     d = Path(t["dir"])
     d.mkdir(parents=True, exist_ok=True)
     try:
-        s = run_episode(sc, t["localizer"], seed=t["seed"], out=d, progress=False, overrides=ov, record=t["record"])
+        s = run_episode(sc, t["localizer"], seed=t["seed"], out=d, progress=False, overrides=ov, record=t["record"],
+                        fusion_log=d / FUSION_LOG if t.get("fusion_log") else None)
     except Exception as exc:  # recorded as an incomplete row; the folder holds what was written
         return {**_key(t), "complete": False, "error": str(exc)}
     e = s["errors"]
@@ -66,9 +67,13 @@ def _key(t: dict) -> dict:
             "control": t.get("control", "open")}
 
 
+FUSION_LOG = "fusion.npz"  # an episode's fusion log (cvloop drift --fusion-logs), beside its series.csv
+
+
 def tasks_for(scenarios, presets, localizers, fusions, seed, route_m, out: Path, record: bool, seeds: int = 1,
-              control: str = "open") -> list[dict]:
-    """One task per combination and route seed (``seed`` .. ``seed + seeds - 1``)."""
+              control: str = "open", fusion_logs: bool = False) -> list[dict]:
+    """One task per combination and route seed (``seed`` .. ``seed + seeds - 1``); ``fusion_logs``: each
+    episode also records its fusion's inputs in its folder (``FUSION_LOG``) for ``cvloop replay``."""
     tasks = []
     for sc in scenarios:
         for odo in presets:
@@ -76,7 +81,7 @@ def tasks_for(scenarios, presets, localizers, fusions, seed, route_m, out: Path,
                 for fu in (["replace"] if loc == "odometry" else fusions):
                     for k in range(seeds):
                         t = {"scenario": sc, "odometry": odo, "localizer": loc, "fusion": fu, "seed": seed + k,
-                             "route_m": route_m, "record": record, "control": control}
+                             "route_m": route_m, "record": record, "control": control, "fusion_log": fusion_logs}
                         t["dir"] = str(episode_dir(out, t))
                         tasks.append(t)
     return tasks
@@ -203,7 +208,7 @@ def drift_command(args) -> int:
     for p in presets:
         odometry_params(p)
     tasks = tasks_for(scenarios, presets, localizers, fusions, args.seed, args.route_m, out, not args.no_rrd,
-                      args.seeds, args.control)
+                      args.seeds, args.control, args.fusion_logs)
     rows = fan_out(run_task, tasks, args.workers, args.ray, progress=not args.quiet, desc="drift")
     (out / "drift.json").write_text(json.dumps({"rows": rows}, indent=1))
     md = table_md(rows)

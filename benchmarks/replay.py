@@ -1,6 +1,7 @@
 """Record an episode's fusion inputs once; replay them through particle-filter variants in seconds.
 
-``cvloop run --fusion-log FILE.npz`` wraps the episode's fusion in a :class:`FusionRecorder`: every
+``cvloop run --fusion-log FILE.npz`` (or ``cvloop drift --fusion-logs``: each episode's ``fusion.npz``)
+wraps the episode's fusion in a :class:`FusionRecorder`: every
 odometry increment, every fix (its position, heading, confidence and probability map, the map
 stored peak-normalised as float16) and the truth after each step go into one ``.npz`` (no pickle).
 ``cvloop replay FILE.npz ... --variant joint=false --variant yaw_sigma_deg=3`` runs the recorded
@@ -312,8 +313,20 @@ def table(rows: list[dict], seeds: int) -> str:
     return "\n".join(lines)
 
 
+def log_names(paths: list[str]) -> list[str]:
+    """A row name per log: its file name without ``.npz``, with as many of its folders in front as it takes
+    to tell the logs apart (a drift run's logs are all ``fusion.npz``: ``seed3/fusion``)."""
+    parts = [Path(p).with_suffix("").parts for p in paths]
+    if len(set(map(tuple, parts))) < len(parts):
+        raise CvloopError("a fusion log is named twice")
+    k = 1
+    while len({"/".join(q[-k:]) for q in parts}) < len(parts):
+        k += 1
+    return ["/".join(q[-k:]) for q in parts]
+
+
 def replay_command(args) -> int:
-    logs = {Path(p).stem: load_log(p) for p in args.logs}
+    logs = {name: load_log(p) for name, p in zip(log_names(args.logs), args.logs)}
     variants = {"default": {}}  # each log's own filter
     for v in args.variant:
         variants[v] = parse_variant(v)

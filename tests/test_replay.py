@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.replay import FusionRecorder, compare, load_log, parse_variant, replay, table, turn_entries
+from benchmarks.replay import (FusionRecorder, compare, load_log, log_names, parse_variant, replay, table,
+                               turn_entries)
 from sim.fusion import FilterParams, ParticleFilter
 from tests.test_fusion import _drive, _l_route, _line_map
 from tests.test_run import SMALL
@@ -136,3 +137,13 @@ def test_the_replay_rows_read_the_turns_and_pool_the_logs(tmp_path):
                                                           out[1]["turn_entry_longitudinal_p90_m"])
     printed = table(out, 1)
     assert "| all | default |" in printed and "(2) |" in printed
+
+
+def test_logs_are_named_by_as_many_folders_as_tell_them_apart():
+    from sim.errors import CvloopError
+
+    assert log_names(["runs/x/r0.npz", "runs/x/r1.npz"]) == ["r0", "r1"]
+    assert log_names(["d/a/seed0/fusion.npz", "d/a/seed1/fusion.npz"]) == ["seed0/fusion", "seed1/fusion"]
+    assert log_names(["d/a/seed0/fusion.npz", "d/b/seed0/fusion.npz"]) == ["a/seed0/fusion", "b/seed0/fusion"]
+    with pytest.raises(CvloopError, match="named twice"):
+        log_names(["d/r0.npz", "./d/r0.npz"])

@@ -10,6 +10,7 @@ import pytest
 from benchmarks.cli import main
 from benchmarks.drift import control_table, tasks_for
 from benchmarks.fanout import fan_out
+from benchmarks.replay import load_log
 from benchmarks.sweep import PAPER, prior_widths, redraw_priors
 from localizer.protocol import load_split
 
@@ -110,14 +111,25 @@ def test_drift_takes_a_scenario_file_and_names_its_outputs_in_one_level(tmp_path
     assert (out / name / "consumer-odometry-replace" / "seed0" / "series.csv").exists()
 
 
-def test_drift_in_closed_control_counts_departures_per_route(tmp_path):
+def test_drift_in_closed_control_counts_departures_per_route(tmp_path, capsys):
     out = tmp_path / "closed"
     rc = main(["drift", "--scenarios", "default", "--odometry", "poor", "--localizers", "odometry,oracle",
                "--fusion", "filter", "--route-m", "300", "--seeds", "2", "--control", "closed", "--no-rrd", "--quiet",
-               "--out", str(out)])
+               "--fusion-logs", "--out", str(out)])
     rows = json.loads((out / "drift.json").read_text())["rows"]
     assert rc == 0 and len(rows) == 4 and all(r["control"] is not None for r in rows)
     assert {r["seed"] for r in rows} == {0, 1}
+    # --fusion-logs: each episode's fusion inputs beside its series, which cvloop replay tells apart by folder.
+    logs = sorted(out.glob("default/poor-oracle-filter/seed*/fusion.npz"))
+    assert len(logs) == 2 and len(sorted(out.glob("default/*/seed*/fusion.npz"))) == 4
+    for lg in logs:
+        series = np.loadtxt(lg.parent / "series.csv", delimiter=",", skiprows=1, usecols=(2, 3, 4))
+        assert len(load_log(lg).truth) == len(series)
+    capsys.readouterr()
+    assert main(["replay", *map(str, logs), "--seeds", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "| seed0/fusion | default |" in printed and "| seed1/fusion | default |" in printed
+    assert "| all | default |" in printed
     md = (out / "table.md").read_text()
     assert "Closed control:" in md and "| default | poor | oracle | filter | 2 |" in md
     # The odometry's row sums its routes' departures and departed steps.
