@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--ray", default=None, metavar="ADDRESS", help="run the episodes on Ray ('local': a local instance)")
     d.add_argument("--no-rrd", action="store_true", help="skip the rerun recordings (they are ~7 MB per km)")
     d.add_argument("--fusion-logs", action="store_true",
-                   help="also record each episode's fusion inputs (its folder's fusion.npz, ~15 MB per km) for "
+                   help="also record each episode's fusion inputs (its folder's fusion.npz, about 4 MB per km) for "
                         "cvloop replay")
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--out", default="runs/drift")
