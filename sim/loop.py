@@ -225,8 +225,10 @@ class LoopCore:
         where the estimate lies within ``turn_within_m`` of a junction interior of the route that turns
         (``turn_min_deg`` or more). In a turn the estimate's along-road error becomes an error across the
         new lane, which the controller then drives (closed control departs just after a turn's exit
-        when it was entered about 0.7 m off along the road), and a fix's across-road evidence is its
-        best; fixes in and around turns catch it there."""
+        when it was entered about 0.7 m off along the road); more fixes there give more chances to catch
+        it, though the fixes inside the arc itself are the least accurate across the road (23 % more than
+        1.5 m off, 2-3 % elsewhere), which is why the gain measured is small (the scenario comment's
+        51 / 60 routes against 48 / 60)."""
         loc = self.scenario.localization
         if loc.turn_every_m > 0 and len(self._turn_xy):
             d2 = np.min(np.sum((self._turn_xy - self.estimate.xy) ** 2, axis=1))
