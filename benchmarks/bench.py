@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+
 import numpy as np
 
 from benchmarks.render import out_dir
@@ -53,28 +54,29 @@ def _model_localizers() -> list[str]:
 
 def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, float]:
     """Median ms per fix of each localizer, on queries of a driven episode."""
-    from benchmarks.run import _query
+    from benchmarks.run import resolve_scenario
+    from localizer.base import ask
     from localizer.registry import make_localizer
-    from sim.env import CrossViewLoopEnv
+    from sim.loop import LoopCore
 
-    env = CrossViewLoopEnv(scenario, world=world, images="on_fix")
-    obs, info = env.reset(seed=0)
-    queries = []
+    core = LoopCore(resolve_scenario(scenario, world), images="on_fix")
+    obs, info = core.reset(np.random.default_rng(0))
+    queries = []  # (query, the truth when it was asked: for the oracle)
     while len(queries) < n:
-        if obs["fix_due"]:
-            queries.append(_query(env, obs, info))
-        obs, _, term, trunc, info = env.step(env.make_action(np.zeros(4, np.float32)))
-        if term or trunc:
-            obs, info = env.reset(seed=len(queries) + 1)
-    env.close()
+        if obs.fix_due:
+            queries.append((core.query(obs), info.truth))
+        obs, info, done = core.step(None)
+        if done:
+            obs, info = core.reset(np.random.default_rng(len(queries) + 1))
+    core.close()
     out = {}
     for name in names:
         loc = make_localizer(name)
-        loc.localize(queries[0])
+        ask(loc, *queries[0])
         ts = []
-        for q in queries:
+        for q, truth in queries:
             t0 = time.perf_counter()
-            loc.localize(q)
+            ask(loc, q, truth)
             ts.append((time.perf_counter() - t0) * 1000.0)
         out[name] = round(float(np.median(ts)), 2)
     return out
@@ -123,6 +125,10 @@ def bench_command(args) -> int:
         "localizer_ms": localizer_ms(args.scenario, args.world, [*NAMES, *_model_localizers()], max(10, args.n // 5)),
         "train_samples_per_s": round(train_samples_per_s(args.threads), 2),
     }
-    (out / "speed.json").write_text(json.dumps(result, indent=2))
+    from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
+
+    result = {"schema_version": SCHEMA_VERSION, **result,
+              "provenance": provenance(list(result["localizer_ms"]), world=args.world, scenario_name=args.scenario)}
+    write_json(out / "speed.json", result)
     print(json.dumps(result, indent=2))
     return 0

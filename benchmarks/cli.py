@@ -1,6 +1,6 @@
 """``cvloop``: one console script with a subcommand per job.
 
-User errors (:class:`sim.errors.CvloopError`) print one line, ``cvloop: error: ...``, and exit 2;
+User errors (:class:`errors.CvloopError`) print one line, ``cvloop: error: ...``, and exit 2;
 no traceback. Each subcommand is also reachable as ``python -m benchmarks.cli SUBCOMMAND``.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sim.errors import CvloopError
+from errors import CvloopError
 
 
 def _lazy(module: str, function: str):
@@ -41,16 +41,23 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
     r.add_argument("--world", default=None, help="world spec overriding the scenario's")
     r.add_argument("--localizer", default=None,
-                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | a .pt checkpoint, or "
-                        "two joined by '+' (seed+classical: their maps multiplied) (default: the scenario's)")
-    r.add_argument("--fusion", default=None, choices=["replace", "filter"], help="estimate update (default: the scenario's)")
+                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | a .pt checkpoint | "
+                        "module.path:factory[?k=v&...] | an installed plugin (entry points crossview_loop.localizers), "
+                        "or two joined by '+' (seed+classical: their maps multiplied) (default: the scenario's)")
+    r.add_argument(
+        "--fusion", default=None, choices=["replace", "filter"], help="estimate update (default: the scenario's)"
+    )
     r.add_argument("--control", default=None, choices=["open", "closed"], help="who drives (default: the scenario's)")
     r.add_argument("--seed", type=int, default=None, help="episode seed (default: the scenario's)")
     r.add_argument("--route-m", type=float, default=None, help="route length [m] (default: the scenario's)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--out", default="runs/run", help="output folder (default: runs/run)")
-    r.add_argument("--fusion-log", default=None, metavar="FILE.npz",
-                   help="also record the fusion's inputs (odometry, fixes with their maps, truth) for cvloop replay")
+    r.add_argument(
+        "--fusion-log",
+        default=None,
+        metavar="FILE.npz",
+        help="also record the fusion's inputs (odometry, fixes with their maps, truth) for cvloop replay",
+    )
     r.set_defaults(func=_run)
     g = sub.add_parser("regress", help="small fixed benchmark vs the committed baseline (exit 1 on a regression)")
     g.add_argument("--baseline", default=None, help="baseline JSON (default: benchmarks/baselines/regress.json)")
@@ -63,25 +70,65 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     t.add_argument("--until", type=int, default=None, help="stop (with a checkpoint) after this step")
+    t.add_argument(
+        "--overfit",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the overfit check: train on N fixed pairs only and print how many the paper's pipeline "
+        "localises (heading < 1 deg, lateral / longitudinal < 1 m); writes overfit.csv / .json",
+    )
+    t.add_argument("--minutes", type=float, default=30.0, help="with --overfit: the time limit (default 30)")
+    t.add_argument("--overfit-shift-m", type=float, default=20.0, metavar="M",
+                   help="with --overfit: the pairs' priors within +-M m (default 20, the paper's; 0: heading alone)")
+    t.add_argument("--overfit-rot-deg", type=float, default=10.0, metavar="D",
+                   help="with --overfit: the pairs' priors within +-D deg (default 10, the paper's)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="the paper's single-query protocol on a stored split -> metrics.json")
-    e.add_argument("--localizer", default="classical",
-                   help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | seed+classical (maps "
-                        "multiplied, localizer/combined.py), or a comma-separated list "
-                        "(then one metrics.json per localizer and split under --out and a combined table.md)")
+    e.add_argument(
+        "--localizer",
+        default="classical",
+        help="odometry | oracle | classical | seed | seed-gp | seed-nounc | lm | seed+classical (maps "
+        "multiplied, localizer/combined.py) | a .pt checkpoint | module.path:factory[?k=v&...] | an "
+        "installed plugin, or a comma-separated list "
+        "(then one metrics.json per localizer and split under --out and a combined table.md)",
+    )
     e.add_argument("--checkpoint", default=None, help="a trained seed model's checkpoint (overrides --localizer)")
     e.add_argument("--split", default="test2", help="test1 | test2 | path to a split file, or a comma-separated list")
-    e.add_argument("--world", default=None, help="only the split's queries on this world")
-    e.add_argument("--n", type=int, default=None, help="only the first N queries")
-    e.add_argument("--truth-lateral-m", type=float, default=0.0, metavar="M",
-                   help="move every truth M m sideways (+ left) off its lane centre, the prior offset kept")
+    e.add_argument(
+        "--world",
+        default=None,
+        help="only the split's queries on this world, or, for a world not in the "
+        "split, queries drawn on it by the paper's protocol (see --query-seed)",
+    )
+    e.add_argument(
+        "--n",
+        type=int,
+        default=None,
+        help="N queries, spread evenly over the split's worlds (default: all; 100 on a world of one's own)",
+    )
+    e.add_argument(
+        "--query-seed",
+        type=int,
+        default=0,
+        help="with --world W not among the split's worlds: the seed its queries are drawn from",
+    )
+    e.add_argument(
+        "--truth-lateral-m",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="move every truth M m sideways (+ left) off its lane centre, the prior offset kept",
+    )
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--out", default="runs/eval")
     e.set_defaults(func=_eval)
     w = sub.add_parser("sweep", help="prior stress tests (the paper's rotation-noise and search-range tables)")
     w.add_argument("--kind", required=True, choices=["rotation", "range"])
-    w.add_argument("--localizers", default="classical", help="comma-separated localizer names (default: classical)")
+    w.add_argument(
+        "--localizers", default="classical", help="comma-separated localizer names or plugin specs (default: classical)"
+    )
     w.add_argument("--splits", default="test1,test2", help="comma-separated splits (default: test1,test2)")
     w.add_argument("--values", default=None, help="comma-separated full widths [deg or m] (default: the paper's)")
     w.add_argument("--world", default=None, help="only the splits' queries on this world")
@@ -95,7 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("drift", help="drift benchmark: scenarios x odometry presets x localizers x fusion modes")
     d.add_argument("--scenarios", default="default,suburb,highway,osm", help="comma-separated scenario names")
     d.add_argument("--odometry", default="good,consumer,poor", help="comma-separated odometry presets")
-    d.add_argument("--localizers", default="odometry,classical", help="comma-separated localizer names")
+    d.add_argument(
+        "--localizers",
+        default="odometry,classical",
+        help="comma-separated localizer names or plugin specs (module.path:factory[?k=v&...])",
+    )
     d.add_argument("--fusion", default="replace,filter", help="comma-separated fusion modes")
     d.add_argument("--route-m", type=float, default=None, help="route length [m] (default: each scenario's)")
     d.add_argument("--seed", type=int, default=0, help="first route seed")
@@ -104,17 +155,23 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--workers", type=int, default=1, help="worker processes (one libsumo each)")
     d.add_argument("--ray", default=None, metavar="ADDRESS", help="run the episodes on Ray ('local': a local instance)")
     d.add_argument("--no-rrd", action="store_true", help="skip the rerun recordings (they are ~7 MB per km)")
-    d.add_argument("--fusion-logs", action="store_true",
-                   help="also record each episode's fusion inputs (its folder's fusion.npz, about 4 MB per km) for "
-                        "cvloop replay")
+    d.add_argument(
+        "--fusion-logs",
+        action="store_true",
+        help="also record each episode's fusion inputs (its folder's fusion.npz, about 4 MB per km) for cvloop replay",
+    )
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--out", default="runs/drift")
     d.set_defaults(func=_drift)
     y = sub.add_parser("replay", help="replay recorded fusion logs (cvloop run --fusion-log) through filter variants")
     y.add_argument("logs", nargs="+", help="fusion logs (.npz)")
-    y.add_argument("--variant", action="append", default=[], metavar="FIELD=VALUE[,FIELD=VALUE]",
-                   help="changes to each log's own FilterParams, one variant per flag (the run's filter is always "
-                        "the first row)")
+    y.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE[,FIELD=VALUE]",
+        help="changes to each log's own FilterParams, one variant per flag (the run's filter is always the first row)",
+    )
     y.add_argument("--seeds", type=int, default=5, help="filter seeds per log and variant (default: 5)")
     y.add_argument("--out", default=None, help="also write the rows as JSON here")
     y.set_defaults(func=_replay)

@@ -13,7 +13,6 @@ off-road endings and collisions.
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +20,13 @@ import numpy as np
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
 
+SLUG = str.maketrans({c: "_" for c in "/\\:?&=,"})
+
 
 def slug(name: str) -> str:
     """A scenario or localizer name as one file-name component: a path (a scenario's .toml, a
-    checkpoint) with its separators turned into '_'."""
-    return name.replace("/", "_").replace("\\", "_")
+    checkpoint) or a plugin spec (``pkg.mod:make?k=v``) with its separators turned into '_'."""
+    return name.translate(SLUG)
 
 
 def episode_dir(out: Path, t: dict) -> Path:
@@ -121,26 +122,35 @@ def control_table(rows: list[dict]) -> str:
         near = sum(d["after_junction_m"] is not None and d["after_junction_m"] <= AFTER_JUNCTION_M for d in ds)
         err = (f"{np.median([abs(d['longitudinal_m']) for d in ds]):.2f} / "
                f"{np.median([abs(d['lateral_m']) for d in ds]):.2f} m") if ds else "-"
-        lines.append(f"| {sc} | {odo} | {loc} | {fu} | {len(rs)}{failed} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
-                     f"{steps} | {off} | {col} | {p95:.2f} m | {lat:.2f} m | "
-                     f"{np.mean([r['distance_m'] for r in rs]):.0f} m | {near} of {len(ds)} | {err} |")
+        lines.append(
+            f"| {sc} | {odo} | {loc} | {fu} | {len(rs)}{failed} | {clean} ({100.0 * clean / len(rs):.0f} %) | {deps} | "
+            f"{steps} | {off} | {col} | {p95:.2f} m | {lat:.2f} m | "
+            f"{np.mean([r['distance_m'] for r in rs]):.0f} m | {near} of {len(ds)} | {err} |"
+        )
     return "\n".join(lines)
 
 
 def table_md(rows: list[dict]) -> str:
-    lines = ["| scenario | odometry | localizer | fusion | pos median | pos p95 | pos final | lon median | lon p95 | "
-             "lat median | head median | drift reduction | fixes acc/att |", "|---|---|---|---|" + "---|" * 9]
+    lines = [
+        "| scenario | odometry | localizer | fusion | pos median | pos p95 | pos final | lon median | lon p95 | "
+        "lat median | head median | drift reduction | fixes acc/att |",
+        "|---|---|---|---|" + "---|" * 9,
+    ]
     for r in rows:
         if not r.get("distance_m"):
-            lines.append(f"| {r['scenario']} | {r['odometry']} | {r['localizer']} | {r['fusion']} | failed: "
-                         f"{r.get('error', '')} |" + " |" * 8)
+            lines.append(
+                f"| {r['scenario']} | {r['odometry']} | {r['localizer']} | {r['fusion']} | failed: "
+                f"{r.get('error', '')} |" + " |" * 8
+            )
             continue
         f = r["fixes"]
-        lines.append(f"| {r['scenario']} | {r['odometry']} | {r['localizer']} | {r['fusion']} | "
-                     f"{r['position_median_m']:.2f} | {r['position_p95_m']:.2f} | {r['position_final_m']:.2f} | "
-                     f"{r['longitudinal_median_m']:.2f} | {r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} | "
-                     f"{r['heading_median_deg']:.2f} | {r['drift_reduction']:.1f} | {f['accepted']}/{f['attempted']} |"
-                     + ("" if r["complete"] else " (incomplete)"))
+        lines.append(
+            f"| {r['scenario']} | {r['odometry']} | {r['localizer']} | {r['fusion']} | "
+            f"{r['position_median_m']:.2f} | {r['position_p95_m']:.2f} | {r['position_final_m']:.2f} | "
+            f"{r['longitudinal_median_m']:.2f} | {r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} | "
+            f"{r['heading_median_deg']:.2f} | {r['drift_reduction']:.1f} | {f['accepted']}/{f['attempted']} |"
+            + ("" if r["complete"] else " (incomplete)")
+        )
     return "\n".join(lines)
 
 
@@ -150,8 +160,11 @@ def _read_series(d: Path):
         return None
     with p.open() as fh:
         rows = list(csv.DictReader(fh))
-    return (np.array([float(r["distance_m"]) for r in rows]), np.array([float(r["position_m"]) for r in rows]),
-            np.hypot([float(r["odometry_longitudinal_m"]) for r in rows], [float(r["odometry_lateral_m"]) for r in rows]))
+    return (
+        np.array([float(r["distance_m"]) for r in rows]),
+        np.array([float(r["position_m"]) for r in rows]),
+        np.hypot([float(r["odometry_longitudinal_m"]) for r in rows], [float(r["odometry_lateral_m"]) for r in rows]),
+    )
 
 
 def plot(out: Path, tasks: list[dict]) -> list[Path]:
@@ -175,8 +188,14 @@ def plot(out: Path, tasks: list[dict]) -> list[Path]:
                 d, pos, _odo = s
                 label = "odometry only" if t["localizer"] == "odometry" else f"{t['localizer']} / {t['fusion']}"
                 first = t["seed"] == min(x["seed"] for x in tasks)
-                ax.plot(d / 1000.0, np.maximum(pos, 1e-2), lw=1.0, color=colours.setdefault(label, f"C{len(colours)}"),
-                        label=label if first else None, alpha=1.0 if first else 0.4)
+                ax.plot(
+                    d / 1000.0,
+                    np.maximum(pos, 1e-2),
+                    lw=1.0,
+                    color=colours.setdefault(label, f"C{len(colours)}"),
+                    label=label if first else None,
+                    alpha=1.0 if first else 0.4,
+                )
             ax.set_yscale("log")
             ax.set_title(f"{sc}: {odo} odometry")
             ax.set_xlabel("distance travelled [km]")
@@ -197,8 +216,12 @@ def drift_command(args) -> int:
 
     out = out_dir(args.out)
     split = lambda s: [x.strip() for x in s.split(",") if x.strip()]  # noqa: E731
-    scenarios, presets, localizers, fusions = split(args.scenarios), split(args.odometry), split(args.localizers), \
-        split(args.fusion)
+    scenarios, presets, localizers, fusions = (
+        split(args.scenarios),
+        split(args.odometry),
+        split(args.localizers),
+        split(args.fusion),
+    )
     for s in scenarios:
         load_scenario(s)  # fail early
     for loc in localizers:
@@ -207,17 +230,47 @@ def drift_command(args) -> int:
 
     for p in presets:
         odometry_params(p)
-    tasks = tasks_for(scenarios, presets, localizers, fusions, args.seed, args.route_m, out, not args.no_rrd,
-                      args.seeds, args.control, args.fusion_logs)
+    tasks = tasks_for(
+        scenarios,
+        presets,
+        localizers,
+        fusions,
+        args.seed,
+        args.route_m,
+        out,
+        not args.no_rrd,
+        args.seeds,
+        args.control,
+        args.fusion_logs,
+    )
     rows = fan_out(run_task, tasks, args.workers, args.ray, progress=not args.quiet, desc="drift")
-    (out / "drift.json").write_text(json.dumps({"rows": rows}, indent=1))
+    from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
+
+    write_json(
+        out / "drift.json",
+        {
+            "schema_version": SCHEMA_VERSION,
+            "rows": rows,
+            "provenance": provenance(
+                localizers,
+                scenarios=scenarios,
+                odometry=presets,
+                fusion=fusions,
+                control=args.control,
+                route_m=args.route_m,
+                seeds=list(range(args.seed, args.seed + args.seeds)),
+            ),
+        },
+        indent=1,
+    )
     md = table_md(rows)
     ct = control_table(rows)
     if ct:
         md += "\n\nClosed control:\n\n" + ct
     plots = plot(out, tasks)
-    (out / "table.md").write_text("# Drift benchmark\n\n" + md + "\n\n" + "\n".join(f"![{p.stem}]({p.name})"
-                                                                                  for p in plots) + "\n")
+    (out / "table.md").write_text(
+        "# Drift benchmark\n\n" + md + "\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in plots) + "\n"
+    )
     print(md)
     print(f"wrote {out / 'drift.json'}, {out / 'table.md'} and {len(plots)} plots")
     return 0 if all(r.get("complete") for r in rows) else 1

@@ -25,11 +25,12 @@ import numpy as np
 from tqdm import tqdm
 
 import frames
+from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 from benchmarks.render import out_dir
-from localizer.base import Query
+from errors import CvloopError
+from localizer.base import Pose, Query, ask, is_privileged
 from localizer.protocol import load_split
-from localizer.registry import make_localizer
-from sim.errors import CvloopError
+from localizer.registry import checkpoint_files, make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 
@@ -67,17 +68,77 @@ class _Sensors:
         return self._cams[key]
 
 
+DRAWN_N = 100  # queries drawn on a world of one's own when --n does not say
+
+
 def evaluate(localizer, split: str, n: int | None = None, world: str | None = None, progress: bool = True,
-             truth_lateral_m: float = 0.0) -> dict:
+             truth_lateral_m: float = 0.0, query_seed: int = 0) -> dict:
+    """Metrics of ``localizer`` on the split's queries (on ``world`` only, if given; ``n`` of them spread over
+    its worlds). A ``world`` that is not one of the split's gets ``n`` (default 100) queries of its own, drawn
+    by the paper's protocol (the split's capture times and prior widths) from ``query_seed``: the same
+    request draws the same queries."""
     doc = load_split(split)
-    queries = queries_on(doc, world)
-    queries = queries[:n] if n else queries
+    drawn = world is not None and not _has_world(doc, world)
+    if drawn:
+        from localizer.protocol import make_split
+        from sim.spec import parse_world_spec
+
+        queries = make_split(
+            doc["split"],
+            n or DRAWN_N,
+            seed=query_seed,
+            shift_m=doc["shift_m"],
+            rot_deg=doc["rot_deg"],
+            worlds=[str(parse_world_spec(world))],
+        )
+    else:
+        queries = spread(queries_on(doc, world), n)
     m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress, truth_lateral_m)
     if not Path(split).suffix:  # a stored split by name: its name labels it (test2-junction is of split test2)
         m["split"] = split
     m["world"] = world or "all"
-    m["protocol"].update({"split_command": doc["command"], "split_seed": doc["seed"]})
+    m["protocol"].update(
+        {"split_command": doc["command"], "split_seed": doc["seed"]}
+        if not drawn
+        else {"drawn_on_world": True, "query_seed": query_seed, "times_of_split": doc["split"]}
+    )
+    m["schema_version"] = SCHEMA_VERSION
+    m["provenance"] = provenance(
+        [localizer] if isinstance(localizer, str) else [],
+        split=split,
+        world=world,
+        n=len(queries),
+        query_seed=query_seed if drawn else None,
+    )
     return m
+
+
+def _has_world(doc: dict, world: str) -> bool:
+    from sim.spec import parse_world_spec
+
+    want = str(parse_world_spec(world))
+    return any(q.world == want for q in doc["queries"])
+
+
+def spread(queries: list, n: int | None) -> list:
+    """``n`` of ``queries`` taken evenly from each world's (world by world, in the split's order: about n / W
+    of each of its W worlds, the first ones of each), or all of them when ``n`` is None."""
+    if n is None or n >= len(queries):
+        return list(queries)
+    by_world: dict = {}
+    for q in queries:
+        by_world.setdefault(q.world, []).append(q)
+    groups = list(by_world.values())
+    per = [n // len(groups) + (1 if i < n % len(groups) else 0) for i in range(len(groups))]
+    while True:  # a world with fewer queries than its share hands the rest to the others
+        short = sum(max(0, k - len(g)) for k, g in zip(per, groups))
+        if not short:
+            break
+        per = [min(k, len(g)) for k, g in zip(per, groups)]
+        room = [i for i, (k, g) in enumerate(zip(per, groups)) if k < len(g)]
+        for j in range(short):
+            per[room[j % len(room)]] += 1
+    return [q for k, g in zip(per, groups) for q in g[:k]]
 
 
 def queries_on(doc: dict, world: str | None) -> list:
@@ -108,8 +169,9 @@ def moved_sideways(q, lateral_m: float):
     return dataclasses.replace(q, x_m=float(xy[0]), y_m=float(xy[1]))
 
 
-def evaluate_queries(localizer, doc: dict, queries, shift_m: float, rot_deg: float, progress: bool = True,
-                     truth_lateral_m: float = 0.0) -> dict:
+def evaluate_queries(
+    localizer, doc: dict, queries, shift_m: float, rot_deg: float, progress: bool = True, truth_lateral_m: float = 0.0
+) -> dict:
     """Metrics of ``localizer`` on ``queries`` (QuerySpec) under a prior of +-shift_m, +-rot_deg, each
     truth moved ``truth_lateral_m`` sideways (see the module doc)."""
     return evaluate_query_sets(localizer, doc, [(queries, shift_m, rot_deg)], progress, truth_lateral_m)[0]
@@ -120,8 +182,10 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
     points), in one pass over the split's worlds: each (world, capture time) is built once for all sets."""
     if not -5.0 <= truth_lateral_m <= 5.0:
         raise CvloopError(f"truth lateral offset {truth_lateral_m} m: within +-5 m of the lane centre")
-    jobs = sorted(((moved_sideways(q, truth_lateral_m), k) for k, (queries, _, _) in enumerate(sets) for q in queries),
-                  key=lambda j: (j[0].world, j[0].time))
+    jobs = sorted(
+        ((moved_sideways(q, truth_lateral_m), k) for k, (queries, _, _) in enumerate(sets) for q in queries),
+        key=lambda j: (j[0].world, j[0].time),
+    )
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = _Sensors(doc["times"])
     errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
@@ -131,24 +195,36 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
         (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
         ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
         tile, geo = sat.tile(pxy, tile_px_for(shift_m), 0.2)
-        query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m,
-                      rotation_range_deg=2 * rot_deg, truth=(txy, tyaw))
+        query = Query(
+            ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m, rotation_range_deg=2 * rot_deg
+        )
         t0 = time.perf_counter()
-        fix = loc.localize(query)
+        fix = ask(loc, query, Pose(np.asarray(txy, float), float(tyaw)))
         ms = (time.perf_counter() - t0) * 1000.0
         errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, txy, tyaw), ms))
-    return [_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m)
-            for e, (_, shift_m, rot_deg) in zip(errs, sets)]
+    return [
+        {
+            **_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m),
+            "privileged": is_privileged(loc),
+        }
+        for e, (_, shift_m, rot_deg) in zip(errs, sets)
+    ]
 
 
 def _metrics(split: str, name: str, e: np.ndarray, shift_m: float, rot_deg: float, truth_lateral_m: float) -> dict:
     lon, lat, head, ms = e.T
-    return {"split": split, "localizer": name, "n": len(e),
-            "lateral_m": _block(lat), "longitudinal_m": _block(lon), "heading_deg": _block(head),
-            "position_m": _block(np.hypot(lon, lat)),
-            "lateral_bias_m": float(np.median(lat)),
-            "ms_per_query": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))},
-            "protocol": {"shift_m": shift_m, "rot_deg": rot_deg, "truth_lateral_m": truth_lateral_m}}
+    return {
+        "split": split,
+        "localizer": name,
+        "n": len(e),
+        "lateral_m": _block(lat),
+        "longitudinal_m": _block(lon),
+        "heading_deg": _block(head),
+        "position_m": _block(np.hypot(lon, lat)),
+        "lateral_bias_m": float(np.median(lat)),
+        "ms_per_query": {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95))},
+        "protocol": {"shift_m": shift_m, "rot_deg": rot_deg, "truth_lateral_m": truth_lateral_m},
+    }
 
 
 def paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
@@ -156,7 +232,7 @@ def paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
     row of ``benchmarks/data/paper_sweeps.json``; dashes where the paper has no row."""
     if vals is None:
         return ["-"] * 9
-    return [f"{v:.2f}" for v in vals[9 * split_index:9 * split_index + 9]]
+    return [f"{v:.2f}" for v in vals[9 * split_index : 9 * split_index + 9]]
 
 
 def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: bool = False) -> str:
@@ -166,8 +242,11 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
     ablations seed-gp and seed-nounc when they are among ours."""
     labels = labels or [m["localizer"] for m in metrics]
     splits = sorted({m["split"] for m in metrics})
-    head = "| localizer | " + " | ".join(f"{s} {k} {t}" for s in splits for k in ("lat", "lon", "head")
-                                          for t in THRESHOLDS) + " |"
+    head = (
+        "| localizer | "
+        + " | ".join(f"{s} {k} {t}" for s in splits for k in ("lat", "lon", "head") for t in THRESHOLDS)
+        + " |"
+    )
     lines = [head, "|---|" + "---|" * (9 * len(splits))]
     for name in dict.fromkeys(labels):
         cells = []
@@ -188,19 +267,14 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
 
 def _request_id(name: str) -> str:
     """What a stored result was computed with: the name, and for a model (seed, its ablations, lm on the
-    seed's features, a .pt path) the checkpoint's content hash (a retrained checkpoint is not the result
+    seed's features, a .pt path) each checkpoint's content hash (a retrained checkpoint is not the result
     on disk)."""
-    import hashlib
-
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+    from benchmarks.provenance import sha256
 
     if "+" in name:  # a map product: its members' ids
         return "+".join(_request_id(part) for part in name.split("+"))
-    model = "seed" if name == "lm" else name  # lm runs on the seed checkpoint's features
-    path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if name.endswith(".pt") else None)
-    if path is None or not path.is_file():
-        return name
-    return f"{name}@{hashlib.sha256(path.read_bytes()).hexdigest()[:12]}"
+    files = checkpoint_files(name)
+    return name if not files else f"{name}@" + "+".join(sha256(p)[:12] for p in files)
 
 
 def _folder(name: str) -> str:
@@ -209,8 +283,16 @@ def _folder(name: str) -> str:
     return f"checkpoint-{Path(name).stem}" if name.endswith(".pt") else name
 
 
-def eval_many(names: list[str], splits: list[str], out: Path, n: int | None = None, world: str | None = None,
-              progress: bool = True, truth_lateral_m: float = 0.0) -> list[dict]:
+def eval_many(
+    names: list[str],
+    splits: list[str],
+    out: Path,
+    n: int | None = None,
+    world: str | None = None,
+    progress: bool = True,
+    truth_lateral_m: float = 0.0,
+    query_seed: int = 0,
+) -> list[dict]:
     """Every (localizer, split) pair into ``out/<localizer>/<split>/metrics.json`` and a combined
     ``out/table.md``. A pair whose ``metrics.json`` is there from the same request (localizer and its
     checkpoint's hash, split, n, world, truth offset) is read back, not recomputed: a run stopped
@@ -219,7 +301,7 @@ def eval_many(names: list[str], splits: list[str], out: Path, n: int | None = No
     for name in names:
         for split in splits:
             sub = out_dir(out / _folder(name) / Path(split).stem)
-            request = {"localizer": _request_id(name), "split": split, "n": n, "world": world}
+            request = {"localizer": _request_id(name), "split": split, "n": n, "world": world, "query_seed": query_seed}
             if truth_lateral_m:
                 request["truth_lateral_m"] = truth_lateral_m
             path = sub / "metrics.json"
@@ -232,26 +314,34 @@ def eval_many(names: list[str], splits: list[str], out: Path, n: int | None = No
                 if m is not None and m.get("request") != request:
                     m = None
             if m is None:
-                m = evaluate(name, split, n, world, progress=progress, truth_lateral_m=truth_lateral_m)
+                m = evaluate(
+                    name, split, n, world, progress=progress, truth_lateral_m=truth_lateral_m, query_seed=query_seed
+                )
                 m["request"] = request
-                path.write_text(json.dumps(m, indent=2))
+                write_json(path, m)
             elif progress:
                 print(f"{name} on {split}: kept {path}")
             results.append(m)
             labels.append(_folder(name))
-    protocol = {(m["protocol"]["shift_m"], m["protocol"]["rot_deg"], m["protocol"].get("truth_lateral_m", 0.0))
-                for m in results}
+    protocol = {
+        (m["protocol"]["shift_m"], m["protocol"]["rot_deg"], m["protocol"].get("truth_lateral_m", 0.0)) for m in results
+    }
     table = paper_table(results, labels, paper=protocol == {(20.0, 10.0, 0.0)})
-    moved = (f" Every truth moved {truth_lateral_m:+g} m sideways off its lane centre (lateral bias, the signed "
-             "median of estimate minus truth, + left: " + ", ".join(f"{lab} {m['split']} {m['lateral_bias_m']:+.2f} m"
-                                                                    for m, lab in zip(results, labels)) + ")."
-             if truth_lateral_m else "")
+    moved = (
+        f" Every truth moved {truth_lateral_m:+g} m sideways off its lane centre (lateral bias, the signed "
+        "median of estimate minus truth, + left: "
+        + ", ".join(f"{lab} {m['split']} {m['lateral_bias_m']:+.2f} m" for m, lab in zip(results, labels))
+        + ")."
+        if truth_lateral_m
+        else ""
+    )
     ns = sorted({m["n"] for m in results})
     (out / "table.md").write_text(
         f"# cvloop eval: {', '.join(names)} on {', '.join(splits)}\n\n"
         "Percent of queries within 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading), the paper's "
         f"protocol (+-{results[0]['protocol']['shift_m']:g} m, +-{results[0]['protocol']['rot_deg']:g} deg); "
-        f"queries per split: {', '.join(map(str, ns))}.{moved}\n\n{table}\n")
+        f"queries per split: {', '.join(map(str, ns))}.{moved}\n\n{table}\n"
+    )
     return results
 
 
@@ -263,6 +353,10 @@ def _names(arg: str) -> list[str]:
 
 
 def eval_command(args) -> int:
+    if args.n is not None and args.n < 1:
+        raise CvloopError(f"--n {args.n}: at least one query")
+    if args.query_seed < 0:
+        raise CvloopError(f"--query-seed {args.query_seed}: a seed >= 0")
     out = out_dir(args.out)
     names = [args.checkpoint] if args.checkpoint else _names(args.localizer)
     splits = _names(args.split)
@@ -272,17 +366,37 @@ def eval_command(args) -> int:
         for split in splits:
             load_split(split)
     if len(names) == 1 and len(splits) == 1:
-        m = evaluate(names[0], splits[0], args.n, args.world, progress=not args.quiet,
-                     truth_lateral_m=args.truth_lateral_m)
-        (out / "metrics.json").write_text(json.dumps(m, indent=2))
+        m = evaluate(
+            names[0],
+            splits[0],
+            args.n,
+            args.world,
+            progress=not args.quiet,
+            truth_lateral_m=args.truth_lateral_m,
+            query_seed=args.query_seed,
+        )
+        write_json(out / "metrics.json", m)
         moved = f"truth moved {args.truth_lateral_m:+g} m sideways; " if args.truth_lateral_m else ""
-        (out / "table.md").write_text(f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{moved}lateral bias "
-                                      f"{m['lateral_bias_m']:+.2f} m\n\n{paper_table([m])}\n")
+        (out / "table.md").write_text(
+            f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{moved}lateral bias "
+            f"{m['lateral_bias_m']:+.2f} m\n\n{paper_table([m])}\n"
+        )
         print(paper_table([m]))
-        print(f"{moved}lateral bias {m['lateral_bias_m']:+.2f} m; median {m['ms_per_query']['median']:.1f} ms per query; "
-              f"wrote {out / 'metrics.json'}")
+        print(
+            f"{moved}lateral bias {m['lateral_bias_m']:+.2f} m; median {m['ms_per_query']['median']:.1f} ms per query; "
+            f"wrote {out / 'metrics.json'}"
+        )
         return 0
-    eval_many(names, splits, out, args.n, args.world, progress=not args.quiet, truth_lateral_m=args.truth_lateral_m)
+    eval_many(
+        names,
+        splits,
+        out,
+        args.n,
+        args.world,
+        progress=not args.quiet,
+        truth_lateral_m=args.truth_lateral_m,
+        query_seed=args.query_seed,
+    )
     print((out / "table.md").read_text())
     print(f"wrote {out / 'table.md'} and one metrics.json per localizer and split under {out}")
     return 0

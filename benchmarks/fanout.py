@@ -18,7 +18,7 @@ from typing import Callable
 
 from tqdm import tqdm
 
-from sim.errors import CvloopError
+from errors import CvloopError
 
 
 def _init_worker(threads: int) -> None:

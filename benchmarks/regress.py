@@ -15,7 +15,7 @@ import json
 import time
 from pathlib import Path
 
-from sim.errors import CvloopError
+from errors import CvloopError
 
 DEFAULT_BASELINE = Path(__file__).resolve().parent / "baselines" / "regress.json"
 

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 
 import frames
+from errors import CvloopError, RouteError
 from scenarios import load_scenario
-from sim.errors import CvloopError, RouteError
 from sim.sensors import GroundCamera, SatelliteCamera
 from sim.traffic import TrafficSim, plan_route
 from sim.world import build_world
@@ -71,9 +71,18 @@ def render_command(args) -> int:
     tile, geo = sat.tile(ego.xy, args.tile_px)
     write_png(out / "ground.png", frame.image)
     write_png(out / "tile.png", tile)
-    meta = {"scenario": scenario.name, "world": scenario.world, "seed": seed, "step": args.step,
-            "time_s": ego.time_s, **frame.to_dict(), "tile": geo.to_dict(), "traffic_vehicles_in_view_radius": len(traffic.boxes),
-            "world_extent_m": list(world.extent)}
+    meta = {
+        "scenario": scenario.name,
+        "world": scenario.world,
+        "seed": seed,
+        "step": args.step,
+        "time_s": ego.time_s,
+        **frame.to_dict(),
+        "tile": geo.to_dict(),
+        "traffic_vehicles_in_view_radius": len(traffic.boxes),
+        "world_extent_m": list(world.extent),
+        "world_summary": world.summary(),
+    }
     (out / "frame.json").write_text(json.dumps(meta, indent=2))
     written = ["ground.png", "tile.png", "frame.json"]
     if args.map:

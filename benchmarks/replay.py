@@ -28,60 +28,47 @@ from pathlib import Path
 import numpy as np
 
 import frames
-from sim.errors import CvloopError
-from sim.fusion import FilterParams, FixReport, ParticleFilter, Pose
+from errors import CvloopError
+from interfaces import Fix, Pose
+from sim.fusion import FilterParams, ParticleFilter
+from sim.loop import LoopObserver
 from sim.odometry import OdometryParams, OdometryStep
 
 FORMAT = "cvloop-fusion-log/1"
 
 
-class FusionRecorder:
-    """A Fusion that passes every call to ``inner`` and keeps the inputs (see :meth:`save`)."""
+class FusionRecorder(LoopObserver):
+    """A loop observer that keeps the fusion's inputs (see :meth:`save`): each odometry increment, each fix
+    the fusion took, and a particle filter's state just after its reset."""
 
-    def __init__(self, inner) -> None:
-        self.inner = inner
+    def __init__(self) -> None:
         self.incs: list[tuple[float, float, float, float]] = []  # forward, left, yaw, dt
-        self.fixes: list[tuple[int, FixReport]] = []  # (number of increments before it, fix)
+        self.fixes: list[tuple[int, Fix]] = []  # (number of increments before it, fix)
         self.start = None
-        self._capture()
+        self.filter_params: FilterParams | None = None
 
-    def _capture(self) -> None:
-        """Keep a particle filter's state just after its reset (replay(seed=None) starts from it)."""
-        f = self.inner
-        if isinstance(f, ParticleFilter) and hasattr(f, "xy"):
-            self.start = {"particles": np.column_stack([f.xy, f.yaw, f.scale, f.bias, f.w]),
-                          "rng": json.dumps(f.rng.bit_generator.state)}
+    def on_reset(self, fusion) -> None:
+        """Clear; keep a particle filter's parameters and state (replay(seed=None) starts from it)."""
+        self.incs, self.fixes, self.start, self.filter_params = [], [], None, None
+        if isinstance(fusion, ParticleFilter):
+            self.filter_params = fusion.p
+            self.start = {"particles": np.column_stack([fusion.xy, fusion.yaw, fusion.scale, fusion.bias, fusion.w]),
+                          "rng": json.dumps(fusion.rng.bit_generator.state)}
 
-    def reset(self, pose: Pose, rng=None) -> None:
-        self.inner.reset(pose, rng)
-        self.incs, self.fixes = [], []
-        self._capture()
-
-    def predict(self, inc: OdometryStep, dt_s: float) -> None:
+    def on_predict(self, inc: OdometryStep, dt_s: float) -> None:
         self.incs.append((inc.forward_m, inc.left_m, inc.yaw_rad, dt_s))
-        self.inner.predict(inc, dt_s)
 
-    def update(self, fix: FixReport) -> None:
+    def on_update(self, fix: Fix) -> None:
         self.fixes.append((len(self.incs), fix))
-        self.inner.update(fix)
 
-    @property
-    def pose(self) -> Pose:
-        return self.inner.pose
-
-    def __getattr__(self, name):  # the particles etc. of the inner fusion (the recording reads them)
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
-
-    def save(self, path: Path, rows: list[dict], odometry: OdometryParams, meta: dict) -> None:
-        """Write the log; ``rows`` are the episode's per-step infos (row 0 the reset, row k the truth
-        after the k-th increment). A particle filter's parameters go into the meta data (``filter``)."""
-        if isinstance(self.inner, ParticleFilter):
-            meta = {**meta, "filter": dataclasses.asdict(self.inner.p)}
+    def save(self, path: Path, rows: list, odometry: OdometryParams, meta: dict) -> None:
+        """Write the log; ``rows`` are the episode's :class:`sim.loop.StepInfo` (row 0 the reset, row k the
+        truth after the k-th increment). A particle filter's parameters go into the meta data (``filter``)."""
+        if self.filter_params is not None:
+            meta = {**meta, "filter": dataclasses.asdict(self.filter_params)}
         n = len(self.incs)
-        truth = np.array([r["true_pose"] for r in rows[:n + 1]], float)
-        dist = np.array([r["distance_m"] for r in rows[:n + 1]], float)
+        truth = np.array([(*r.truth.xy, r.truth.yaw_rad) for r in rows[:n + 1]], float).reshape(-1, 3)
+        dist = np.array([r.distance_m for r in rows[:n + 1]], float)
         S = max([f.prob.shape[0] for _, f in self.fixes if f.prob is not None], default=1)
         probs = np.zeros((len(self.fixes), S, S), np.float16)
         has_map = np.zeros(len(self.fixes), bool)
@@ -96,13 +83,25 @@ class FusionRecorder:
                 geo[i] = (*g.center_xy, g.m_per_px, g.width, g.rotation_rad)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(
-            path, format=np.array(FORMAT), meta=np.array(json.dumps(meta)),
+            path,
+            format=np.array(FORMAT),
+            meta=np.array(json.dumps(meta)),
             odometry=np.array(dataclasses.astuple(odometry), float),
-            inc=np.array(self.incs, float).reshape(-1, 4), truth=truth, distance_m=dist,
+            inc=np.array(self.incs, float).reshape(-1, 4),
+            truth=truth,
+            distance_m=dist,
             fix_at=np.array([k for k, _ in self.fixes], int),
             fix_pose=np.array([(*f.xy, f.yaw_rad, f.confidence) for _, f in self.fixes], float).reshape(-1, 4),
-            fix_prob=probs, fix_has_map=has_map, fix_geo=geo, fix_map_sigma=sigma,
-            **({"start_particles": self.start["particles"], "start_rng": np.array(self.start["rng"])} if self.start else {}))
+            fix_prob=probs,
+            fix_has_map=has_map,
+            fix_geo=geo,
+            fix_map_sigma=sigma,
+            **(
+                {"start_particles": self.start["particles"], "start_rng": np.array(self.start["rng"])}
+                if self.start
+                else {}
+            ),
+        )
 
 
 @dataclasses.dataclass
@@ -122,14 +121,16 @@ class FusionLog:
     params: FilterParams = FilterParams()  # the run's filter (the defaults where the log does not say)
     fix_map_sigma: np.ndarray | None = None  # [F] each fix's own map smoothing, NaN where it gave none
 
-    def fix(self, i: int) -> FixReport:
+    def fix(self, i: int) -> Fix:
         x, y, yaw, c = self.fix_pose[i]
         if not self.fix_has_map[i]:
-            return FixReport(np.array([x, y]), float(yaw), float(c))
+            return Fix(np.array([x, y]), float(yaw), float(c))
         cx, cy, mpp, size, rot = self.fix_geo[i]
         geo = frames.TileGeoref((float(cx), float(cy)), float(mpp), int(size), int(size), float(rot))
         s = None if self.fix_map_sigma is None or np.isnan(self.fix_map_sigma[i]) else float(self.fix_map_sigma[i])
-        return FixReport(np.array([x, y]), float(yaw), float(c), self.fix_prob[i].astype(np.float32), geo, s)
+        return Fix(
+            np.array([x, y]), float(yaw), float(c), self.fix_prob[i].astype(np.float32), tile_geo=geo, map_sigma_m=s
+        )
 
 
 def load_log(path: str | Path) -> FusionLog:
@@ -138,13 +139,25 @@ def load_log(path: str | Path) -> FusionLog:
             if str(z["format"]) != FORMAT:
                 raise CvloopError(f"{path}: not a {FORMAT} file (format {str(z['format'])!r})")
             meta = json.loads(str(z["meta"]))
-            params = FilterParams(**{k: v for k, v in meta.get("filter", {}).items()
-                                     if k in FilterParams.__dataclass_fields__})
-            return FusionLog(meta, OdometryParams(*map(float, z["odometry"])), z["inc"],
-                             z["truth"], z["distance_m"], z["fix_at"], z["fix_pose"], z["fix_prob"], z["fix_has_map"],
-                             z["fix_geo"], z["start_particles"] if "start_particles" in z else None,
-                             str(z["start_rng"]) if "start_rng" in z else None, params,
-                             z["fix_map_sigma"] if "fix_map_sigma" in z else None)
+            params = FilterParams(
+                **{k: v for k, v in meta.get("filter", {}).items() if k in FilterParams.__dataclass_fields__}
+            )
+            return FusionLog(
+                meta,
+                OdometryParams(*map(float, z["odometry"])),
+                z["inc"],
+                z["truth"],
+                z["distance_m"],
+                z["fix_at"],
+                z["fix_pose"],
+                z["fix_prob"],
+                z["fix_has_map"],
+                z["fix_geo"],
+                z["start_particles"] if "start_particles" in z else None,
+                str(z["start_rng"]) if "start_rng" in z else None,
+                params,
+                z["fix_map_sigma"] if "fix_map_sigma" in z else None,
+            )
     except FileNotFoundError:
         raise CvloopError(f"fusion log not found: {path}") from None
     except (OSError, ValueError, KeyError) as exc:
@@ -165,11 +178,14 @@ def replay(log: FusionLog, params: FilterParams | None = None, seed: int | None 
         pf.reset(Pose(np.array([x0, y0]), float(yaw0)), np.random.default_rng(0 if seed is None else seed))
     else:
         if len(log.start_particles) != params.n_particles:
-            raise CvloopError(f"the log's filter had {len(log.start_particles)} particles, the variant "
-                              f"{params.n_particles}: replay it with a seed")
+            raise CvloopError(
+                f"the log's filter had {len(log.start_particles)} particles, the variant "
+                f"{params.n_particles}: replay it with a seed"
+            )
         pf.reset(Pose(np.array([x0, y0]), float(yaw0)), np.random.default_rng(0))
-        pf.xy, pf.yaw, pf.scale, pf.bias, pf.w = (np.array(c) for c in
-                                                  (log.start_particles[:, :2], *log.start_particles[:, 2:].T))
+        pf.xy, pf.yaw, pf.scale, pf.bias, pf.w = (
+            np.array(c) for c in (log.start_particles[:, :2], *log.start_particles[:, 2:].T)
+        )
         pf.rng.bit_generator.state = json.loads(log.start_rng)
     errs = np.zeros((len(log.inc), 3))
     j = 0
@@ -189,7 +205,10 @@ TURN_DEG = 40.0  # a turn: the heading changes by more than this ...
 TURN_WITHIN_M = 15.0  # ... within this distance ahead
 TURN_START_DEG = 5.0  # its entry: the last pose whose heading is still within this of the approach's
 TURN_SPACING_M = 45.0  # one turn per this distance (a junction's turn is not found twice)
-AFTER_TURN_M = (15.0, 40.0)  # "after the turn": this far past the entry (a 90 deg turn of 8-15 m radius is 13-24 m long)
+AFTER_TURN_M = (
+    15.0,
+    40.0,
+)  # "after the turn": this far past the entry (a 90 deg turn of 8-15 m radius is 13-24 m long)
 ENTRY_EDGE_M = 0.6  # turn_stats counts the entries with a longitudinal error over this
 
 
@@ -228,23 +247,31 @@ def turn_stats(errs: list[np.ndarray], entries: list[np.ndarray], distance: list
         for k in ks:
             at.append(abs(e[max(k - 1, 0), 0]))
             a, b = np.searchsorted(d, d[k] + np.array(AFTER_TURN_M))
-            lat = np.abs(e[max(a - 1, 0):max(b - 1, 0), 1])
+            lat = np.abs(e[max(a - 1, 0) : max(b - 1, 0), 1])
             if len(lat):
                 after.append(lat.max())
     nan = float("nan")
-    return {"turns": len(at),
-            "turn_entry_longitudinal_p90_m": float(np.percentile(at, 90)) if at else nan,
-            "turn_entries_over_edge": float(np.mean(np.array(at) > ENTRY_EDGE_M)) if at else nan,
-            "after_turn_lateral_p90_m": float(np.percentile(after, 90)) if after else nan}
+    return {
+        "turns": len(at),
+        "turn_entry_longitudinal_p90_m": float(np.percentile(at, 90)) if at else nan,
+        "turn_entries_over_edge": float(np.mean(np.array(at) > ENTRY_EDGE_M)) if at else nan,
+        "after_turn_lateral_p90_m": float(np.percentile(after, 90)) if after else nan,
+    }
 
 
 def error_stats(errs: np.ndarray) -> dict[str, float]:
     a = np.abs(errs)
     pos = np.hypot(errs[:, 0], errs[:, 1])
-    return {"position_median_m": float(np.median(pos)), "position_p95_m": float(np.percentile(pos, 95)),
-            "position_max_m": float(pos.max()), "longitudinal_median_m": float(np.median(a[:, 0])),
-            "longitudinal_p95_m": float(np.percentile(a[:, 0], 95)), "lateral_median_m": float(np.median(a[:, 1])),
-            "lateral_p95_m": float(np.percentile(a[:, 1], 95)), "heading_median_deg": float(np.median(a[:, 2]))}
+    return {
+        "position_median_m": float(np.median(pos)),
+        "position_p95_m": float(np.percentile(pos, 95)),
+        "position_max_m": float(pos.max()),
+        "longitudinal_median_m": float(np.median(a[:, 0])),
+        "longitudinal_p95_m": float(np.percentile(a[:, 0], 95)),
+        "lateral_median_m": float(np.median(a[:, 1])),
+        "lateral_p95_m": float(np.percentile(a[:, 1], 95)),
+        "heading_median_deg": float(np.median(a[:, 2])),
+    }
 
 
 def parse_variant(text: str) -> dict:
@@ -277,8 +304,10 @@ def compare(logs: dict[str, FusionLog], variants: dict[str, dict], seeds: int) -
     entries = {lname: turn_entries(log.truth) for lname, log in logs.items()}
     rows = []
     for name, changes in variants.items():
-        runs = {lname: [replay(log, dataclasses.replace(log.params, **changes), s) for s in range(seeds)]
-                for lname, log in logs.items()}
+        runs = {
+            lname: [replay(log, dataclasses.replace(log.params, **changes), s) for s in range(seeds)]
+            for lname, log in logs.items()
+        }
         groups = [(lname, [lname]) for lname in logs] + ([("all", list(logs))] if len(logs) > 1 else [])
         for label, names in groups:
             per_seed = []
@@ -295,21 +324,27 @@ def compare(logs: dict[str, FusionLog], variants: dict[str, dict], seeds: int) -
 
 
 def table(rows: list[dict], seeds: int) -> str:
-    head = (f"| log | variant | position median / p95 (worst of {seeds} seeds) | longitudinal median / p95 | "
-            f"lateral median / p95 | heading median | turns: entry \\|lon\\| p90 / share > {ENTRY_EDGE_M} m | "
-            "after a turn: max \\|lat\\| p90 |\n|---|---|---|---|---|---|---|---|")
+    head = (
+        f"| log | variant | position median / p95 (worst of {seeds} seeds) | longitudinal median / p95 | "
+        f"lateral median / p95 | heading median | turns: entry \\|lon\\| p90 / share > {ENTRY_EDGE_M} m | "
+        "after a turn: max \\|lat\\| p90 |\n|---|---|---|---|---|---|---|---|"
+    )
     lines = [head]
     for r in rows:
         if r["turns"] > 0:
-            entry = (f"{r['turn_entry_longitudinal_p90_m']:.2f} / {100 * r['turn_entries_over_edge']:.1f} % "
-                     f"({r['turns']:.0f})")
+            entry = (
+                f"{r['turn_entry_longitudinal_p90_m']:.2f} / {100 * r['turn_entries_over_edge']:.1f} % "
+                f"({r['turns']:.0f})"
+            )
             after = f"{r['after_turn_lateral_p90_m']:.2f}"
         else:
             entry, after = "no turn", "-"
-        lines.append(f"| {r['log']} | {r['variant']} | {r['position_median_m']:.2f} / {r['position_p95_m']:.2f} "
-                     f"({r['position_p95_m_worst_seed']:.2f}) | {r['longitudinal_median_m']:.2f} / "
-                     f"{r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} / {r['lateral_p95_m']:.2f} | "
-                     f"{r['heading_median_deg']:.2f} | {entry} | {after} |")
+        lines.append(
+            f"| {r['log']} | {r['variant']} | {r['position_median_m']:.2f} / {r['position_p95_m']:.2f} "
+            f"({r['position_p95_m_worst_seed']:.2f}) | {r['longitudinal_median_m']:.2f} / "
+            f"{r['longitudinal_p95_m']:.2f} | {r['lateral_median_m']:.2f} / {r['lateral_p95_m']:.2f} | "
+            f"{r['heading_median_deg']:.2f} | {entry} | {after} |"
+        )
     return "\n".join(lines)
 
 

@@ -74,7 +74,9 @@ class RunRecorder:
         for name, v in zip(SERIES, (blat, blon, bhead)):
             r.log(f"baseline_odometry/{name}", rr.Scalars(float(v)))
         pts = self._map_px(np.array([truth_xy, odo_xy, est_xy]))
-        r.log("map/now", rr.Points2D(pts, colors=[COLOURS["truth"], COLOURS["odometry"], COLOURS["estimate"]], radii=4.0))
+        r.log(
+            "map/now", rr.Points2D(pts, colors=[COLOURS["truth"], COLOURS["odometry"], COLOURS["estimate"]], radii=4.0)
+        )
         if control is not None:
             r.log("control/lane_offset_m", rr.Scalars(float(control["lane_offset_m"])))
             if control["lane_departure"] or control["off_road"] or control["collision"]:
@@ -86,8 +88,17 @@ class RunRecorder:
         xy = np.asarray(xy, float)[:: max(1, len(xy) // max_n)]
         self.rec.log("map/particles", rr.Points2D(self._map_px(xy), colors=[(60, 160, 255)], radii=1.5))
 
-    def fix(self, ground: np.ndarray, tile: np.ndarray, geo: frames.TileGeoref, prob: np.ndarray | None,
-            prior_xy, fix_xy, truth_xy, accepted: bool) -> None:
+    def fix(
+        self,
+        ground: np.ndarray,
+        tile: np.ndarray,
+        geo: frames.TileGeoref,
+        prob: np.ndarray | None,
+        prior_xy,
+        fix_xy,
+        truth_xy,
+        accepted: bool,
+    ) -> None:
         self.rec.log("camera/ground", rr.EncodedImage(contents=_jpeg(ground), media_type="image/jpeg"))
         over = tile.astype(np.float32)
         if prob is not None and prob.max() > 0:
@@ -95,8 +106,11 @@ class RunRecorder:
             w = (prob / prob.max())[..., None] ** 0.5 * 0.6
             over = over * (1 - w) + heat.astype(np.float32) * w
         over = np.clip(over, 0, 255).astype(np.uint8)
-        for xy, col in ((prior_xy, COLOURS["odometry"]), (fix_xy, COLOURS["estimate"] if accepted else (128, 128, 128)),
-                        (truth_xy, COLOURS["truth"])):
+        for xy, col in (
+            (prior_xy, COLOURS["odometry"]),
+            (fix_xy, COLOURS["estimate"] if accepted else (128, 128, 128)),
+            (truth_xy, COLOURS["truth"]),
+        ):
             u, v = np.round(geo.uv_from_xy(np.asarray(xy, float))).astype(int)
             cv2.circle(over, (int(u), int(v)), 6, col, 2, cv2.LINE_AA)
         self.rec.log("tile/image", rr.EncodedImage(contents=_jpeg(over), media_type="image/jpeg"))
@@ -104,8 +118,9 @@ class RunRecorder:
     def trajectories(self, truth_xy: np.ndarray, odo_xy: np.ndarray, est_xy: np.ndarray) -> None:
         for name, xy in (("truth", truth_xy), ("odometry", odo_xy), ("estimate", est_xy)):
             if len(xy) > 1:
-                self.rec.log(f"map/{name}", rr.LineStrips2D([self._map_px(xy)], colors=[COLOURS[name]], radii=1.5),
-                             static=True)
+                self.rec.log(
+                    f"map/{name}", rr.LineStrips2D([self._map_px(xy)], colors=[COLOURS[name]], radii=1.5), static=True
+                )
 
     def close(self) -> None:
         self.rec.flush()

@@ -2,13 +2,13 @@
 
 Writes into ``--out``: ``summary.json`` (the contract's schema, plus ``complete``), ``run.rrd``
 (rerun), ``report.md`` and ``errors.png``, ``series.csv`` (per-step errors), ``groundtruth.tum`` /
-``estimate.tum`` (TUM trajectories for evo). The odometry-only baseline is the fix-free track of the same odometry in the same run.
+``estimate.tum`` / ``odometry.tum`` (TUM trajectories for evo). The odometry-only baseline is the fix-free
+track of the same odometry in the same run.
 An interrupted or failed run still writes what it has, with ``"complete": false``.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -16,91 +16,114 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-import frames
-from benchmarks.metrics import drift_reduction, error_block
+from benchmarks.metrics import drift_reduction, error_block, trajectory_block
+from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 from benchmarks.render import out_dir
-from localizer.base import Query
+from errors import CvloopError, SimulationError
+from localizer.base import ask, is_privileged
+from localizer.base import reset as reset_localizer
 from localizer.registry import make_localizer
-from sim.errors import CvloopError, SimulationError
+from sim.loop import StepInfo
 
 
-def _query(env, obs, info) -> Query:
-    sc = env.scenario
-    prior = obs["prior"]
-    truth = info["true_pose"]
-    return Query(obs["ground"], obs["tile"], info["tile_geo"], prior[:2].copy(), float(prior[2]), env.core.camera.K,
-                 env.core.camera.mount, sc.prior.search_range_m, sc.prior.rotation_noise_for(sc.localization.fusion),
-                 truth=(np.array(truth[:2]), float(truth[2])))
+def resolve_scenario(scenario, world: str | None = None, overrides: dict | None = None):
+    """The Scenario an episode runs: ``scenario`` (name, path or Scenario) with ``world`` and ``overrides``
+    (sections of fields, e.g. ``{"route": {"length_m": 300.0}}``) applied."""
+    from scenarios import Scenario, load_scenario
+
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    sc = sc.with_world(world)
+    return sc.replace(**overrides) if overrides else sc
 
 
-def run_episode(scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
-                progress: bool = True, world: str | None = None, overrides: dict | None = None,
-                record: bool = True, fusion_log: Path | None = None) -> dict:
+def run_episode(
+    scenario,
+    localizer="classical",
+    seed: int | None = None,
+    out: Path | None = None,
+    progress: bool = True,
+    world: str | None = None,
+    overrides: dict | None = None,
+    record: bool = True,
+    fusion_log: Path | None = None,
+) -> dict:
     """Run one episode and write its outputs into ``out`` (if given); returns the summary.
 
     ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol;
     ``record=False`` leaves out the rerun recording; ``fusion_log`` (a ``.npz`` path) records the fusion's
-    inputs for :mod:`benchmarks.replay` (written even when the episode stops early).
+    inputs for :mod:`benchmarks.replay` (written even when the episode stops early). The loop core
+    (:class:`sim.loop.LoopCore`) asks for a fix with a :class:`~interfaces.Query`; the truth stays here
+    and reaches a privileged localizer (the oracle) only, through :func:`localizer.base.ask`.
     """
-    from sim.env import CrossViewLoopEnv
+    from sim.loop import LoopCore
 
-    env = CrossViewLoopEnv(scenario, world=world, images="on_fix", overrides=overrides)
-    sc = env.scenario
+    sc = resolve_scenario(scenario, world, overrides)
     seed = sc.seed if seed is None else seed
+    spec = localizer if isinstance(localizer, str) else localizer.name
     loc = make_localizer(localizer, seed=seed) if isinstance(localizer, str) else localizer
     localizer = loc.name
+    fusion_rec = None
+    if fusion_log is not None:
+        from benchmarks.replay import FusionRecorder
+
+        fusion_rec = FusionRecorder()
+    core = LoopCore(sc, images="on_fix", observers=[fusion_rec] if fusion_rec else [])
     recorder = None
-    rows: list[dict] = []
+    steps: list[StepInfo] = []
     loc_ms: list[float] = []
     step_ms: list[float] = []
     status = {"complete": False, "error": None}
     bar = None
-    fusion_rec = None
     try:
-        obs, info = env.reset(seed=seed)
-        rows.append(info)
-        if fusion_log is not None:
-            from benchmarks.replay import FusionRecorder
-
-            fusion_rec = env.core.fusion = FusionRecorder(env.core.fusion)
+        obs, info = core.reset(np.random.default_rng(seed))
+        reset_localizer(loc)
+        steps.append(info)
         if out is not None and record:
             from benchmarks.rrlog import RunRecorder
 
-            sat = env.core.satellite
+            sat = core.satellite
             recorder = RunRecorder(out / "run.rrd", sat.map, sat.map_georef, closed=sc.control.mode == "closed")
-        bar = tqdm(total=round(env.core.route.length_m), unit="m", disable=not progress, desc=f"{sc.name}/{localizer}")
+        bar = tqdm(total=round(core.route.length_m), unit="m", disable=not progress, desc=f"{sc.name}/{localizer}")
         i = 0
         while True:
-            action = env.make_action(np.zeros(4, np.float32))
-            asked = False  # a fix was asked for this step (then q, fix are its query and answer)
-            if obs["fix_due"]:
-                q = _query(env, obs, info)
+            fix = q = None
+            if obs.fix_due:
+                q = core.query(obs)
                 t0 = time.perf_counter()
-                fix = loc.localize(q)
+                fix = ask(loc, q, info.truth)
                 loc_ms.append((time.perf_counter() - t0) * 1000.0)
-                d = fix.xy - q.prior_xy
-                action = env.make_action([d[0], d[1], frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), fix.confidence],
-                                         fix.prob, fix.map_sigma_m)
-                asked = True
+            truth_asked = info.truth
             t0 = time.perf_counter()
-            obs, _reward, terminated, truncated, info = env.step(action)
+            obs, info, done = core.step(fix)
             step_ms.append((time.perf_counter() - t0) * 1000.0)
             i += 1
-            if asked:
-                # The single fix's own error (before fusion), against the truth when it was asked for.
-                info["fix_error"] = tuple(float(e) for e in frames.pose_errors(fix.xy, fix.yaw_rad, *q.truth))
-            rows.append(info)
+            steps.append(info)
             if recorder is not None:
-                if asked:
-                    recorder.fix(q.ground, q.tile, q.tile_geo, fix.prob, q.prior_xy, fix.xy, q.truth[0],
-                                 bool(info["fix_applied"]))
-                recorder.step(i, info["time_s"], (info["longitudinal_m"], info["lateral_m"], info["heading_deg"]),
-                              (info["odometry_longitudinal_m"], info["odometry_lateral_m"], info["odometry_heading_deg"]),
-                              info["true_pose"][:2], info["odometry_only"][:2], info["estimate"][:2], info.get("control"))
-                if asked and hasattr(env.core.fusion, "xy"):
-                    recorder.particles(env.core.fusion.xy)
-            bar.update(max(0, round(info["distance_m"]) - bar.n))
-            if terminated or truncated:
+                if fix is not None:
+                    recorder.fix(
+                        q.ground,
+                        q.tile,
+                        q.tile_geo,
+                        fix.prob,
+                        q.prior_xy,
+                        fix.xy,
+                        truth_asked.xy,
+                        bool(info.fix_applied),
+                    )
+                recorder.step(
+                    i,
+                    info.time_s,
+                    info.errors,
+                    info.odometry_errors,
+                    info.truth.xy,
+                    info.odometry_only.xy,
+                    info.estimate.xy,
+                    info.control,
+                )
+                if fix is not None and core.particles_xy() is not None:
+                    recorder.particles(core.particles_xy())
+            bar.update(max(0, round(info.distance_m) - bar.n))
+            if done:
                 break
         status["complete"] = True
     except KeyboardInterrupt:
@@ -113,19 +136,40 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     finally:
         if bar is not None:
             bar.close()
-        counts = env.core.counts
-        events = getattr(env.core, "events", None)
-        env.close()
-        summary = summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status)
+        counts = core.counts
+        events = core.events
+        core.close()
+        summary = summarise(sc, localizer, seed, steps, counts, loc_ms, step_ms, status)
         summary["control_mode"] = sc.control.mode
+        summary["privileged"] = is_privileged(loc)
+        summary["world_summary"] = core.world.summary()
+        summary["provenance"] = provenance(
+            [spec],
+            sc,
+            localizer=spec,
+            seeds={"episode": seed},
+            route={"edges": list(core.route.edges), "length_m": core.route.length_m}
+            if core.route is not None
+            else None,
+        )
         if events is not None:
             summary["control"] = events.as_dict()
         if out is not None:
-            write_outputs(out, summary, rows, recorder)
+            write_outputs(out, summary, steps, recorder)
         if fusion_rec is not None:
-            fusion_rec.save(Path(fusion_log), rows, env.core.odometry.params,
-                            {"scenario": sc.name, "localizer": localizer, "seed": seed, "fusion": sc.localization.fusion,
-                             "control": sc.control.mode, "complete": status["complete"]})
+            fusion_rec.save(
+                Path(fusion_log),
+                steps,
+                core.odometry.params,
+                {
+                    "scenario": sc.name,
+                    "localizer": localizer,
+                    "seed": seed,
+                    "fusion": sc.localization.fusion,
+                    "control": sc.control.mode,
+                    "complete": status["complete"],
+                },
+            )
     if status["error"] == "interrupted":
         raise KeyboardInterrupt
     if status["error"]:
@@ -133,41 +177,79 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     return summary
 
 
-def summarise(sc, localizer, seed, rows, counts, loc_ms, step_ms, status) -> dict:
-    def col(key):
-        return np.array([r[key] for r in rows], float) if rows else np.zeros(0)
-
-    errors = error_block(col("longitudinal_m"), col("lateral_m"), col("heading_deg"))
-    fe = np.array([r["fix_error"] for r in rows if "fix_error" in r], float).reshape(-1, 3)
-    base = error_block(col("odometry_longitudinal_m"), col("odometry_lateral_m"), col("odometry_heading_deg"))
+def summarise(sc, localizer, seed, rows: list[StepInfo], counts, loc_ms, step_ms, status) -> dict:
+    est = np.array([r.errors for r in rows], float).reshape(-1, 3)
+    odo = np.array([r.odometry_errors for r in rows], float).reshape(-1, 3)
+    errors = error_block(est[:, 0], est[:, 1], est[:, 2])
+    fe = np.array([r.fix_error for r in rows if r.fix_error is not None], float).reshape(-1, 3)
+    base = error_block(odo[:, 0], odo[:, 1], odo[:, 2])
     final_loc = errors["position_m"]["final"]
     final_odo = base["position_m"]["final"]
+    track = lambda key: np.array([(*getattr(r, key).xy, getattr(r, key).yaw_rad) for r in rows], float)  # noqa: E731
+    trajectory = {
+        "estimate": trajectory_block(track("truth"), track("estimate")),
+        "odometry": trajectory_block(track("truth"), track("odometry_only")),
+    }
     return {
-        "scenario": sc.name, "localizer": localizer, "seed": seed, "world": sc.world,
-        "distance_m": float(rows[-1]["distance_m"]) if rows else 0.0,
-        "duration_s": float(rows[-1]["time_s"] - rows[0]["time_s"]) if rows else 0.0,
+        "schema_version": SCHEMA_VERSION,
+        "scenario": sc.name,
+        "localizer": localizer,
+        "seed": seed,
+        "world": sc.world,
+        "distance_m": float(rows[-1].distance_m) if rows else 0.0,
+        "duration_s": float(rows[-1].time_s - rows[0].time_s) if rows else 0.0,
         "fixes": {"attempted": counts.attempted, "accepted": counts.accepted, "rejected": counts.rejected},
-        "errors": errors, "baseline_odometry": base,
+        "errors": errors,
+        "baseline_odometry": base,
         # What the fixes alone were worth (each against the truth at its query; "final" = the last fix).
         **({"single_fix": error_block(fe[:, 0], fe[:, 1], fe[:, 2])} if len(fe) else {}),
-        "drift_reduction": drift_reduction(final_odo, final_loc) if rows else float("nan"),
-        "timing": {"localizer_ms_median": float(np.median(loc_ms)) if loc_ms else None,
-                   "step_ms_median": float(np.median(step_ms)) if step_ms else None},
-        "odometry": sc.odometry.preset, "fix_every_m": sc.localization.every_m, "fusion": sc.localization.fusion,
-        "complete": bool(status["complete"]), **({"error": status["error"]} if status["error"] else {}),
+        # Over the whole route: APE RMSE of odometry alone / APE RMSE with the localizer; the ratio of the two
+        # final-sample errors beside it (it says where the last step happened to land).
+        "drift_reduction": drift_reduction(
+            trajectory["odometry"]["ape_m"]["rmse"], trajectory["estimate"]["ape_m"]["rmse"]
+        )
+        if rows
+        else None,
+        "drift_reduction_final": drift_reduction(final_odo, final_loc) if rows else None,
+        "trajectory": trajectory,
+        "timing": {
+            "localizer_ms_median": float(np.median(loc_ms)) if loc_ms else None,
+            "step_ms_median": float(np.median(step_ms)) if step_ms else None,
+        },
+        "odometry": sc.odometry.preset,
+        "fix_every_m": sc.localization.every_m,
+        "fusion": sc.localization.fusion,
+        "complete": bool(status["complete"]),
+        **({"error": status["error"]} if status["error"] else {}),
     }
 
 
-def _tum(path: Path, rows, key: str) -> None:
+def _tum(path: Path, rows: list[StepInfo], key: str) -> None:
+    """The track ``key`` (truth, estimate or odometry_only) as a TUM trajectory (time x y z qx qy qz qw)."""
     lines = []
     for r in rows:
-        x, y, yaw = r[key]
-        lines.append(f"{r['time_s']:.3f} {x:.4f} {y:.4f} 0.0 0.0 0.0 {math.sin(yaw / 2):.8f} {math.cos(yaw / 2):.8f}")
+        pose = getattr(r, key)
+        x, y, yaw = float(pose.xy[0]), float(pose.xy[1]), float(pose.yaw_rad)
+        lines.append(f"{r.time_s:.3f} {x:.4f} {y:.4f} 0.0 0.0 0.0 {math.sin(yaw / 2):.8f} {math.cos(yaw / 2):.8f}")
     path.write_text("\n".join(lines) + ("\n" if lines else ""))
 
 
-SERIES = ("time_s", "distance_m", "longitudinal_m", "lateral_m", "heading_deg", "position_m", "odometry_longitudinal_m",
-          "odometry_lateral_m", "odometry_heading_deg")
+SERIES = (
+    "time_s",
+    "distance_m",
+    "longitudinal_m",
+    "lateral_m",
+    "heading_deg",
+    "position_m",
+    "odometry_longitudinal_m",
+    "odometry_lateral_m",
+    "odometry_heading_deg",
+)
+
+
+def _series_values(r: StepInfo) -> tuple[float, ...]:
+    """One step's values in the order of SERIES."""
+    return (r.time_s, r.distance_m, *r.errors, r.position_error_m, *r.odometry_errors)
 
 
 FIX_SERIES = ("fix_longitudinal_m", "fix_lateral_m", "fix_heading_deg")
@@ -178,70 +260,98 @@ def _series(path: Path, rows) -> None:
     errors (on the steps that had a fix) and the lane offset."""
     lines = [",".join(SERIES + ("fix_applied",) + FIX_SERIES + ("lane_offset_m",))]
     for r in rows:
-        fix = "" if r["fix_applied"] is None else str(int(r["fix_applied"]))
-        fe = ",".join(f"{e:.4f}" for e in r["fix_error"]) if "fix_error" in r else ",,"
-        lane = f"{r['control']['lane_offset_m']:.4f}" if r.get("control") else ""
-        lines.append(",".join(f"{r[k]:.4f}" for k in SERIES) + f",{fix},{fe},{lane}")
+        fix = "" if r.fix_applied is None else str(int(r.fix_applied))
+        fe = ",".join(f"{e:.4f}" for e in r.fix_error) if r.fix_error is not None else ",,"
+        lane = f"{r.control['lane_offset_m']:.4f}" if r.control else ""
+        lines.append(",".join(f"{v:.4f}" for v in _series_values(r)) + f",{fix},{fe},{lane}")
     path.write_text("\n".join(lines) + "\n")
 
 
-def write_outputs(out: Path, summary: dict, rows: list[dict], recorder) -> None:
+def write_outputs(out: Path, summary: dict, rows: list[StepInfo], recorder) -> None:
     """summary.json first (small, always), then trajectories, plot, report and the recording."""
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     _series(out / "series.csv", rows)
-    _tum(out / "groundtruth.tum", rows, "true_pose")
+    _tum(out / "groundtruth.tum", rows, "truth")
     _tum(out / "estimate.tum", rows, "estimate")
+    _tum(out / "odometry.tum", rows, "odometry_only")
     plot_errors(out / "errors.png", rows, summary)
     (out / "report.md").write_text(report(summary))
     if recorder is not None:
         if rows:
-            recorder.trajectories(np.array([r["true_pose"][:2] for r in rows]),
-                                  np.array([r["odometry_only"][:2] for r in rows]),
-                                  np.array([r["estimate"][:2] for r in rows]))
+            recorder.trajectories(
+                np.array([r.truth.xy for r in rows]),
+                np.array([r.odometry_only.xy for r in rows]),
+                np.array([r.estimate.xy for r in rows]),
+            )
         recorder.close()
 
 
-def plot_errors(path: Path, rows: list[dict], summary: dict) -> None:
+def plot_errors(path: Path, rows: list[StepInfo], summary: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    d = np.array([r["distance_m"] for r in rows]) / 1000.0
+    d = np.array([r.distance_m for r in rows]) / 1000.0
+    est_all = np.array([(*r.errors, r.position_error_m) for r in rows], float).reshape(-1, 4)
+    odo_all = np.array([(*r.odometry_errors, math.hypot(*r.odometry_errors[:2])) for r in rows], float).reshape(-1, 4)
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
-    panels = [("lateral_m", "lateral [m]"), ("longitudinal_m", "longitudinal [m]"), ("heading_deg", "heading [deg]"),
-              ("position_m", "position [m]")]
-    col = {"longitudinal_m": 0, "lateral_m": 1, "heading_deg": 2}
+    panels = [
+        ("lateral_m", "lateral [m]"),
+        ("longitudinal_m", "longitudinal [m]"),
+        ("heading_deg", "heading [deg]"),
+        ("position_m", "position [m]"),
+    ]
+    col = {"longitudinal_m": 0, "lateral_m": 1, "heading_deg": 2, "position_m": 3}
     for ax, (key, label) in zip(axes, panels):
-        odo = [r.get(f"odometry_{key}", None) for r in rows]
-        if key == "position_m":
-            odo = [math.hypot(r["odometry_longitudinal_m"], r["odometry_lateral_m"]) for r in rows]
-        est = np.array([r[key] for r in rows], float)
+        odo = odo_all[:, col[key]]
+        est = est_all[:, col[key]]
         ax.plot(d, odo, color="tab:orange", lw=1.0, label="odometry only")
-        fixes = [(dd, r["fix_error"]) for dd, r in zip(d, rows) if "fix_error" in r]
+        fixes = [(dd, r.fix_error) for dd, r in zip(d, rows) if r.fix_error is not None]
         fe = np.zeros(0)
         if fixes:
             fe = np.array([math.hypot(e[0], e[1]) if key == "position_m" else e[col[key]] for _, e in fixes])
             ax.plot([dd for dd, _ in fixes], fe, ".", ms=2, color="tab:gray", label="single fixes (before fusion)")
         ax.plot(d, est, color="tab:purple", lw=1.0, label=summary["localizer"])
         # Scaled to the localizer (the estimate and most single fixes); odometry alone runs off the scale.
-        lim = max(float(np.abs(est).max()) if len(est) else 0.0,
-                  float(np.percentile(np.abs(fe), 98)) if len(fe) else 0.0, 0.5) * 1.15
-        odo_max = float(np.nanmax(np.abs(np.asarray(odo, float)))) if odo else 0.0
+        lim = (
+            max(
+                float(np.abs(est).max()) if len(est) else 0.0,
+                float(np.percentile(np.abs(fe), 98)) if len(fe) else 0.0,
+                0.5,
+            )
+            * 1.15
+        )
+        odo_max = float(np.nanmax(np.abs(odo))) if len(odo) else 0.0
         ax.set_ylim(-0.05 * lim if key == "position_m" else -lim, lim)
         if odo_max > lim:
-            ax.text(0.99, 0.9, f"odometry only reaches {odo_max:.0f}", transform=ax.transAxes, ha="right",
-                    fontsize=7, color="tab:orange")
+            ax.text(
+                0.99,
+                0.9,
+                f"odometry only reaches {odo_max:.0f}",
+                transform=ax.transAxes,
+                ha="right",
+                fontsize=7,
+                color="tab:orange",
+            )
         for k, dep in enumerate((summary.get("control") or {}).get("departures", [])):  # closed control
-            ax.axvspan(dep["distance_m"] / 1000.0, dep.get("until_m", dep["distance_m"]) / 1000.0 + 1e-3,
-                       color="tab:red", alpha=0.2, lw=0, label="lane departure" if k == 0 else None)
+            ax.axvspan(
+                dep["distance_m"] / 1000.0,
+                dep.get("until_m", dep["distance_m"]) / 1000.0 + 1e-3,
+                color="tab:red",
+                alpha=0.2,
+                lw=0,
+                label="lane departure" if k == 0 else None,
+            )
         ax.set_ylabel(label)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8, ncol=3)
     axes[-1].set_xlabel("distance travelled [km]")
-    fig.suptitle(f"{summary['scenario']} - {summary['localizer']} (seed {summary['seed']}, "
-                 f"{summary['odometry']} odometry, fix every {summary['fix_every_m']:g} m)")
+    fig.suptitle(
+        f"{summary['scenario']} - {summary['localizer']} (seed {summary['seed']}, "
+        f"{summary['odometry']} odometry, fix every {summary['fix_every_m']:g} m)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -257,8 +367,30 @@ def table(summary: dict) -> str:
     for key in ("lateral_m", "longitudinal_m", "heading_deg", "position_m"):
         for track, block in tracks:
             s = block[key]
-            lines.append(f"| {key} | {track} | {s['mean']:.2f} | {s['median']:.2f} | {s['p95']:.2f} | {s['max']:.2f} | "
-                         f"{s['final']:.2f} |")
+            lines.append(
+                f"| {key} | {track} | {s['mean']:.2f} | {s['median']:.2f} | {s['p95']:.2f} | {s['max']:.2f} | "
+                f"{s['final']:.2f} |"
+            )
+    return "\n".join(lines)
+
+
+def _num(v, fmt: str = ".2f") -> str:
+    return "-" if v is None or not math.isfinite(v) else format(v, fmt)
+
+
+def trajectory_table(summary: dict) -> str:
+    """APE and RPE of the estimate and of odometry alone, one row each."""
+    lines = [
+        "| track | APE RMSE | mean | median | max | RPE trans. RMSE | RPE rot. RMSE | t_rel | r_rel |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, key in ((summary["localizer"], "estimate"), ("odometry only", "odometry")):
+        a, r = summary["trajectory"][key]["ape_m"], summary["trajectory"][key]["rpe"]
+        lines.append(
+            f"| {name} | {_num(a['rmse'])} m | {_num(a['mean'])} m | {_num(a['median'])} m | {_num(a['max'])} m "
+            f"| {_num(r['translation_rmse_m'])} m | {_num(r['rotation_rmse_deg'])} deg | "
+            f"{_num(r['t_rel_pct'])} % | {_num(r['r_rel_deg_per_100m'])} deg/100 m |"
+        )
     return "\n".join(lines)
 
 
@@ -267,10 +399,12 @@ def _control_line(summary: dict) -> str:
     if not c:
         return ""
     off = "left the road (episode ended)" if c["off_road"] else "stayed on the road"
-    return (f"Closed control: {c['lane_departures']} lane departures ({c['departed_steps']} steps), "
-            f"{c['collisions']} collisions, {off}; offset from the lane centre median "
-            f"{c['lane_offset_m']['median']:.2f} m, p95 {c['lane_offset_m']['p95']:.2f} m, max "
-            f"{c['lane_offset_m']['max']:.2f} m.\n\n" + _departures_md(c.get("departures", [])))
+    return (
+        f"Closed control: {c['lane_departures']} lane departures ({c['departed_steps']} steps), "
+        f"{c['collisions']} collisions, {off}; offset from the lane centre median "
+        f"{c['lane_offset_m']['median']:.2f} m, p95 {c['lane_offset_m']['p95']:.2f} m, max "
+        f"{c['lane_offset_m']['max']:.2f} m.\n\n" + _departures_md(c.get("departures", []))
+    )
 
 
 def _departures_md(deps: list[dict]) -> str:
@@ -278,12 +412,17 @@ def _departures_md(deps: list[dict]) -> str:
     if not deps:
         return ""
     num = lambda v, f, unit: "-" if v is None else format(v, f) + unit  # noqa: E731
-    lines = ["| began at (driven) | steps | worst offset | estimate lon / lat / heading error at its start | "
-             "after a junction's exit | that junction's turn |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| began at (driven) | steps | worst offset | estimate lon / lat / heading error at its start | "
+        "after a junction's exit | that junction's turn |",
+        "|---|---|---|---|---|---|",
+    ]
     for d in deps:
-        lines.append(f"| {d['distance_m']:.1f} m | {d['steps']} | {d['max_offset_m']:+.2f} m | "
-                     f"{d['longitudinal_m']:+.2f} m / {d['lateral_m']:+.2f} m / {d['heading_deg']:+.2f} deg | "
-                     f"{num(d['after_junction_m'], '.1f', ' m')} | {num(d['junction_turn_deg'], '+.0f', ' deg')} |")
+        lines.append(
+            f"| {d['distance_m']:.1f} m | {d['steps']} | {d['max_offset_m']:+.2f} m | "
+            f"{d['longitudinal_m']:+.2f} m / {d['lateral_m']:+.2f} m / {d['heading_deg']:+.2f} deg | "
+            f"{num(d['after_junction_m'], '.1f', ' m')} | {num(d['junction_turn_deg'], '+.0f', ' deg')} |"
+        )
     return "\n".join(lines) + "\n\n"
 
 
@@ -293,17 +432,22 @@ def report(summary: dict) -> str:
     status = "complete" if summary["complete"] else f"INCOMPLETE ({summary.get('error')})"
     loc_ms = f"{t['localizer_ms_median']:.1f}" if t["localizer_ms_median"] is not None else "-"
     step_ms = f"{t['step_ms_median']:.2f}" if t["step_ms_median"] is not None else "-"
-    return (f"# Run: {summary['scenario']} with `{summary['localizer']}`\n\n"
-            f"World `{summary['world']}`, seed {summary['seed']}, {summary['odometry']} odometry, a fix every "
-            f"{summary['fix_every_m']:g} m, fusion `{summary.get('fusion', 'replace')}`. Status: {status}.\n\n"
-            f"Distance {summary['distance_m']:.0f} m in {summary['duration_s']:.0f} s of simulated time; fixes: "
-            f"{f['attempted']} attempted, {f['accepted']} accepted, {f['rejected']} rejected.\n\n"
-            f"**Drift reduction** (final position error, odometry only / with the localizer): "
-            f"{summary['drift_reduction']:.2f}\n\n"
-            f"Absolute errors (metres, degrees):\n\n{table(summary)}\n\n"
-            f"{_control_line(summary)}"
-            f"Localizer {loc_ms} ms per fix (median); env step {step_ms} ms (median).\n\n"
-            f"![errors over distance](errors.png)\n\nOpen the recording with `rerun run.rrd`.\n")
+    return (
+        f"# Run: {summary['scenario']} with `{summary['localizer']}`\n\n"
+        f"World `{summary['world']}`, seed {summary['seed']}, {summary['odometry']} odometry, a fix every "
+        f"{summary['fix_every_m']:g} m, fusion `{summary.get('fusion', 'replace')}`. Status: {status}.\n\n"
+        f"Distance {summary['distance_m']:.0f} m in {summary['duration_s']:.0f} s of simulated time; fixes: "
+        f"{f['attempted']} attempted, {f['accepted']} accepted, {f['rejected']} rejected.\n\n"
+        f"**Drift reduction** (APE RMSE over the route, odometry only / with the localizer): "
+        f"{_num(summary['drift_reduction'])} (final sample alone: {_num(summary['drift_reduction_final'])})\n\n"
+        f"Absolute errors (metres, degrees):\n\n{table(summary)}\n\n"
+        f"Trajectory errors (APE: position error over the route; RPE over consecutive "
+        f"{summary['trajectory']['estimate']['rpe']['segment_m']:g} m segments of the true path, evo's definitions; "
+        f"t_rel / r_rel: KITTI-style, per segment length):\n\n{trajectory_table(summary)}\n\n"
+        f"{_control_line(summary)}"
+        f"Localizer {loc_ms} ms per fix (median); env step {step_ms} ms (median).\n\n"
+        f"![errors over distance](errors.png)\n\nOpen the recording with `rerun run.rrd`.\n"
+    )
 
 
 def run_command(args) -> int:
@@ -312,7 +456,8 @@ def run_command(args) -> int:
     sc = load_scenario(args.scenario).with_world(args.world)
     out = out_dir(args.out)
     name = args.localizer or sc.localization.localizer
-    make_localizer(name)  # fail early on an unknown name
+    seed = sc.seed if args.seed is None else args.seed
+    loc = make_localizer(name, seed=seed)  # built once, before the world: a bad name fails at once
     overrides = {}
     if args.route_m:
         overrides["route"] = {"length_m": args.route_m}
@@ -323,13 +468,21 @@ def run_command(args) -> int:
     overrides = overrides or None
     print(f"building world {sc.world} ...", flush=True)
     try:
-        summary = run_episode(sc, name, seed=args.seed, out=out, progress=not args.quiet, overrides=overrides,
-                              fusion_log=Path(args.fusion_log) if args.fusion_log else None)
+        summary = run_episode(
+            sc,
+            loc,
+            seed=seed,
+            out=out,
+            progress=not args.quiet,
+            overrides=overrides,
+            fusion_log=Path(args.fusion_log) if args.fusion_log else None,
+        )
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out} (summary.json marked incomplete)")
         raise
     print(table(summary))
-    print(f"drift reduction {summary['drift_reduction']:.2f}; fixes {summary['fixes']}; outputs in {out}")
+    print(f"drift reduction {_num(summary['drift_reduction'])} (APE RMSE ratio); fixes {summary['fixes']}; "
+          f"outputs in {out}")
     if not summary["complete"]:
         raise CvloopError("the run did not complete")
     return 0

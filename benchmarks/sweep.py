@@ -21,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.eval import PAPER_NUMBERS as PAPER, THRESHOLDS, evaluate_query_sets, paper_cells, queries_on
+from benchmarks.eval import PAPER_NUMBERS as PAPER
+from benchmarks.eval import THRESHOLDS, evaluate_query_sets, paper_cells, queries_on
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
+from errors import CvloopError
 from localizer.protocol import load_split
-from sim.errors import CvloopError
 
 DEFAULT_VALUES = {"rotation": [20, 40, 60, 80, 100, 120, 140, 160, 180], "range": [10, 20, 40, 60, 80, 100]}
 BASE = {"rotation": 40.0, "range": 20.0}  # the other prior's full width, held fixed (paper)
@@ -98,11 +99,18 @@ def table_md(kind: str, rows: list[dict]) -> str:
     splits = sorted({r["split"] for r in rows})
     unit = "deg rotation noise" if kind == "rotation" else "m x m search region"
     short = {"lateral_m": "lat", "longitudinal_m": "lon", "heading_deg": "head"}
-    head = ["| value | localizer | source |"] + [f" {s} {short[k]} {t} |" for s in splits for k in KEYS for t in THRESHOLDS]
-    lines = [f"# Prior sweep: {kind} ({unit}; {'search 40 m x 40 m' if kind == 'rotation' else 'rotation 20 deg'})",
-             "", "Percent of queries within d = 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading). "
-             "`sim`: measured here; `paper`: the seed paper's KITTI numbers for the same setting (seed and lm).", "",
-             "".join(head), "|---|---|---|" + "---|" * (9 * len(splits))]
+    head = ["| value | localizer | source |"] + [
+        f" {s} {short[k]} {t} |" for s in splits for k in KEYS for t in THRESHOLDS
+    ]
+    lines = [
+        f"# Prior sweep: {kind} ({unit}; {'search 40 m x 40 m' if kind == 'rotation' else 'rotation 20 deg'})",
+        "",
+        "Percent of queries within d = 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading). "
+        "`sim`: measured here; `paper`: the seed paper's KITTI numbers for the same setting (seed and lm).",
+        "",
+        "".join(head),
+        "|---|---|---|" + "---|" * (9 * len(splits)),
+    ]
     for v in sorted({r["value"] for r in rows}):
         for loc in sorted({r["localizer_arg"] for r in rows}):
             cells = []
@@ -133,8 +141,10 @@ def plot(path: Path, kind: str, rows: list[dict]) -> None:
         for k in KEYS:
             ax = axes[si, col[k]]
             for li, loc in enumerate(sorted({r["localizer_arg"] for r in rows})):
-                pts = sorted((r["value"], r[k]["within"]["1"]) for r in rows if r["localizer_arg"] == loc and r["split"] == s)
-                line, = ax.plot(*zip(*pts), "o-", label=f"{loc} (sim)")
+                pts = sorted(
+                    (r["value"], r[k]["within"]["1"]) for r in rows if r["localizer_arg"] == loc and r["split"] == s
+                )
+                (line,) = ax.plot(*zip(*pts), "o-", label=f"{loc} (sim)")
                 ref = paper.get(loc)
                 if ref:
                     idx = ["test1", "test2"].index(s) * 9 + col[k] * 3
@@ -162,11 +172,23 @@ def sweep_command(args) -> int:
 
     for loc in localizers:
         make_localizer(loc)  # fail early on an unknown localizer or a missing checkpoint
-    rows = sweep(args.kind, localizers, splits, values, args.n, args.seed, args.workers, args.ray,
-                 progress=not args.quiet, world=args.world)
-    (out / "table.json").write_text(json.dumps({"kind": args.kind, "n": args.n, "seed": args.seed,
-                                                "world": args.world or "all", "rows": rows},
-                                               indent=1))
+    rows = sweep(
+        args.kind,
+        localizers,
+        splits,
+        values,
+        args.n,
+        args.seed,
+        args.workers,
+        args.ray,
+        progress=not args.quiet,
+        world=args.world,
+    )
+    (out / "table.json").write_text(
+        json.dumps(
+            {"kind": args.kind, "n": args.n, "seed": args.seed, "world": args.world or "all", "rows": rows}, indent=1
+        )
+    )
     md = table_md(args.kind, rows)
     (out / "table.md").write_text(md)
     plot(out / f"recall_{args.kind}.png", args.kind, rows)

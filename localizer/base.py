@@ -1,56 +1,69 @@
 """The localizer protocol: a query (ground image, tile, prior, camera) in, a fix (pose, map, confidence) out.
 
-Every localizer — the baselines here and the seed model — implements :class:`Localizer`. Poses are
-world-frame (x, y [m], yaw [rad]) in the conventions of :mod:`frames`; the probability map lies on
-the tile's pixel grid.
+Every localizer — the baselines here, the seed model and anyone's plugin (:mod:`localizer.registry`) —
+implements :class:`Localizer`. The records are those of :mod:`interfaces` (re-exported here): poses are
+world-frame (x, y [m], yaw [rad]) in the conventions of :mod:`frames`; the probability map lies on the
+tile's pixel grid. A :class:`~interfaces.Query` carries no ground truth; the one localizer that needs it,
+the ``oracle`` upper bound, is :class:`Privileged`: the benchmark hands it the truth through
+:func:`ask`, and marks its results as privileged.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 import frames
+from errors import CvloopError
+from interfaces import Fix, Pose, Query, fix_problem
 
-
-@dataclass(frozen=True)
-class Query:
-    """Everything a localizer may look at for one fix.
-
-    ``truth`` is filled in by the benchmark for the ``oracle`` upper bound only; a real localizer
-    never reads it.
-    """
-
-    ground: np.ndarray  # [H, W, 3] uint8 RGB
-    tile: np.ndarray  # [S, S, 3] uint8 RGB, north-up, centred on tile_geo.center_xy
-    tile_geo: frames.TileGeoref
-    prior_xy: np.ndarray  # [2] m
-    prior_yaw_rad: float
-    intrinsics: frames.Intrinsics
-    mount: frames.CameraMount  # nominal mount (per-frame tilt jitter is unknown to the localizer)
-    search_range_m: float = 40.0  # the truth lies within prior +- search_range_m / 2 (east, north)
-    rotation_range_deg: float = 20.0  # ... and within prior yaw +- rotation_range_deg / 2
-    truth: tuple[np.ndarray, float] | None = None
-
-
-@dataclass
-class Fix:
-    xy: np.ndarray  # [2] m
-    yaw_rad: float
-    confidence: float  # [0, 1]
-    prob: np.ndarray | None = None  # [S, S] float32 on the tile grid (sums to 1), or None
-    extras: dict = field(default_factory=dict)
-    # How much a consumer of ``prob`` should smooth it [m] (the particle filter: sim.fusion); None:
-    # the consumer's own default.
-    map_sigma_m: float | None = None
+__all__ = ["Fix", "Localizer", "OdometryOnly", "Oracle", "Pose", "Privileged", "Query", "ask", "is_privileged",
+           "reset"]
 
 
 class Localizer(Protocol):
+    """``name`` labels its results; ``localize`` answers one query. Optional: ``reset()``, called at the
+    start of every episode (a localizer with memory of earlier fixes clears it there)."""
+
     name: str
 
     def localize(self, q: Query) -> Fix: ...
+
+
+class Privileged:
+    """Base of the localizers the benchmark gives the ground truth to (the oracle upper bound): it calls
+    ``localize_with_truth(q, truth)`` instead of ``localize``; every output then says ``privileged``."""
+
+    name = "privileged"
+
+    def localize_with_truth(self, q: Query, truth: Pose) -> Fix:
+        raise NotImplementedError
+
+    def localize(self, q: Query) -> Fix:
+        raise CvloopError(f"localizer {self.name!r} needs the ground truth, which only the benchmark holds")
+
+
+def is_privileged(loc) -> bool:
+    """Whether the benchmark hands ``loc`` the truth (a :class:`Privileged` one, or a map product with one)."""
+    return isinstance(loc, Privileged) or any(is_privileged(m) for m in getattr(loc, "members", ()))
+
+
+def ask(loc, q: Query, truth: Pose) -> Fix:
+    """``loc``'s answer to ``q``, checked (:func:`interfaces.fix_problem`: a malformed fix is a CvloopError
+    naming the localizer); ``truth`` reaches only a privileged localizer (see :func:`is_privileged`)."""
+    fix = loc.localize_with_truth(q, truth) if is_privileged(loc) else loc.localize(q)
+    problem = fix_problem(fix, q.tile.shape)
+    if problem:
+        raise CvloopError(f"localizer {getattr(loc, 'name', type(loc).__name__)!r} {problem}")
+    return fix
+
+
+def reset(loc) -> None:
+    """Start of an episode: ``loc.reset()`` where the localizer has one (the method is optional)."""
+    fn = getattr(loc, "reset", None)
+    if callable(fn):
+        fn()
 
 
 class OdometryOnly:
@@ -62,7 +75,7 @@ class OdometryOnly:
         return Fix(np.asarray(q.prior_xy, float).copy(), float(q.prior_yaw_rad), 0.0)
 
 
-class Oracle:
+class Oracle(Privileged):
     """The truth plus Gaussian noise: the upper bound of what a fix can do."""
 
     name = "oracle"
@@ -72,10 +85,8 @@ class Oracle:
         self.sigma_rad = np.radians(sigma_deg)
         self.rng = np.random.default_rng([seed, 77])
 
-    def localize(self, q: Query) -> Fix:
-        if q.truth is None:
-            raise ValueError("the oracle needs the query's truth")
-        xy, yaw = q.truth
+    def localize_with_truth(self, q: Query, truth: Pose) -> Fix:
+        xy, yaw = truth.xy, truth.yaw_rad
         noisy = np.asarray(xy, float) + self.rng.normal(0.0, self.sigma_m, 2)
         prob = np.zeros(q.tile.shape[:2], np.float32)
         u, v = np.round(q.tile_geo.uv_from_xy(noisy)).astype(int)

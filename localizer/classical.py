@@ -2,7 +2,8 @@
 
 For each candidate heading the ground image is mapped onto the ground plane through the camera's
 ground-plane homography (:func:`frames.H_pixel_from_ground`), straight into the satellite tile's
-pixel grid with the camera at the prior position; the near ground band (3..25 m ahead, 9 m to either side) is kept. Both images
+pixel grid with the camera at the prior position; the near ground band (3..25 m ahead, 9 m to either side) is kept.
+Both images
 are reduced to local-contrast-normalised grey (so that exposure, colour shift and season matter
 less), and the template is slid over the search window with masked normalised cross-correlation.
 Coarse to fine: all headings at half resolution, then the best few at full resolution in a small
@@ -48,10 +49,18 @@ class ClassicalMatcher:
     map_smoothing_m = 0.5  # its map is the coarse scores' softmax, at twice a 0.2 m/px tile's cells (combined.py)
     NORM_SIGMA_M = 1.2  # local-contrast normalisation scale [m], the same at both resolutions
 
-    def __init__(self, min_range_m: float = 3.0, max_range_m: float = 25.0, max_lateral_m: float = 9.0,
-                 coarse_step_deg: float = 2.0,
-                 fine_step_deg: float = 0.5, fine_window_m: float = 2.0, temperature: float = 0.03,
-                 distinct_m: float = 4.0, margin_scale: float = 0.1) -> None:
+    def __init__(
+        self,
+        min_range_m: float = 3.0,
+        max_range_m: float = 25.0,
+        max_lateral_m: float = 9.0,
+        coarse_step_deg: float = 2.0,
+        fine_step_deg: float = 0.5,
+        fine_window_m: float = 2.0,
+        temperature: float = 0.03,
+        distinct_m: float = 4.0,
+        margin_scale: float = 0.1,
+    ) -> None:
         self.min_range_m = min_range_m
         self.max_range_m = max_range_m
         self.max_lateral_m = max_lateral_m
@@ -75,8 +84,15 @@ class ClassicalMatcher:
         lateral = np.abs((u - K.cx) / K.fx * z)
         return ((z >= self.min_range_m) & (z <= self.max_range_m) & (lateral <= self.max_lateral_m)).astype(np.uint8)
 
-    def _template(self, q: Query, gray: np.ndarray, img_mask: np.ndarray, yaw: float, geo: frames.TileGeoref,
-                  sigma_px: float = 6.0):
+    def _template(
+        self,
+        q: Query,
+        gray: np.ndarray,
+        img_mask: np.ndarray,
+        yaw: float,
+        geo: frames.TileGeoref,
+        sigma_px: float = 6.0,
+    ):
         """Ground image mapped onto the tile grid ``geo`` for heading ``yaw``: (template, mask, bbox)."""
         A = np.vstack([geo.A_uv_from_xy, [0.0, 0.0, 1.0]])
         H = frames.H_pixel_from_ground(q.prior_xy, yaw, q.intrinsics.K, q.mount) @ np.linalg.inv(A)  # tile px -> img px
@@ -135,15 +151,20 @@ class ClassicalMatcher:
         # Coarse: half resolution, every heading of the prior's range.
         geo_c = frames.TileGeoref(geo.center_xy, geo.m_per_px * 2, geo.width // 2, geo.height // 2, geo.rotation_rad)
         sigma_m = self.NORM_SIGMA_M
-        tile_c = normalise(cv2.resize(tile_gray, (geo_c.width, geo_c.height), interpolation=cv2.INTER_AREA),
-                           sigma_px=sigma_m / geo_c.m_per_px)
+        tile_c = normalise(
+            cv2.resize(tile_gray, (geo_c.width, geo_c.height), interpolation=cv2.INTER_AREA),
+            sigma_px=sigma_m / geo_c.m_per_px,
+        )
         half_rng = math.radians(q.rotation_range_deg) / 2
         n_yaw = max(1, int(round(2 * half_rng / math.radians(self.coarse_step_deg)))) + 1
         yaws = q.prior_yaw_rad + np.linspace(-half_rng, half_rng, n_yaw) if n_yaw > 1 else np.array([q.prior_yaw_rad])
         half_c = int(math.ceil(q.search_range_m / 2 / geo_c.m_per_px))
         # The prior sits at the tile centre; offsets are relative to it.
         prior_uv_c = geo_c.uv_from_xy(q.prior_xy)
-        centre_c = (int(round(prior_uv_c[0] - (geo_c.width - 1) / 2)), int(round(prior_uv_c[1] - (geo_c.height - 1) / 2)))
+        centre_c = (
+            int(round(prior_uv_c[0] - (geo_c.width - 1) / 2)),
+            int(round(prior_uv_c[1] - (geo_c.height - 1) / 2)),
+        )
         sc = self._scores(q, gray, img_mask, tile_c, geo_c, yaws, centre_c, half_c, sigma_m / geo_c.m_per_px)
         best = np.unravel_index(int(np.argmax(sc)), sc.shape)
         yaw_c = float(yaws[best[0]])
@@ -154,9 +175,9 @@ class ClassicalMatcher:
         centre_f = (int(round(off_c[0] * 2)), int(round(off_c[1] * 2)))
         sf = self._scores(q, gray, img_mask, tile_f, geo, fine_yaws, centre_f, half_f, sigma_m / geo.m_per_px)
         bi, bv, bu = np.unravel_index(int(np.argmax(sf)), sf.shape)
-        du = parabola_offset(*sf[bi, bv, bu - 1:bu + 2]) if 0 < bu < sf.shape[2] - 1 else 0.0
-        dv = parabola_offset(*sf[bi, bv - 1:bv + 2, bu]) if 0 < bv < sf.shape[1] - 1 else 0.0
-        dy = parabola_offset(*sf[bi - 1:bi + 2, bv, bu]) if 0 < bi < len(fine_yaws) - 1 else 0.0
+        du = parabola_offset(*sf[bi, bv, bu - 1 : bu + 2]) if 0 < bu < sf.shape[2] - 1 else 0.0
+        dv = parabola_offset(*sf[bi, bv - 1 : bv + 2, bu]) if 0 < bv < sf.shape[1] - 1 else 0.0
+        dy = parabola_offset(*sf[bi - 1 : bi + 2, bv, bu]) if 0 < bi < len(fine_yaws) - 1 else 0.0
         off = np.array([bu - half_f + centre_f[0] + du, bv - half_f + centre_f[1] + dv])  # tile px from prior
         yaw = float(frames.wrap_pi(fine_yaws[bi] + dy * math.radians(self.fine_step_deg)))
         prior_uv = geo.uv_from_xy(q.prior_xy)
@@ -192,8 +213,8 @@ class ClassicalMatcher:
         prior_uv = geo.uv_from_xy(q.prior_xy)
         along = geo.uv_from_xy(q.prior_xy + np.array([math.cos(q.prior_yaw_rad), math.sin(q.prior_yaw_rad)])) - prior_uv
         along /= np.hypot(*along)
-        dv, du = np.mgrid[-half:half + 1, -half:half + 1]
-        disc = du ** 2 + dv ** 2 <= half ** 2
+        dv, du = np.mgrid[-half : half + 1, -half : half + 1]
+        disc = du**2 + dv**2 <= half**2
         row = np.clip(np.round(du * along[0] + dv * along[1]).astype(int) + half, 0, 2 * half)  # in the disc
         row_max = np.zeros(2 * half + 1)
         np.maximum.at(row_max, row[disc], w[disc])
@@ -202,7 +223,7 @@ class ClassicalMatcher:
         a0, b0 = max(0, u0), max(0, v0)
         a1, b1 = min(geo.width, u0 + win.shape[1]), min(geo.height, v0 + win.shape[0])
         if a1 > a0 and b1 > b0:
-            out[b0:b1, a0:a1] = win[b0 - v0:b1 - v0, a0 - u0:a1 - u0]
+            out[b0:b1, a0:a1] = win[b0 - v0 : b1 - v0, a0 - u0 : a1 - u0]
         return out
 
     def _probability(self, sc, half_c, centre_c, geo_c, geo):
@@ -227,7 +248,7 @@ class ClassicalMatcher:
         a0, b0 = max(0, u0), max(0, v0)
         a1, b1 = min(geo_c.width, u0 + n), min(geo_c.height, v0 + n)
         if a1 > a0 and b1 > b0:
-            full[b0:b1, a0:a1] = p[b0 - v0:b1 - v0, a0 - u0:a1 - u0]
+            full[b0:b1, a0:a1] = p[b0 - v0 : b1 - v0, a0 - u0 : a1 - u0]
         prob = cv2.resize(full, (geo.width, geo.height), interpolation=cv2.INTER_LINEAR)
         total = prob.sum()
         return (prob / total if total > 0 else prob), conf

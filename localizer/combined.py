@@ -1,47 +1,22 @@
 """Two or more localizers on one query, their probability maps multiplied: ``seed+classical``.
 
-The members fail in different ways. The seed's map is robust (it rarely puts its mass on the wrong
-road) but coarse: its read-out cells are 0.8 m in the CPU configuration, and its lateral error is
-0.4 m (median) under the filter. The classical matcher's map is sharp across the road (0.2 m
-median) but, where the mapped ground image matches some other stretch better, wrong by many metres
-(its lateral p90 12 m). Where both maps say something the product keeps the sharp peak inside the
-robust band; where the second's map misses the first's entirely, its floor makes the product fall
-back to the first's shape (the first member's map is the support, not floored: the order matters).
-On 150 test2 queries with a filter-like prior (0.5 m and 0.3 deg off, told +-20 m and +-1 deg):
-lateral < 1 m 81 % (seed), 72 % (classical), 97 % (the product); median 0.41 / 0.19 / 0.23 m, p90
-1.28 / 12.3 / 0.55 m. Flooring the seed's map as well (0.05) scored the same there; a lower floor
-on the classical's (0.02) let one of its outliers through (20.9 m), a higher one (0.1-0.5) refined
-less (lateral < 1 m 94-87 %).
+The members fail in different ways: the seed's map is robust (its mass rarely lies on the wrong road) but
+coarse (0.8 m read-out cells in the CPU configuration); the classical matcher's is sharp across the road but,
+where the mapped ground image matches another stretch better, wrong by many metres. The product keeps the sharp
+peak inside the robust band: the first member's map is the support (not floored; the order matters), every
+other member's is floored (``floor``) and multiplies it; members without a map (odometry, lm) add nothing.
 
-A member's map is smoothed (``smooth_m``, about its own cell size) and peak-normalised before the
-product; members without a map (odometry, lm) add nothing to it. The fix is the product's sub-pixel
-peak; its heading is that of the last member whose own fix lies within ``agree_m`` of that peak
-(the first member's if none does): a refining member found its heading with its position, and where
-its position is the product's its heading is the better one (test2, the paper's +-10 deg: heading
-< 1 deg 26 % for the seed, 69 % for the classical matcher, 52 % for the product; under the filter's
-+-1 deg neither moves far from the prior's, which the filter does not weigh: sim.fusion.make_fusion).
-Its confidence is the product map's mass within 2 m of the peak, as the seed's is of its own. The
-fix asks the particle filter to smooth its sharper map by 0.5 m (``Fix.map_sigma_m``; the filter's
-own 1.0 m suits the seed's 0.8 m cells): in closed control (20 routes x 1000 m, default scenario)
-lane departures 27 -> 19, steps departed 815 -> 575, lane offset p95 0.61 -> 0.54 m against 1.0 m.
+* Each member's map is smoothed (``smooth_m``, about its own cell size) and peak-normalised first.
+* The fix is the product's sub-pixel peak; its heading is that of the last member whose own fix lies within
+  ``agree_m`` of it (the first member's if none does): a refining member found its heading with its position.
+* Its confidence is the product's mass within ``confidence_radius_m`` of the peak; it asks the particle filter
+  to smooth the sharper map by ``map_sigma_m`` (``Fix.map_sigma_m``).
+* A member with a ``fine_window`` (the classical matcher) also matches at the tile's full resolution within
+  ``window_m`` of the prior: where across the road it peaks, each along-road row scaled to the same best value,
+  1 outside. The product is multiplied by ``1 + window_boost * window``, which sharpens the lateral position
+  near the prior and pulls nothing along the road.
 
-A member with a ``fine_window`` (the classical matcher) also matches at full resolution (0.2 m, the
-tile's, where the filter's particles lie; its coarse map's cells are 0.4 m) within ``window_m`` of
-the prior, at headings around the prior's: where across the road it peaks, each along-road row
-scaled to the same best value, 1 outside (see ``ClassicalMatcher.fine_window``). The product is
-multiplied by ``1 + window_boost * window``: it sharpens the lateral position where the prior is
-already close, as the filter's is, and pulls nothing along the road. On 150 test2 queries with the
-prior above, an earlier form of the window (raw values in a box, 0 outside) with boost 0 / 1 / 3 /
-10: lateral median 0.219 / 0.193 / 0.180 / 0.140 m, p90 0.52 / 0.44 / 0.43 / 0.40 m; but that one
-pulled fixes toward the prior (suburb and osm longitudinal p95 in the drift benchmark 0.94 -> 1.34
-and 0.64 -> 1.13 m). With the lateral-only window (boost 3; cvloop drift, consumer, filter), position
-median / p95 and longitudinal p95 against none: default 0.35 / 0.74, 0.57 -> 0.30 / 0.63, 0.50;
-suburb 0.43 / 1.04, 0.94 -> 0.35 / 0.90, 0.78; highway 0.28 / 0.88, 0.42 -> 0.26 / 0.93, 0.49; osm
-0.38 / 0.88, 0.64 -> 0.32 / 0.76, 0.59 m. In closed control (20 routes x 1000 m) no lane departure
-11 -> 13 of 20, lane departures 23 -> 8, steps departed 275 -> 110, lane offset p95 0.51 -> 0.40 m.
-Under the paper's protocol (test2, 300 queries, +-20 m, +-10 deg) it changes nothing: lateral /
-longitudinal / heading < 1 82.33 / 17.67 / 51.67 % against 82.33 / 17.67 / 52.00 %. About 10 ms a
-query after the classical fix, whose prepared images it reuses (``ClassicalMatcher._prepared``).
+The measurements behind ``floor``, ``map_sigma_m`` and ``window_boost`` are in ``docs/findings.md``.
 """
 
 from __future__ import annotations
@@ -49,7 +24,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from localizer.base import Fix, Localizer, Query
+from localizer.base import Fix, Localizer, Pose, Query, ask
 from localizer.classical import parabola_offset
 
 
@@ -103,7 +78,11 @@ class MapProduct:
                                 for x in fixes]}, map_sigma_m=self.map_sigma_m)
 
     def localize(self, q: Query) -> Fix:
-        fixes = [m.localize(q) for m in self.members]
+        return self.localize_with_truth(q, None)
+
+    def localize_with_truth(self, q: Query, truth: Pose | None) -> Fix:
+        """The product's fix; ``truth`` reaches the privileged members only (:func:`localizer.base.ask`)."""
+        fixes = [ask(m, q, truth) for m in self.members]
         windows = [m.fine_window(q, self.window_m) for m in self.members
                    if self.window_boost > 0 and hasattr(m, "fine_window")]
         return self.combine(q, fixes, windows)

@@ -2,7 +2,8 @@
 
 The ground features synthesised overhead at the estimated heading and zero translation are a
 template (with its visibility mask); it slides over the satellite features of the search window as
-a normalised cross-correlation, numerator and masked normaliser each one FFT correlation. Each score is divided by the satellite branch's uncertainty
+a normalised cross-correlation, numerator and masked normaliser each one FFT correlation. Each score is divided
+by the satellite branch's uncertainty
 U in (0, 1) at that location, the argmax is refined to sub-pixel by a quadratic fit, and the offset
 of the argmax from the window centre is the translation. Only the requested level is correlated.
 """
@@ -30,7 +31,7 @@ def masked_ncc(sat: torch.Tensor, template: torch.Tensor, mask: torch.Tensor, ra
     y0, x0 = cy - radius, cx - radius
     if y0 < 0 or x0 < 0 or y0 + h + 2 * radius > H or x0 + w + 2 * radius > W:
         raise ValueError("the search window does not fit in the satellite feature map")
-    win = sat[..., y0:y0 + h + 2 * radius, x0:x0 + w + 2 * radius]
+    win = sat[..., y0 : y0 + h + 2 * radius, x0 : x0 + w + 2 * radius]
     t = template * mask
     n = 2 * radius + 1
     num = _xcorr(win, t, n)  # [B, n, n]
@@ -40,7 +41,8 @@ def masked_ncc(sat: torch.Tensor, template: torch.Tensor, mask: torch.Tensor, ra
 
 
 def _xcorr(win: torch.Tensor, t: torch.Tensor, n: int) -> torch.Tensor:
-    """Valid cross-correlation summed over channels, by FFT: out[b, dy, dx] = sum win[b, :, y + dy, x + dx] t[b, :, y, x].
+    """Valid cross-correlation summed over channels, by FFT:
+    out[b, dy, dx] = sum win[b, :, y + dy, x + dx] t[b, :, y, x].
 
     The window is exactly template + n - 1 in each dimension, so the circular correlation has no wrap
     in the n x n valid part. Leading dimensions (before the channels) broadcast.
@@ -82,7 +84,7 @@ def uncertainty_guided(scores: torch.Tensor, uncertainty: torch.Tensor, radius: 
     """
     B, _, H, W = uncertainty.shape
     cy, cx = (H - 1) // 2, (W - 1) // 2
-    U = uncertainty[:, 0, cy - radius:cy + radius + 1, cx - radius:cx + radius + 1]
+    U = uncertainty[:, 0, cy - radius : cy + radius + 1, cx - radius : cx + radius + 1]
     return scores / U.clamp(min=1e-3)
 
 

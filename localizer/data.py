@@ -85,7 +85,13 @@ class PairGenerator:
         h, w = cfg.ground_hw
         ground = cv2.resize(ground, (w, h), interpolation=cv2.INTER_AREA)
         t = truth - prior  # east, north [m]
-        return ground, tile, cam.K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), np.array([-d_yaw, t[0], t[1]], np.float32)
+        return (
+            ground,
+            tile,
+            cam.K,
+            float(frames.wrap_pi(yaw + math.radians(d_yaw))),
+            np.array([-d_yaw, t[0], t[1]], np.float32),
+        )
 
     def batch(self, n: int) -> Batch:
         items = [self.sample() for _ in range(n)]
@@ -93,6 +99,10 @@ class PairGenerator:
         K0 = torch.as_tensor(items[0][2].K, dtype=torch.float32)
         K = scale_intrinsics(K0, w / items[0][2].width)
         to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
-        return Batch(to([i[0] for i in items]), to([i[1] for i in items]), K[None].repeat(n, 1, 1),
-                     torch.tensor([i[3] for i in items], dtype=torch.float32),
-                     torch.as_tensor(np.stack([i[4] for i in items])))
+        return Batch(
+            to([i[0] for i in items]),
+            to([i[1] for i in items]),
+            K[None].repeat(n, 1, 1),
+            torch.tensor([i[3] for i in items], dtype=torch.float32),
+            torch.as_tensor(np.stack([i[4] for i in items])),
+        )

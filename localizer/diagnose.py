@@ -73,10 +73,10 @@ def diagnose(model: SeedModel, batches) -> dict:
 
 
 def main(argv=None) -> int:
+    from errors import CvloopError
     from localizer.data import PairGenerator
     from localizer.protocol import SPLIT_WORLDS
     from localizer.train import model_from_checkpoint
-    from sim.errors import CvloopError
 
     ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")

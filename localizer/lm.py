@@ -6,7 +6,8 @@ Levenberg–Marquardt, coarse to fine. Here the features are the shipped seed mo
 same training as ``seed``), projected by the same geometry (no cross-view transformer, no dense
 search): residual r(p) = (F_gp(p) - F_s) * mask at each level 1/8, 1/4, 1/2; Jacobian by central
 differences in the three parameters (forward differences point the wrong way on these rough costs);
-damping ``lambda`` raised on a rejected step and lowered on an accepted one. The pose stays within the query's prior box (search range and rotation range).
+damping ``lambda`` raised on a rejected step and lowered on an accepted one. The pose stays within the query's
+prior box (search range and rotation range).
 """
 
 from __future__ import annotations
@@ -73,8 +74,15 @@ class LMLocalizer(SeedLocalizer):
 
         xy = np.asarray(q.tile_geo.center_xy, float) + p[1:].numpy().astype(float)
         # Confidence: how much of the residual the fit explained at the finest level (0 = none).
-        r0 = self._residual(fg[-1], fs[-1], scale_intrinsics(K, 1.0 / LEVELS[-1]), R_cv, t_vc,
-                            model._grid(LEVELS[-1], fg[-1].device, sat.shape[-1]), torch.tensor([yaw0, 0.0, 0.0]))
+        r0 = self._residual(
+            fg[-1],
+            fs[-1],
+            scale_intrinsics(K, 1.0 / LEVELS[-1]),
+            R_cv,
+            t_vc,
+            model._grid(LEVELS[-1], fg[-1].device, sat.shape[-1]),
+            torch.tensor([yaw0, 0.0, 0.0]),
+        )
         conf = float(np.clip(1.0 - cost / max(float(r0 @ r0), 1e-9), 0.0, 1.0))
         return Fix(xy, float(frames.wrap_pi(float(p[0]))), conf, None)
 

@@ -23,12 +23,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from errors import CvloopError
 from localizer.attention import GeometryGuidedCrossAttention
 from localizer.backbone import VGGUNet
 from localizer.correlation import masked_ncc, probability, subpixel_argmax, uncertainty_guided
 from localizer.pose_optimizer import NeuralPoseOptimizer
 from localizer.projection import overhead_grid, project_cells, sample_cells, scale_intrinsics
-from sim.errors import CvloopError
 
 LEVELS = (8, 4, 2)  # feature strides, coarse to fine
 
@@ -50,6 +50,14 @@ class SeedConfig:
     search_m: float = 20.0  # the correlation searches +- search_m (east and north)
     use_transformer: bool = True  # False: seed-gp (geometry projection only)
     use_uncertainty: bool = True  # False: seed-nounc
+    # What the pose optimizer sees at each update: "g2s", the cross-view transformer's F_g2s (and its
+    # decoder's finer levels) synthesised at the current pose; "gp", the plain geometry-projected ground
+    # features of that level (the public code's default optimizer, TransV1G2SP), the transformer then
+    # only in the translation read-out.
+    optimizer_input: str = "g2s"
+    # Each optimizer update bounded by tanh to +-(10 deg, 20 m) (True), or the head's linear output in
+    # those units (False, as the public code's Swin head).
+    update_cap: bool = True
     # Serving: a rotation search after the pose optimizer (``SeedModel.search_yaw``) over its yaw
     # +- yaw_search_deg in yaw_search_step_deg steps, on the correlation peak at yaw_search_level;
     # 0 = off (the paper's heading: the optimizer's last rotation).
@@ -58,6 +66,8 @@ class SeedConfig:
     yaw_search_level: int = 4
 
     def __post_init__(self) -> None:
+        if self.optimizer_input not in ("g2s", "gp"):
+            raise CvloopError(f"optimizer_input {self.optimizer_input!r}: 'g2s' or 'gp'")
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
             raise CvloopError(f"yaw search {self.yaw_search_deg} deg in {self.yaw_search_step_deg} deg steps at level "
                               f"{self.yaw_search_level}: a half range >= 0, a step > 0, a level of {list(LEVELS)}")
@@ -104,19 +114,47 @@ class SeedModel(nn.Module):
         self.attention = GeometryGuidedCrossAttention(4 * w, cfg.heads, cfg.radius) if cfg.use_transformer else None
         chans = {8: 4 * w, 4: 2 * w, 2: w}
         # Decoder: lift F_g2s to the finer levels, with that level's GP features beside it.
-        self.lift = nn.ModuleDict({str(lv): nn.Sequential(nn.Conv2d(chans[lv * 2] + chans[lv], chans[lv], 3, padding=1),
-                                                          nn.ReLU(inplace=True), nn.Conv2d(chans[lv], chans[lv], 3, padding=1))
-                                   for lv in (4, 2)})
+        self.lift = nn.ModuleDict(
+            {
+                str(lv): nn.Sequential(
+                    nn.Conv2d(chans[lv * 2] + chans[lv], chans[lv], 3, padding=1),
+                    nn.ReLU(inplace=True),
+                    nn.Conv2d(chans[lv], chans[lv], 3, padding=1),
+                )
+                for lv in (4, 2)
+            }
+        )
         # The optimizer at 1/2 embeds with stride 2 (its map is 4x the 1/4 level's).
-        self.optimizers = nn.ModuleDict({str(lv): NeuralPoseOptimizer(chans[lv], cfg.optimizer_dim, 2, cfg.heads // 2 or 1,
-                                                                      cfg.window, stride=2 if lv == 2 else 1)
-                                         for lv in LEVELS})
+        self.optimizers = nn.ModuleDict(
+            {
+                str(lv): NeuralPoseOptimizer(
+                    chans[lv],
+                    cfg.optimizer_dim,
+                    2,
+                    cfg.heads // 2 or 1,
+                    cfg.window,
+                    stride=2 if lv == 2 else 1,
+                    capped=cfg.update_cap,
+                )
+                for lv in LEVELS
+            }
+        )
 
     # -- synthesis -------------------------------------------------------------------------------
     def _grid(self, level: int, device, sat_px: int | None = None) -> torch.Tensor:
         """The overhead grid of a level for a satellite input of ``sat_px`` (default: the config's)."""
         n = (sat_px or self.cfg.sat_px) // level
         return overhead_grid(n, n, self.cfg.sat_m_per_px * level, device=device)
+
+    def project(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None = None):
+        """The plain geometry-projected ground features of one level at pose (yaw, t), unit length per
+        seen cell: (features [B, C, n, n], mask [B, 1, n, n])."""
+        feat = fg[LEVELS.index(level)]
+        u, v, z = project_cells(
+            scale_intrinsics(K, 1.0 / level), R_cv, t_vc, yaw, t, self._grid(level, feat.device, sat_px)
+        )
+        gp, mask = sample_cells(feat, u, v, z)
+        return F.normalize(gp, dim=1) * mask, mask
 
     def synthesize(self, fg, K, R_cv, t_vc, yaw, t, upto: int, sat_px: int | None = None):
         """F_g2s at levels 8 .. ``upto`` for pose (yaw, t): dict level -> (features, mask)."""
@@ -143,8 +181,20 @@ class SeedModel(nn.Module):
         return out
 
     # -- forward -----------------------------------------------------------------------------------
-    def forward(self, ground, sat, K, R_cv, t_vc, yaw0, search_m: float | None = None, aux_levels: tuple = (),
-                score_yaw: torch.Tensor | None = None, probe: tuple | None = None, yaw_search: tuple | None = None):
+    def forward(
+        self,
+        ground,
+        sat,
+        K,
+        R_cv,
+        t_vc,
+        yaw0,
+        search_m: float | None = None,
+        aux_levels: tuple = (),
+        score_yaw: torch.Tensor | None = None,
+        probe: tuple | None = None,
+        yaw_search: tuple | None = None,
+    ):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
         the read-out translation [m] (east, north), ``prob`` [B, N, N], and ``level_scores`` (level ->
@@ -167,7 +217,10 @@ class SeedModel(nn.Module):
         poses = []
         for _ in range(cfg.iterations):
             for lv in LEVELS:
-                f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=S)[lv]
+                if cfg.optimizer_input == "gp":
+                    f, m = self.project(fg, K, R_cv, t_vc, yaw, t, lv, S)
+                else:
+                    f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=S)[lv]
                 s = fs[LEVELS.index(lv)]
                 d = self.optimizers[str(lv)]((f - s) * m, m)  # (dyaw deg, dx, dy)
                 yaw = yaw + torch.deg2rad(d[:, 0])
@@ -175,21 +228,40 @@ class SeedModel(nn.Module):
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
-        level_scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S,
-                                         (*aux_levels, LEVELS[-1]))
+        level_scores = self.level_scores(
+            fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S, (*aux_levels, LEVELS[-1])
+        )
         scores = level_scores.pop(LEVELS[-1])
         lv = LEVELS[-1]
         mpp = cfg.sat_m_per_px * lv
         best = subpixel_argmax(scores.detach())  # (du, dv) px
         t_hat = torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
-        out = {"poses": poses, "yaw": yaw, "scores": scores, "prob": probability(scores.detach()), "t": t_hat,
-               "level_scores": level_scores}
+        out = {
+            "poses": poses,
+            "yaw": yaw,
+            "scores": scores,
+            "prob": probability(scores.detach()),
+            "t": t_hat,
+            "level_scores": level_scores,
+        }
         if probe is not None:
             out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
         return out
 
-    def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,
-                   sat_px: int | None = None) -> torch.Tensor:
+    def search_yaw(
+        self,
+        fg,
+        fs,
+        us,
+        K,
+        R_cv,
+        t_vc,
+        yaw,
+        deltas_deg,
+        level: int,
+        search_m: float | None = None,
+        sat_px: int | None = None,
+    ) -> torch.Tensor:
         """A rotation search around ``yaw`` [B]: the candidate yaw + delta (``deltas_deg``, evenly spaced)
         whose correlation peak at ``level`` is highest, refined between its neighbours by a quadratic fit
         of the peak scores; [B]. The features are synthesised once, at ``yaw``; each candidate's are
@@ -220,9 +292,13 @@ class SeedModel(nn.Module):
         (``yaws`` [B, P] with ``t`` [B, 2]) and the satellite features, per level: level -> [B, P].
         At the true t, a feature that tells headings apart scores highest at the true yaw."""
         B, P = yaws.shape
-        rep = lambda x: x.repeat_interleave(P, 0)
-        syn = self.synthesize([rep(f) for f in fg], rep(K), R_cv, t_vc, yaws.reshape(-1), rep(t), upto=LEVELS[-1],
-                              sat_px=sat_px)
+
+        def rep(x):
+            return x.repeat_interleave(P, 0)
+
+        syn = self.synthesize(
+            [rep(f) for f in fg], rep(K), R_cv, t_vc, yaws.reshape(-1), rep(t), upto=LEVELS[-1], sat_px=sat_px
+        )
         out = {}
         for lv in LEVELS:
             f, m = syn[lv]
@@ -234,8 +310,19 @@ class SeedModel(nn.Module):
         mpp = self.cfg.sat_m_per_px * level
         return max(1, int(math.ceil((self.cfg.search_m if search_m is None else search_m) / mpp)))
 
-    def level_scores(self, fg, fs, us, K, R_cv, t_vc, yaw, search_m: float | None = None, sat_px: int | None = None,
-                     levels: tuple = (LEVELS[-1],)) -> dict:
+    def level_scores(
+        self,
+        fg,
+        fs,
+        us,
+        K,
+        R_cv,
+        t_vc,
+        yaw,
+        search_m: float | None = None,
+        sat_px: int | None = None,
+        levels: tuple = (LEVELS[-1],),
+    ) -> dict:
         """Correlation scores [B, N, N] per level in ``levels``: the features synthesised at the estimated
         yaw and t = 0 slid over the satellite features. The finest level (the read-out) is
         uncertainty-guided when the configuration says so; the U map lives only there."""
@@ -253,12 +340,14 @@ class SeedModel(nn.Module):
         if h < 4:
             raise ValueError("the tile is too small for the search range")
         c0 = (n - h) // 2
-        tmpl, tm = f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h]
+        tmpl, tm = f[..., c0 : c0 + h, c0 : c0 + h], m[..., c0 : c0 + h, c0 : c0 + h]
         sat = fs[LEVELS.index(lv)]
         B = sat.shape[0]
         if f.shape[0] != B:  # several templates per query (a rotation search): the map transformed once
             P = f.shape[0] // B
-            scores = masked_ncc(sat[:, None], tmpl.reshape(B, P, *tmpl.shape[1:]), tm.reshape(B, P, *tm.shape[1:]), radius)
+            scores = masked_ncc(
+                sat[:, None], tmpl.reshape(B, P, *tmpl.shape[1:]), tm.reshape(B, P, *tm.shape[1:]), radius
+            )
             scores, us = scores.reshape(B * P, *scores.shape[2:]), us.repeat_interleave(P, 0)
         else:
             scores = masked_ncc(sat, tmpl, tm, radius)

@@ -75,14 +75,17 @@ class SwinBlock(nn.Module):
 
 
 class NeuralPoseOptimizer(nn.Module):
-    """Residual features [B, C, H, W] -> pose update [B, 3] = (d_yaw [deg], dx [m], dy [m])."""
+    """Residual features [B, C, H, W] -> pose update [B, 3] = (d_yaw [deg], dx [m], dy [m]): the head's
+    output in units of ``max_step``, bounded to +-``max_step`` by tanh when ``capped``."""
 
     def __init__(self, in_dim: int, dim: int = 64, depth: int = 2, heads: int = 4, window: int = 8,
-                 max_step: tuple[float, float, float] = (10.0, 20.0, 20.0), stride: int = 1) -> None:
+                 max_step: tuple[float, float, float] = (10.0, 20.0, 20.0), stride: int = 1,
+                 capped: bool = True) -> None:
         super().__init__()
         self.window = window
         self.embed = nn.Conv2d(in_dim, dim, 3, padding=1, stride=stride)  # stride > 1 for the large fine levels
         self.stride = stride
+        self.capped = capped
         self.blocks = nn.ModuleList([SwinBlock(dim, heads, window, shifted=i % 2 == 1) for i in range(depth)])
         self.head = nn.Sequential(nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, 3))
         nn.init.zeros_(self.head[-1].weight)
@@ -104,4 +107,5 @@ class NeuralPoseOptimizer(nn.Module):
             pooled = (x * mask).sum(dim=(2, 3)) / mask.sum(dim=(2, 3)).clamp(min=1.0)
         else:
             pooled = x.mean(dim=(2, 3))
-        return torch.tanh(self.head(pooled)) * self.max_step
+        out = self.head(pooled)
+        return (torch.tanh(out) if self.capped else out) * self.max_step

@@ -66,7 +66,9 @@ def project_to_overhead(feat: torch.Tensor, K: torch.Tensor, R_cv: torch.Tensor,
     return sample_cells(feat, *project_cells(K, R_cv, t_vc, yaw, t, grid_xy))
 
 
-def sample_cells(feat: torch.Tensor, u: torch.Tensor, v: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_cells(
+    feat: torch.Tensor, u: torch.Tensor, v: torch.Tensor, z: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ``feat`` at the cells' projections (u, v, z from :func:`project_cells`): (features, mask)."""
     B, _, Hg, Wg = feat.shape
     inside = (z > 0.1) & (u >= 0) & (u <= Wg - 1) & (v >= 0) & (v <= Hg - 1)
@@ -78,6 +80,9 @@ def sample_cells(feat: torch.Tensor, u: torch.Tensor, v: torch.Tensor, z: torch.
 
 def scale_intrinsics(K: torch.Tensor, factor: float) -> torch.Tensor:
     """Intrinsics of a feature map ``factor`` times the image's size (pixel-centre convention)."""
-    S = torch.tensor([[factor, 0.0, 0.5 * factor - 0.5], [0.0, factor, 0.5 * factor - 0.5], [0.0, 0.0, 1.0]],
-                     dtype=K.dtype, device=K.device)
+    S = torch.tensor(
+        [[factor, 0.0, 0.5 * factor - 0.5], [0.0, factor, 0.5 * factor - 0.5], [0.0, 0.0, 1.0]],
+        dtype=K.dtype,
+        device=K.device,
+    )
     return S @ K

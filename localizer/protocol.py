@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import frames
-from sim.errors import CvloopError
+from errors import CvloopError
 
 SPLIT_DIR = Path(__file__).resolve().parent / "splits"
 
@@ -162,7 +162,9 @@ def main(argv=None) -> int:
     import sys
 
     p = argparse.ArgumentParser(description=main.__doc__)
-    p.add_argument("--split", required=True, choices=sorted(SPLIT_WORLDS))
+    p.add_argument("--split", default="test2", choices=sorted(SPLIT_WORLDS),
+                   help="the split whose worlds, capture times and seed are used (default test2)")
+    p.add_argument("--world", default=None, help="draw on this world spec instead of the split's worlds")
     p.add_argument("--n", type=int, default=1000)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--shift-m", type=float, default=20.0)
@@ -174,7 +176,17 @@ def main(argv=None) -> int:
     seed = SPLIT_SEEDS[args.split] if args.seed is None else args.seed
     if not 0.0 <= args.junction_share <= 1.0:
         p.error(f"--junction-share {args.junction_share}: 0..1")
-    queries = make_split(args.split, args.n, seed, args.shift_m, args.rot_deg, junction_share=args.junction_share)
+    if args.n < 1 or args.seed is not None and args.seed < 0:
+        p.error(f"--n {args.n} / --seed {args.seed}: at least one query and a seed >= 0")
+    if args.world is not None and args.out is None:
+        p.error("--world: name the split file with --out")
+    worlds = None
+    if args.world is not None:
+        from sim.spec import parse_world_spec
+
+        worlds = [str(parse_world_spec(args.world))]
+    queries = make_split(args.split, args.n, seed, args.shift_m, args.rot_deg, worlds=worlds,
+                         junction_share=args.junction_share)
     out = Path(args.out) if args.out else SPLIT_DIR / f"{args.split}.json"
     command = "python -m localizer.protocol " + " ".join(sys.argv[1:] if argv is None else argv)
     print(save_split(out, args.split, queries, command, seed, args.shift_m, args.rot_deg))

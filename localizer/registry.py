@@ -1,16 +1,38 @@
-"""Localizers by name: ``make_localizer("classical")``."""
+"""Localizers by name: ``make_localizer("classical")``, a checkpoint, a map product, or anyone's plugin.
+
+A name is one of:
+
+* a built-in: ``odometry``, ``oracle``, ``classical``, ``lm``, ``seed``, ``seed-gp``, ``seed-nounc``;
+* a seed checkpoint path (``.pt``);
+* ``module.path:factory`` — a callable in an importable module (on ``sys.path``) that returns a localizer;
+* the name of an installed entry point of the group ``crossview_loop.localizers`` (its value is such a
+  ``module:factory``);
+* two or more names joined by ``+`` (their maps multiplied, :class:`localizer.combined.MapProduct`).
+
+A plugin or entry point may take keyword arguments after a ``?``: ``pkg.mod:make?threshold=0.3&mode=fast``
+(values are read as int, float, true / false, or else kept as text). The factory's result must have a
+``localize(query)`` method; its ``name`` labels the results (the spec itself where it has none). Worker
+processes and Ray tasks receive the name and build the localizer themselves, so a plugin works wherever a
+built-in does, provided its module is importable there.
+"""
 
 from __future__ import annotations
 
+import importlib
+import importlib.metadata
+from urllib.parse import parse_qsl
+
+from errors import CvloopError
 from localizer.base import Localizer, OdometryOnly, Oracle
-from sim.errors import CvloopError
 
 NAMES = ("odometry", "oracle", "classical")  # the baselines; "seed", "seed-gp", "seed-nounc" or a .pt path load a model
+MODELS = ("seed", "seed-gp", "seed-nounc", "lm")
+ENTRY_POINT_GROUP = "crossview_loop.localizers"
 
 
 def make_localizer(name: str, seed: int = 0) -> Localizer:
-    """The localizer ``name``; ``A+B`` (e.g. ``seed+classical``) multiplies its members' maps
-    (:class:`localizer.combined.MapProduct`), each smoothed by its ``map_smoothing_m`` (default 0.5 m)."""
+    """The localizer ``name`` (see the module doc); ``seed`` seeds the oracle's noise. ``A+B`` multiplies
+    its members' maps, each smoothed by its ``map_smoothing_m`` (default 0.5 m)."""
     if "+" in name:
         from localizer.combined import MapProduct
 
@@ -32,5 +54,93 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
         from localizer.seed import make_seed
 
         return make_seed(name)
-    raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES) + ['seed', 'seed-gp', 'seed-nounc', 'lm']} "
-                      "or a checkpoint path (.pt), or two or more joined by '+' (seed+classical)")
+    base, _, args = name.partition("?")
+    if ":" in base:
+        return _build(name, _import(name, base), args)
+    plugin = _entry_points().get(base)
+    if plugin is not None:
+        return _build(name, _load_entry_point(name, plugin), args)
+    raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES) + list(MODELS)}, a checkpoint path (.pt), "
+                      f"module.path:factory, an installed plugin ({sorted(_entry_points()) or 'none installed'}), "
+                      "or two or more joined by '+' (seed+classical)")
+
+
+def checkpoint_files(name: str) -> list:
+    """The model files the localizer ``name`` loads (Paths; none for a plugin or a baseline): a seed name's
+    shipped checkpoint, ``lm``'s (the seed's features), a ``.pt`` path, each member's for ``A+B``."""
+    from pathlib import Path
+
+    if "+" in name:
+        return [p for part in name.split("+") for p in checkpoint_files(part.strip())]
+    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+
+    model = "seed" if name == "lm" else name
+    path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if name.endswith(".pt") else None)
+    return [path] if path is not None and path.is_file() else []
+
+
+def _entry_points() -> dict:
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _import(spec: str, target: str):
+    module_name, _, attr = target.partition(":")
+    if not module_name or not attr:
+        raise CvloopError(f"localizer {spec!r}: a plugin is module.path:factory")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # any import failure of someone else's module is a user error here
+        raise CvloopError(f"localizer {spec!r}: cannot import {module_name!r} ({type(exc).__name__}: {exc})") from None
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise CvloopError(f"localizer {spec!r}: module {module_name!r} has no {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def _load_entry_point(spec: str, ep):
+    try:
+        return ep.load()
+    except Exception as exc:
+        raise CvloopError(f"localizer {spec!r}: its entry point {ep.value!r} does not load "
+                          f"({type(exc).__name__}: {exc})") from None
+
+
+def _value(text: str):
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def plugin_kwargs(spec: str, args: str) -> dict:
+    """The keyword arguments of a plugin spec's ``?k=v&k2=v2`` part."""
+    pairs = parse_qsl(args, keep_blank_values=True, strict_parsing=False) if args else []
+    if args and not pairs:
+        raise CvloopError(f"localizer {spec!r}: arguments are ?key=value&key=value")
+    return {k: _value(v) for k, v in pairs}
+
+
+def _build(spec: str, factory, args: str):
+    if not callable(factory):
+        raise CvloopError(f"localizer {spec!r}: {factory!r} is not callable")
+    kwargs = plugin_kwargs(spec, args)
+    try:
+        loc = factory(**kwargs)
+    except Exception as exc:
+        raise CvloopError(f"localizer {spec!r}: the factory raised {type(exc).__name__}: {exc}") from None
+    if not callable(getattr(loc, "localize", None)):
+        raise CvloopError(f"localizer {spec!r}: the factory returned {type(loc).__name__}, "
+                          "which has no localize(query)")
+    if not isinstance(getattr(loc, "name", None), str):
+        try:
+            loc.name = spec
+        except AttributeError:
+            raise CvloopError(f"localizer {spec!r}: its result has no name and takes none") from None
+    return loc

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -94,8 +93,8 @@ class SeedLocalizer:
 
 
 def make_seed(name_or_path: str) -> SeedLocalizer:
+    from errors import CvloopError
     from localizer.train import model_from_checkpoint
-    from sim.errors import CvloopError
 
     if name_or_path in SHIPPED:
         path = CHECKPOINT_DIR / SHIPPED[name_or_path]

@@ -5,7 +5,8 @@
 ``config.json``; ``train_log.csv`` gets a row per logged step; ``checkpoint.pt`` (model, optimizer,
 Kendall weights, step, generator state) is written atomically every ``checkpoint_every`` steps and
 at the end. ``--resume`` continues from it. Under ``torchrun`` (WORLD_SIZE > 1) every rank draws its
-own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes. An interrupt or SIGTERM stops after the step in flight and writes its checkpoint.
+own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes. An interrupt or SIGTERM
+stops after the step in flight and writes its checkpoint.
 """
 
 from __future__ import annotations
@@ -23,19 +24,23 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 import frames
+from errors import CvloopError
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel
 from localizer.projection import camera_matrices
 from localizer.protocol import SPLIT_WORLDS
-from sim.errors import CvloopError
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     steps: int = 20000
     batch: int = 4
-    lr: float = 1e-4  # decays linearly to lr_end
+    lr: float = 1e-4  # to lr_end over the run, by lr_schedule
     lr_end: float = 1e-5
+    # "linear": from lr to lr_end over ``steps``; "step": lr for the first ``lr_drop_frac`` of the steps,
+    # then lr_end (the public code: 1e-4 for its first epoch of five, then 1e-5).
+    lr_schedule: str = "linear"
+    lr_drop_frac: float = 0.2
     checkpoint_every: int = 200
     log_every: int = 10
     seed: int = 0
@@ -51,8 +56,8 @@ class TrainConfig:
     # A checkpoint whose weights (and Kendall weights) start this run instead of a random init; the
     # optimiser state and the step count start afresh; a relative path is relative to the config file.
     # The ablations and the shipped seed are fine-tuned this way from the base seed checkpoint
-    # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``, ``seed-rot.toml``): the modules an ablation removes are the
-    # only weights allowed to be missing or left over.
+    # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``, ``seed-rot.toml``): the modules an ablation
+    # removes are the only weights allowed to be missing or left over.
     init_from: str = ""
     # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's, as
     # the paper does) or "truth". With the estimate ~5 deg off, the features are rewarded for matching
@@ -83,18 +88,29 @@ class TrainConfig:
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
         lo, hi = self.rotation_negative_deg
         if self.rotation_negatives < 0 or not 0 < lo <= hi:
-            raise CvloopError(f"rotation_negatives {self.rotation_negatives} / rotation_negative_deg "
-                              f"{list(self.rotation_negative_deg)}: a count >= 0 and 0 < min <= max [deg]")
+            raise CvloopError(
+                f"rotation_negatives {self.rotation_negatives} / rotation_negative_deg "
+                f"{list(self.rotation_negative_deg)}: a count >= 0 and 0 < min <= max [deg]"
+            )
         if not 0.0 <= self.truth_lateral_m <= 5.0:
             raise CvloopError(f"truth_lateral_m {self.truth_lateral_m}: 0..5 m off the lane centreline")
         if not 0.0 <= self.near_junction_share <= 1.0 or self.near_junction_m <= 0.0:
-            raise CvloopError(f"near_junction_share {self.near_junction_share} / near_junction_m {self.near_junction_m}: "
-                              "a share 0..1 and metres > 0")
+            raise CvloopError(
+                f"near_junction_share {self.near_junction_share} / near_junction_m {self.near_junction_m}: "
+                "a share 0..1 and metres > 0"
+            )
+        if self.lr_schedule not in ("linear", "step") or not 0.0 < self.lr_drop_frac <= 1.0:
+            raise CvloopError(
+                f"lr_schedule {self.lr_schedule!r} / lr_drop_frac {self.lr_drop_frac}: 'linear' or "
+                "'step', and a fraction of the steps in (0, 1]"
+            )
         if self.triplet_at not in ("estimate", "truth"):
             raise CvloopError(f"triplet_at {self.triplet_at!r}: 'estimate' or 'truth'")
         if bad or LEVELS[-1] not in self.triplet_levels:
-            raise CvloopError(f"triplet_levels {list(self.triplet_levels)}: levels are {list(LEVELS)} and must "
-                              f"include the read-out level {LEVELS[-1]}")
+            raise CvloopError(
+                f"triplet_levels {list(self.triplet_levels)}: levels are {list(LEVELS)} and must "
+                f"include the read-out level {LEVELS[-1]}"
+            )
 
 
 @dataclass(frozen=True)
@@ -137,8 +153,18 @@ def load_config(name_or_path: str) -> Config:
 
 def save_checkpoint(path: Path, model, kendall, optim, step: int, cfg: Config, data_state: dict | None = None) -> None:
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "kendall": kendall.state_dict(), "optim": optim.state_dict(),
-                "step": step, "config": cfg.to_dict(), "data": data_state, "format": "crossview-loop seed v1"}, tmp)
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "kendall": kendall.state_dict(),
+            "optim": optim.state_dict(),
+            "step": step,
+            "config": cfg.to_dict(),
+            "data": data_state,
+            "format": "crossview-loop seed v1",
+        },
+        tmp,
+    )
     tmp.replace(path)
 
 
@@ -182,7 +208,9 @@ def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path) ->
     bad = [k for k in left_over + missing if not k.startswith(ablatable)]
     bad += [k for k in own if k in state and own[k].shape != state[k].shape]
     if bad:
-        raise CvloopError(f"init_from {path}: the checkpoint does not fit this model ({len(bad)} weights, e.g. {bad[0]!r})")
+        raise CvloopError(
+            f"init_from {path}: the checkpoint does not fit this model ({len(bad)} weights, e.g. {bad[0]!r})"
+        )
     model.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
     kendall.load_state_dict(ckpt["kendall"], strict=True)
     return left_over
@@ -207,9 +235,15 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     optim = torch.optim.Adam(params, lr=tc.lr)
     step = 0
     ckpt_path = out / "checkpoint.pt"
-    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + rank, run=tc.run,
-                        lateral_m=tc.truth_lateral_m, junction_share=tc.near_junction_share,
-                        junction_m=tc.near_junction_m)
+    gen = PairGenerator(
+        cfg.model,
+        list(tc.worlds),
+        seed=tc.seed * 1000 + rank,
+        run=tc.run,
+        lateral_m=tc.truth_lateral_m,
+        junction_share=tc.near_junction_share,
+        junction_m=tc.near_junction_m,
+    )
     if tc.init_from and not resume:
         init_weights(model, kendall, tc.init_from)
     if resume:
@@ -236,8 +270,24 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     with _StopBetweenSteps() as stop:
         try:
             while step < last:
-                step, row, n_seen = _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank,
-                                          log, ckpt_path, t0, n_seen, row)
+                step, row, n_seen = _step(
+                    net,
+                    model,
+                    kendall,
+                    optim,
+                    gen,
+                    cfg,
+                    step,
+                    R_cv,
+                    t_vc,
+                    world_size,
+                    rank,
+                    log,
+                    ckpt_path,
+                    t0,
+                    n_seen,
+                    row,
+                )
                 bar.update(1)
                 if stop.requested:
                     raise KeyboardInterrupt
@@ -294,8 +344,17 @@ def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) ->
     return torch.cat([yaw_true[:, None], wrong], dim=1), b.target[:, 1:]
 
 
-def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels,
-             triplet_at: str = "estimate", probe: tuple | None = None):
+def optimise(
+    net,
+    kendall,
+    optim,
+    b,
+    R_cv,
+    t_vc,
+    triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels,
+    triplet_at: str = "estimate",
+    probe: tuple | None = None,
+):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
     returns (loss, pose L1, correlation loss, {level: triplet, and "rot": the rotation term}). The
     triplet's correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at the
@@ -305,8 +364,10 @@ def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...]
     score_yaw = b.yaw0 + torch.deg2rad(b.target[:, 0]) if triplet_at == "truth" else None
     outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw, probe=probe)
     scores = {**outp["level_scores"], LEVELS[-1]: outp["scores"]}
-    per_level = {lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))
-                 for lv in triplet_levels}
+    per_level = {
+        lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))
+        for lv in triplet_levels
+    }
     lp = pose_l1(outp["poses"], b.target)
     lt = torch.stack(list(per_level.values())).mean()
     if probe is not None:
@@ -321,10 +382,26 @@ def optimise(net, kendall, optim, b, R_cv, t_vc, triplet_levels: tuple[int, ...]
     return loss, lp, lt, per_level
 
 
+def learning_rate(tc: TrainConfig, step: int) -> float:
+    """The learning rate of step ``step`` (0-based) under ``tc.lr_schedule``."""
+    if tc.lr_schedule == "step":
+        return tc.lr if step < tc.lr_drop_frac * tc.steps else tc.lr_end
+    return tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
+
+
 def _log_columns(tc: TrainConfig) -> list[str]:
     rot = ["triplet_rot"] if tc.rotation_negatives else []
-    return ["step", "loss", "pose_l1", "triplet", *[f"triplet_{lv}" for lv in tc.triplet_levels], *rot, "lr",
-            "samples_per_s", "wall_s"]
+    return [
+        "step",
+        "loss",
+        "pose_l1",
+        "triplet",
+        *[f"triplet_{lv}" for lv in tc.triplet_levels],
+        *rot,
+        "lr",
+        "samples_per_s",
+        "wall_s",
+    ]
 
 
 def _open_log(log: Path, columns: list[str]) -> None:
@@ -346,7 +423,7 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     """One optimisation step (+ its log row and periodic checkpoint)."""
     tc = cfg.train
     b = gen.batch(tc.batch)
-    lr = tc.lr + (tc.lr_end - tc.lr) * step / max(1, tc.steps - 1)
+    lr = learning_rate(tc, step)
     for g in optim.param_groups:
         g["lr"] = lr
     probe = None
@@ -359,9 +436,16 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):
         el = time.perf_counter() - t0
-        row = {"step": step, "loss": float(loss.detach()), "pose_l1": float(lp.detach()), "triplet": float(lt.detach()),
-               **{f"triplet_{lv}": float(v.detach()) for lv, v in per_level.items()},
-               "lr": lr, "samples_per_s": n_seen * world_size / el, "wall_s": el}
+        row = {
+            "step": step,
+            "loss": float(loss.detach()),
+            "pose_l1": float(lp.detach()),
+            "triplet": float(lt.detach()),
+            **{f"triplet_{lv}": float(v.detach()) for lv, v in per_level.items()},
+            "lr": lr,
+            "samples_per_s": n_seen * world_size / el,
+            "wall_s": el,
+        }
         with log.open("a") as fh:
             fh.write(",".join(f"{row[k]:.6g}" for k in _log_columns(tc)) + "\n")
     if rank == 0 and step % tc.checkpoint_every == 0:
@@ -372,12 +456,30 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
 def train_command(args) -> int:
     cfg = load_config(args.config)
     out = Path(args.out)
+    if getattr(args, "overfit", None) is not None:
+        from localizer.overfit import overfit
+
+        if args.overfit < 1 or args.minutes <= 0 or args.overfit_shift_m < 0 or args.overfit_rot_deg < 0:
+            raise CvloopError(f"--overfit {args.overfit} --minutes {args.minutes} --overfit-shift-m "
+                              f"{args.overfit_shift_m} --overfit-rot-deg {args.overfit_rot_deg}: at least one pair, "
+                              "a time > 0 and prior widths >= 0")
+        r = overfit(cfg, args.overfit, out, minutes=args.minutes, progress=not args.quiet,
+                    shift_m=args.overfit_shift_m, rot_deg=args.overfit_rot_deg)
+        print(
+            f"overfit {args.overfit} pairs, step {r['step']} ({r['wall_s'] / 60:.1f} min): heading < 1 deg "
+            f"{r['heading_within_1deg']:.1f} %, lateral < 1 m {r['lateral_within_1m']:.1f} %, longitudinal < 1 m "
+            f"{r['longitudinal_within_1m']:.1f} % -> {'reached' if r['reached'] else 'NOT reached'} "
+            f"({r['target_share']:g} % on both); {out / 'overfit.csv'}"
+        )
+        return 0
     if args.resume and not (out / "checkpoint.pt").exists():
         raise CvloopError(f"--resume: no checkpoint in {out}")
     row, _ = train(cfg, out, resume=args.resume, progress=not args.quiet, until=args.until)
     if row:
-        print(f"step {row['step']}: loss {row['loss']:.4f} ({row['samples_per_s']:.2f} samples/s); "
-              f"checkpoint {out / 'checkpoint.pt'}")
+        print(
+            f"step {row['step']}: loss {row['loss']:.4f} ({row['samples_per_s']:.2f} samples/s); "
+            f"checkpoint {out / 'checkpoint.pt'}"
+        )
     return 0
 
 
@@ -415,8 +517,13 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(prog="python -m localizer.train", description="export a checkpoint to ship")
     ap.add_argument("src")
     ap.add_argument("dst")
-    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="a serving field of the model configuration, e.g. yaw_search_deg=5 (repeatable)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a serving field of the model configuration, e.g. yaw_search_deg=5 (repeatable)",
+    )
     a = ap.parse_args()
     sets = {}
     for kv in a.set:

@@ -12,7 +12,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sim.errors import CvloopError
+from errors import CvloopError
 from sim.sensors import GroundConditions, SatelliteCapture
 from sim.spec import parse_world_spec
 

@@ -149,7 +149,8 @@ class RouteFollower:
     def __init__(self, pieces: list[np.ndarray], lane_width_m: float, dt_s: float = 0.1,
                  internal: list[bool] | None = None) -> None:
         from highway_env.road.lane import PolyLaneFixedWidth
-        from highway_env.road.road import Road, RoadNetwork as HwNetwork
+        from highway_env.road.road import Road
+        from highway_env.road.road import RoadNetwork as HwNetwork
 
         self.dt_s, self.lane_width_m = dt_s, lane_width_m
         self.internal = list(internal) if internal is not None else [False] * len(pieces)

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 import frames
-from sim.fusion import FixReport
+from interfaces import Fix, Query
 from sim.loop import LoopCore, Observation, StepInfo
 
 BIG = 1e6
@@ -39,7 +39,15 @@ class CrossViewLoopEnv(gym.Env):
     - ``prior``: ``Box((3,), float64)`` current estimate (x [m], y [m], yaw [rad]);
     - ``odometry``: ``Box((3,), float64)`` measured since the last step (forward [m], left [m],
       yaw [rad]) in the vehicle frame;
-    - ``fix_due``: ``Discrete(2)``.
+    - ``fix_due``: ``Discrete(2)``;
+    - ``intrinsics``: ``Box((6,), float64)`` the ground camera's (fx, fy, cx, cy [px], width, height [px]);
+    - ``mount``: ``Box((5,), float64)`` its mount on the vehicle (forward, left, height [m], pitch, roll
+      [rad]);
+    - ``time_s``: ``Box((1,), float64)`` the simulation time [s];
+    - ``prior_range``: ``Box((2,), float64)`` the widths the truth lies within around ``prior``: search
+      range [m] (east and north, full width) and rotation range [deg] (full width).
+    :meth:`CrossViewLoopEnv.query` turns an observation with a fix due into the :class:`interfaces.Query`
+    a localizer takes, from these fields alone.
 
     ## Action Space
     ``Box((4,), float32)``: (dx [m], dy [m], dyaw [rad], confidence [0, 1]) — the fix as a
@@ -95,7 +103,8 @@ class CrossViewLoopEnv(gym.Env):
             "ground": spaces.Box(0, 255, (K.height, K.width, 3), np.uint8),
             "tile": spaces.Box(0, 255, (S, S, 3), np.uint8),
             "tile_center": box(2), "tile_m_per_px": spaces.Box(0.0, 10.0, (1,), np.float64),
-            "prior": box(3), "odometry": box(3), "fix_due": spaces.Discrete(2)})
+            "prior": box(3), "odometry": box(3), "fix_due": spaces.Discrete(2),
+            "intrinsics": box(6), "mount": box(5), "prior_range": box(2), "time_s": box(1)})
         fix_box = spaces.Box(np.array([-1000, -1000, -math.pi, 0], np.float32),
                              np.array([1000, 1000, math.pi, 1], np.float32))
         self.with_map = sc.localization.fusion == "filter"
@@ -105,6 +114,11 @@ class CrossViewLoopEnv(gym.Env):
             if self.with_map else fix_box
         self._last: Observation | None = None
         self._steps = 0
+        cam = self.core.camera
+        m = cam.mount
+        self._intrinsics = np.array([K.fx, K.fy, K.cx, K.cy, K.width, K.height], np.float64)
+        self._mount = np.array([m.forward_m, m.left_m, m.height_m, m.pitch_rad, m.roll_rad], np.float64)
+        self._prior_range = np.array([sc.prior.search_range_m, sc.prior.rotation_noise_for(sc.localization.fusion)])
 
     def _obs(self, o: Observation) -> dict:
         sp = self.observation_space
@@ -115,7 +129,22 @@ class CrossViewLoopEnv(gym.Env):
         return {"ground": ground, "tile": tile, "tile_center": centre,
                 "tile_m_per_px": np.array([geo.m_per_px if geo else self.scenario.sensors.tile_m_per_px]),
                 "prior": np.array([o.prior.xy[0], o.prior.xy[1], o.prior.yaw_rad]),
-                "odometry": o.odometry.as_array(), "fix_due": int(o.fix_due)}
+                "odometry": o.odometry.as_array(), "fix_due": int(o.fix_due),
+                "intrinsics": self._intrinsics.copy(), "mount": self._mount.copy(),
+                "prior_range": self._prior_range.copy(), "time_s": np.array([o.time_s])}
+
+    @staticmethod
+    def query(obs: dict) -> Query:
+        """The localizer query of an observation (``obs["fix_due"]`` set): what a gym user hands a localizer."""
+        fx, fy, cx, cy, w, h = obs["intrinsics"]
+        fwd, left, height, pitch, roll = obs["mount"]
+        S = obs["tile"].shape[0]
+        geo = frames.TileGeoref(tuple(map(float, obs["tile_center"])), float(obs["tile_m_per_px"][0]), S, S)
+        prior = obs["prior"]
+        return Query(obs["ground"], obs["tile"], geo, prior[:2].copy(), float(prior[2]),
+                     frames.Intrinsics(int(w), int(h), float(fx), float(fy), float(cx), float(cy)),
+                     frames.CameraMount(float(fwd), float(left), float(height), float(pitch), float(roll)),
+                     float(obs["prior_range"][0]), float(obs["prior_range"][1]), float(obs["time_s"][0]))
 
     def _info(self, o: Observation, info: StepInfo) -> dict:
         d = info.as_dict()
@@ -149,8 +178,8 @@ class CrossViewLoopEnv(gym.Env):
         fix = None
         if self._last is not None and self._last.fix_due:
             p = self._last.prior
-            fix = FixReport(p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]), prob,
-                            self._last.tile_geo, sigma)
+            fix = Fix(p.xy + a[:2], float(frames.wrap_pi(p.yaw_rad + a[2])), float(a[3]), prob,
+                      tile_geo=self._last.tile_geo, map_sigma_m=sigma)
         o, info, done = self.core.step(fix)
         self._last = o
         self._steps += 1

@@ -12,7 +12,7 @@ odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the curr
   turned the heading by the bias times 60 s, 3 deg for the consumer gyro, and the drive after it
   went off sideways). The measurement model is the localizer's probability map on the tile grid
   (smoothed by ``FilterParams.map_sigma_m``, 1.0 m for the seed's 0.8 m cells, or by what the fix
-  asks, ``FixReport.map_sigma_m``: 0.5 m for the sharper maps of localizer.combined; normalised to
+  asks, ``Fix.map_sigma_m``: 0.5 m for the sharper maps of localizer.combined; normalised to
   its peak) times a Gaussian on the fix's heading, as one inlier term beside an outlier floor:
   ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a whole (a wrong place
   comes with a wrong heading), so a fix whose map misses every particle says nothing about their
@@ -39,33 +39,13 @@ import cv2
 import numpy as np
 
 import frames
+from interfaces import Fix, Pose
 from sim.odometry import OdometryParams, OdometryStep, apply_increment
 
 
 class FusionMode(str, enum.Enum):
     REPLACE = "replace"
     FILTER = "filter"
-
-
-@dataclass
-class Pose:
-    xy: np.ndarray
-    yaw_rad: float
-
-    def copy(self) -> "Pose":
-        return Pose(np.asarray(self.xy, float).copy(), float(self.yaw_rad))
-
-
-@dataclass(frozen=True)
-class FixReport:
-    """A localizer's answer to one due fix, as the loop consumes it."""
-
-    xy: np.ndarray  # [2] m
-    yaw_rad: float
-    confidence: float  # [0, 1]
-    prob: np.ndarray | None = None  # [S, S] on the tile grid of ``tile_geo`` (sums to 1), or None
-    tile_geo: frames.TileGeoref | None = None
-    map_sigma_m: float | None = None  # the localizer's smoothing for its map (None: FilterParams.map_sigma_m)
 
 
 class Replace:
@@ -81,7 +61,7 @@ class Replace:
     def predict(self, inc: OdometryStep, dt_s: float) -> None:
         self._pose = Pose(*apply_increment(self._pose.xy, self._pose.yaw_rad, inc))
 
-    def update(self, fix: FixReport) -> None:
+    def update(self, fix: Fix) -> None:
         self._pose = Pose(np.asarray(fix.xy, float).copy(), float(frames.wrap_pi(fix.yaw_rad)))
 
 
@@ -109,7 +89,7 @@ class FilterParams:
     # range no wider than that Gaussian around the filter's own (see make_fusion): their heading is then
     # the filter's, handed back, and weighing it counts the filter's belief twice.
     weigh_heading: bool = True
-    # Smooth a fix's map by the fix's own FixReport.map_sigma_m where it gives one (False: map_sigma_m for all).
+    # Smooth a fix's map by the fix's own Fix.map_sigma_m where it gives one (False: map_sigma_m for all).
     fix_map_sigma: bool = True
 
 
@@ -161,7 +141,7 @@ class ParticleFilter:
         self._pose = None
 
     # -- measurement -----------------------------------------------------------------------------
-    def likelihood(self, fix: FixReport) -> np.ndarray:
+    def likelihood(self, fix: Fix) -> np.ndarray:
         """[n] in [floor, 1]: the fix's likelihood at each particle (see the module's docstring)."""
         place = self._position_inlier(fix)
         if not self.p.weigh_heading:
@@ -174,7 +154,7 @@ class ParticleFilter:
     def _floored(self, inlier: np.ndarray) -> np.ndarray:
         return self.p.floor + (1.0 - self.p.floor) * np.clip(inlier, 0.0, 1.0)
 
-    def _position_inlier(self, fix: FixReport) -> np.ndarray:
+    def _position_inlier(self, fix: Fix) -> np.ndarray:
         """[n]: the (smoothed, peak-normalised) map at each particle (a Gaussian around a fix without one)."""
         p = self.p
         if fix.prob is None or fix.tile_geo is None or not np.any(fix.prob > 0):
@@ -192,11 +172,11 @@ class ParticleFilter:
                             borderValue=0.0).ravel().astype(float)
         return lik
 
-    def _heading_inlier(self, fix: FixReport) -> np.ndarray:
+    def _heading_inlier(self, fix: Fix) -> np.ndarray:
         d = frames.wrap_pi(self.yaw - fix.yaw_rad)
         return np.exp(-0.5 * (d / math.radians(self.p.yaw_sigma_deg)) ** 2)
 
-    def update(self, fix: FixReport) -> None:
+    def update(self, fix: Fix) -> None:
         c = float(np.clip(fix.confidence, 0.0, 1.0))
         if c <= 0.0:
             return  # no answer

@@ -1,7 +1,11 @@
 """The closed loop's pure core: SUMO motion -> drifting odometry -> estimate -> sensors -> fixes.
 
-:class:`LoopCore` knows nothing of gymnasium (that adapter is :mod:`sim.env`) nor of localizers
-(the benchmark runner calls one when a fix is due and hands the result back to :meth:`LoopCore.step`).
+:class:`LoopCore` knows nothing of gymnasium (that adapter is :mod:`sim.env`) nor of localizers: when a
+fix is due, :meth:`LoopCore.query` is the request (an :class:`interfaces.Query`, without the truth), the
+benchmark runner asks a localizer and hands its :class:`interfaces.Fix` back to :meth:`LoopCore.step`.
+Each step returns a typed :class:`StepInfo` (truth, estimate, errors, the fix's own error); observers
+(:class:`LoopObserver`, e.g. the fusion log of :mod:`benchmarks.replay`) are called at every reset,
+odometry prediction and accepted fix.
 
 Per step (0.1 s of SUMO): the previous step's fix, if one was due and is confident enough, updates
 the estimate through the scenario's fusion (:mod:`sim.fusion`: replace it, or weigh a particle
@@ -28,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import frames
-from sim.fusion import FixReport, Pose, make_fusion
+from interfaces import Fix, Pose, Query
+from sim.fusion import ParticleFilter, make_fusion
 from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion, true_sideslip_mps
 from sim.sensors import GroundCamera, GroundConditions, GroundFrame, SatelliteCamera, SatelliteCapture
 from sim.spec import parse_world_spec
@@ -44,6 +49,7 @@ class Observation:
     prior: Pose  # the current estimate (what a fix starts from)
     odometry: OdometryStep  # measured since the previous step
     fix_due: bool
+    time_s: float = 0.0  # simulation time of this observation [s]
 
 
 @dataclass
@@ -59,6 +65,9 @@ class StepInfo:
     odometry_errors: tuple[float, float, float]
     fix_applied: bool | None = None  # None: no fix this step; True: accepted; False: rejected
     control: dict | None = None  # closed-control mode: lane_offset_m, lane_departure, off_road, collision
+    # The answered fix's own error (longitudinal m, lateral m, heading deg) against the truth when it was
+    # asked for, before fusion; None on steps without a fix.
+    fix_error: tuple[float, float, float] | None = None
 
     @property
     def position_error_m(self) -> float:
@@ -73,7 +82,23 @@ class StepInfo:
                 "distance_m": self.distance_m, "longitudinal_m": lon, "lateral_m": lat, "heading_deg": head,
                 "position_m": self.position_error_m, "odometry_longitudinal_m": blon, "odometry_lateral_m": blat,
                 "odometry_heading_deg": bhead, "fix_applied": self.fix_applied,
-                **({"control": self.control} if self.control is not None else {})}
+                **({"control": self.control} if self.control is not None else {}),
+                **({"fix_error": self.fix_error} if self.fix_error is not None else {})}
+
+
+class LoopObserver:
+    """Called by :class:`LoopCore` at each episode's reset (with its fusion, just reset), at each odometry
+    prediction (the increment and its duration [s]) and with each fix the fusion takes. No-ops here:
+    subclasses override what they need."""
+
+    def on_reset(self, fusion) -> None:
+        pass
+
+    def on_predict(self, inc: OdometryStep, dt_s: float) -> None:
+        pass
+
+    def on_update(self, fix: Fix) -> None:
+        pass
 
 
 @dataclass
@@ -118,6 +143,7 @@ class LoopCore:
     world: World | None = None
     images: str = "always"
     counts: FixCounts = field(default_factory=FixCounts)
+    observers: list = field(default_factory=list)  # LoopObserver instances
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -127,6 +153,7 @@ class LoopCore:
             self.camera, self.satellite = _cameras(self.world, sc.sensors.camera, sc.ground, sc.satellite)
         self.sim: TrafficSim | None = None
         self.route: Route | None = None
+        self.events = None  # closed control's ControlEvents of the episode (None in open control)
         self.dt_s = 0.1
 
     # -- episode -------------------------------------------------------------------------------
@@ -166,6 +193,8 @@ class LoopCore:
         # Only the filter draws from the episode's stream (replace-mode episodes stay as they were).
         frng = np.random.default_rng(rng.integers(2**63)) if sc.localization.fusion == "filter" else None
         self.fusion.reset(Pose(ego.xy.copy(), ego.yaw_rad), frng)
+        for o in self.observers:
+            o.on_reset(self.fusion)
         self.estimate = self.fusion.pose  # the start pose is known
         self.odometry_only = self.estimate.copy()
         self.counts = FixCounts()
@@ -175,15 +204,31 @@ class LoopCore:
         zero = OdometryStep(0.0, 0.0, 0.0)
         return self._observe(zero), self._info(None)
 
-    def step(self, fix: FixReport | None) -> tuple[Observation, StepInfo, bool]:
+    def query(self, obs: Observation) -> Query:
+        """The fix request of an observation with a fix due: its ground image and tile, the prior (the
+        estimate), the camera, the prior's stated widths and the sim time; never the truth."""
+        if not obs.fix_due or obs.ground is None:
+            raise ValueError("no fix is due at this observation")
+        sc = self.scenario
+        return Query(obs.ground.image, obs.tile, obs.tile_geo, obs.prior.xy.copy(), float(obs.prior.yaw_rad),
+                     self.camera.K, self.camera.mount, sc.prior.search_range_m,
+                     sc.prior.rotation_noise_for(sc.localization.fusion), time_s=obs.time_s)
+
+    def particles_xy(self) -> np.ndarray | None:
+        """The particle filter's particle positions [n, 2] m (None under replace)."""
+        return self.fusion.xy if isinstance(self.fusion, ParticleFilter) else None
+
+    def step(self, fix: Fix | None) -> tuple[Observation, StepInfo, bool]:
         """Advance one step. ``fix`` answers the previous observation's due fix (its map, if any, on
-        that observation's tile grid).
+        that observation's tile grid, which the core fills in as ``tile_geo`` where the fix has none).
 
         Returns (observation, info, done); done once the ego has reached the end of its route (or, in
         closed control, has left the road).
         """
-        applied = None
+        applied = fix_error = None
         if self.fix_due and fix is not None:
+            ego = self._ego  # the truth when the fix was asked for
+            fix_error = tuple(float(e) for e in frames.pose_errors(fix.xy, fix.yaw_rad, ego.xy, ego.yaw_rad))
             self.counts.attempted += 1
             # Replace gates on the confidence; the filter weighs every fix by its map (a map that is long
             # along the road carries the lateral position even when its peak is weak; see sim.fusion).
@@ -192,6 +237,8 @@ class LoopCore:
                 if fix.prob is not None and fix.tile_geo is None:
                     fix = dataclasses.replace(fix, tile_geo=self._tile_geo)
                 self.fusion.update(fix)
+                for o in self.observers:
+                    o.on_update(fix)
                 self.estimate = self.fusion.pose
                 self.counts.accepted += 1
                 applied = True
@@ -204,13 +251,15 @@ class LoopCore:
         ego, done = self._drive(prev) if self.closed else self._follow_sumo()
         if ego is None:
             self.fix_due = False
-            return self._observe(OdometryStep(0.0, 0.0, 0.0), render=False), self._info(applied), True
+            return self._observe(OdometryStep(0.0, 0.0, 0.0), render=False), self._info(applied, fix_error), True
         self._ego = ego
         v, w = true_motion(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s)
         side = true_sideslip_mps(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s) if self.closed else 0.0
         inc = self.odometry.measure(v, w, self.dt_s, side)
         self._last_inc = inc
         self.fusion.predict(inc, self.dt_s)
+        for o in self.observers:
+            o.on_predict(inc, self.dt_s)
         self.estimate = self.fusion.pose
         self.odometry_only = Pose(*apply_increment(self.odometry_only.xy, self.odometry_only.yaw_rad, inc))
         self._since_fix_m += abs(inc.forward_m)
@@ -218,7 +267,7 @@ class LoopCore:
         every_m, every_s = self._fix_spacing_m(), self.scenario.localization.every_s
         self.fix_due = (every_m > 0 and self._since_fix_m >= every_m) or \
                        (every_s > 0 and self._since_fix_s >= every_s - 1e-9)
-        return self._observe(inc), self._info(applied), done
+        return self._observe(inc), self._info(applied, fix_error), done
 
     def _fix_spacing_m(self) -> float:
         """The odometry distance between fixes here (0: none by distance): ``every_m``, or ``turn_every_m``
@@ -289,16 +338,26 @@ class LoopCore:
             ego: EgoState = self._ego
             ground = self.camera.render(ego.xy, ego.yaw_rad, traffic=self.sim.traffic_around(), rng=self._rng)
             s = self.scenario.sensors
-            centre = self.estimate.xy if s.tile_snap_m <= 0 else np.round(self.estimate.xy / s.tile_snap_m) * s.tile_snap_m
+            snap = s.tile_snap_m
+            centre = self.estimate.xy if snap <= 0 else np.round(self.estimate.xy / snap) * snap
             tile, geo = self.satellite.tile(centre, s.tile_px, s.tile_m_per_px)
             self._tile_geo = geo
-        return Observation(ground, tile, geo, self.estimate.copy(), inc, self.fix_due)
+        return Observation(ground, tile, geo, self.estimate.copy(), inc, self.fix_due, float(self._ego.time_s))
 
-    def _info(self, applied) -> StepInfo:
+    def _info(self, applied, fix_error=None) -> StepInfo:
         ego = self._ego
         truth = Pose(ego.xy.copy(), ego.yaw_rad)
         err = frames.pose_errors(self.estimate.xy, self.estimate.yaw_rad, truth.xy, truth.yaw_rad)
         berr = frames.pose_errors(self.odometry_only.xy, self.odometry_only.yaw_rad, truth.xy, truth.yaw_rad)
-        return StepInfo(ego.time_s, truth, self.estimate.copy(), self.odometry_only.copy(), ego.distance_m,
-                        tuple(float(e) for e in err), tuple(float(e) for e in berr), applied,
-                        self._control if self.closed else None)
+        return StepInfo(
+            ego.time_s,
+            truth,
+            self.estimate.copy(),
+            self.odometry_only.copy(),
+            ego.distance_m,
+            tuple(float(e) for e in err),
+            tuple(float(e) for e in berr),
+            applied,
+            self._control if self.closed else None,
+            fix_error,
+        )

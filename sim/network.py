@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 import frames
-from sim.errors import NetworkBuildError
+from errors import NetworkBuildError
 from sim.paths import cache_dir, private_tmp, sumo_binary, sumo_tool_env
-from sim.spec import WorldKind, WorldSpec
+from sim.spec import WorldKind, WorldSpec, parse_bbox
 
 
 @dataclass
@@ -87,6 +87,11 @@ class Tree:
 class OsmFeatures:
     buildings: list[Building] = field(default_factory=list)
     trees: list[Tree] = field(default_factory=list)
+    # What the file had that could not be used as it is, by kind: buildings whose outline the file does not
+    # close (a node or a member missing: cut by the extract's edge), courtyards (inner rings) filled, building
+    # outlines replaced by their building:part pieces, tree-row stretches broken by missing nodes.
+    skipped: dict = field(default_factory=lambda: {"buildings_incomplete": 0, "courtyards_filled": 0,
+                                                   "outlines_replaced_by_parts": 0, "tree_row_gaps": 0})
 
 
 def _run_tool(args: list[str], what: str) -> None:
@@ -118,6 +123,54 @@ def _netgenerate(spec: WorldSpec, out: Path) -> None:
         args += ["--rand", "--rand.iterations", str(spec.get("iterations")), "--rand.min-distance",
                  str(spec.get("min_m")), "--rand.max-distance", str(spec.get("max_m")), "-j", "priority"]
     _run_tool(args, "netgenerate")
+
+
+def osm_source(spec: WorldSpec) -> Path:
+    """The OSM XML file an OSM world is built from: its file (a .pbf converted), cropped to the spec's
+    ``bbox`` when it has one (:func:`crop_osm`)."""
+    src = osm_xml_path(Path(spec.get("path")))
+    bbox = spec.get("bbox")
+    return crop_osm(src, parse_bbox(bbox)) if bbox else src
+
+
+def crop_osm(src: Path, bbox: tuple[float, float, float, float]) -> Path:
+    """``src`` cut to ``bbox`` (W, S, E, N) as a bounding-box extract is: the nodes inside, every way with a
+    node inside (whole: its nodes outside stay referenced but absent, as in any extract), every relation
+    with a kept member. Cached by content and box; an empty crop is an error naming the box."""
+    import osmium
+
+    w, s, e, n = bbox
+    out = cache_dir("osm") / f"{src.stem}.{zlib.crc32(src.read_bytes()):08x}.{zlib.crc32(repr(bbox).encode()):08x}.osm"
+    if out.exists():
+        return out
+    inside: set[int] = set()
+    ways: set[int] = set()
+    try:
+        for obj in osmium.FileProcessor(str(src), osmium.osm.NODE | osmium.osm.WAY):
+            if obj.is_node():
+                if obj.location.valid() and w <= obj.location.lon <= e and s <= obj.location.lat <= n:
+                    inside.add(obj.id)
+            elif any(nd.ref in inside for nd in obj.nodes):
+                ways.add(obj.id)
+        if not inside:
+            raise NetworkBuildError(f"bbox {list(bbox)} holds no node of {src}")
+        tmp = private_tmp(out)
+        tmp.unlink(missing_ok=True)
+        with osmium.SimpleWriter(str(tmp)) as writer:
+            for obj in osmium.FileProcessor(str(src)):
+                if obj.is_node():
+                    keep = obj.id in inside
+                elif obj.is_way():
+                    keep = obj.id in ways
+                else:
+                    keep = any((m.type == "n" and m.ref in inside) or (m.type == "w" and m.ref in ways)
+                               for m in obj.members)
+                if keep:
+                    writer.add(obj)
+    except RuntimeError as exc:
+        raise NetworkBuildError(f"cannot read {src}: {exc}") from None
+    os.replace(tmp, out)
+    return out
 
 
 def osm_xml_path(path: Path) -> Path:
@@ -153,7 +206,7 @@ def _check_osm_readable(path: Path) -> None:
 
 
 def _netconvert_osm(spec: WorldSpec, out: Path) -> None:
-    src = osm_xml_path(Path(spec.get("path")))
+    src = osm_source(spec)
     _check_osm_readable(src)
     try:
         _run_tool([sumo_binary("netconvert"), "--osm-files", str(src), "-o", str(out),
@@ -262,10 +315,16 @@ def load_network(net_file: Path, what: str = "") -> RoadNetwork:
         e.has_opposite = (e.to_node, e.from_node) in pairs
     junctions = []
     for node in net.getNodes():
-        shape = np.array(node.getShape(), dtype=float).reshape(-1, 3 if node.getShape() and len(node.getShape()[0]) == 3 else 2)[:, :2] \
-            if node.getShape() else np.zeros((0, 2))
-        junctions.append(Junction(node.getID(), node.getType(), shape,
-                                  len(node.getIncoming()) + len(node.getOutgoing())))
+        shape = (
+            np.array(node.getShape(), dtype=float).reshape(
+                -1, 3 if node.getShape() and len(node.getShape()[0]) == 3 else 2
+            )[:, :2]
+            if node.getShape()
+            else np.zeros((0, 2))
+        )
+        junctions.append(
+            Junction(node.getID(), node.getType(), shape, len(node.getIncoming()) + len(node.getOutgoing()))
+        )
     (xmin, ymin), (xmax, ymax) = net.getBBoxXY()
     return RoadNetwork(Path(net_file), edges, junctions, (xmin, ymin, xmax, ymax), internal)
 
@@ -292,8 +351,12 @@ def _parse_height(tags) -> float | None:
     return None
 
 
-def read_osm_features(path: Path, net_file: Path, rng: np.random.Generator, style_height_m) -> OsmFeatures:
-    """Building footprints (heights from tags, else from ``style_height_m(rng)``) and trees of an OSM file.
+def read_osm_features(src: Path, net_file: Path, rng: np.random.Generator, style_height_m) -> OsmFeatures:
+    """Building footprints (heights from tags, else from ``style_height_m(rng)``) and trees of the OSM XML
+    file ``src`` (:func:`osm_source`), as a real extract has them: buildings from closed ways and from
+    multipolygon relations (their outer rings; a courtyard, an inner ring, is filled), ``building:part``
+    pieces in place of the outline they lie in, trees and tree rows; what the file leaves incomplete (a
+    node or a member beyond the extract's edge) is skipped and counted in ``OsmFeatures.skipped``.
 
     Coordinates are projected exactly as netconvert projected the roads (sumolib's convertLonLat2XY).
     """
@@ -302,35 +365,82 @@ def read_osm_features(path: Path, net_file: Path, rng: np.random.Generator, styl
 
     net = sumolib.net.readNet(str(net_file))
     feats = OsmFeatures()
-    src = osm_xml_path(Path(path))
+    skipped = feats.skipped
 
     def xy_of(lon, lat):
         return net.convertLonLat2XY(lon, lat)
 
+    def ring_xy(ring) -> np.ndarray | None:
+        pts = np.array([xy_of(nd.lon, nd.lat) for nd in ring], dtype=float)
+        if len(pts) < 4:
+            return None
+        pts = pts[:-1] if np.allclose(pts[0], pts[-1]) else pts
+        area2 = np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
+        return pts[::-1] if area2 < 0 else pts
+
+    candidates: set[int] = set()  # area ids (way id * 2, relation id * 2 + 1) that should give a building
+    assembled: set[int] = set()
+    outlines: list[Building] = []
+    parts: list[Building] = []
     try:
         fp = osmium.FileProcessor(str(src)).with_locations().with_areas()
         for obj in fp:
             tags = obj.tags
+            is_building = "building" in tags or "building:part" in tags
             if obj.is_node() and tags.get("natural") == "tree":
                 x, y = xy_of(obj.location.lon, obj.location.lat)
                 feats.trees.append(Tree(np.array([x, y]), float(rng.uniform(2.0, 4.5)), float(rng.uniform(6.0, 12.0))))
-            elif obj.is_area() and "building" in tags:
-                for ring in obj.outer_rings():
-                    pts = np.array([xy_of(n.lon, n.lat) for n in ring], dtype=float)
-                    if len(pts) < 4:
+            elif obj.is_way() and is_building and len(obj.nodes) >= 4 and obj.nodes[0].ref == obj.nodes[-1].ref:
+                candidates.add(obj.id * 2)
+            elif obj.is_relation() and is_building and tags.get("type") == "multipolygon":
+                candidates.add(obj.id * 2 + 1)
+            elif obj.is_area() and is_building:
+                assembled.add(obj.id)
+                for outer in obj.outer_rings():
+                    pts = ring_xy(outer)
+                    if pts is None:
                         continue
-                    pts = pts[:-1] if np.allclose(pts[0], pts[-1]) else pts
-                    area2 = np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
-                    if area2 < 0:
-                        pts = pts[::-1]
+                    skipped["courtyards_filled"] += sum(1 for _ in obj.inner_rings(outer))
                     h = _parse_height(tags)
-                    feats.buildings.append(Building(pts, h if h else float(style_height_m(rng))))
+                    b = Building(pts, h if h else float(style_height_m(rng)))
+                    (parts if "building:part" in tags and "building" not in tags else outlines).append(b)
             elif obj.is_way() and tags.get("natural") == "tree_row":
-                pts = np.array([xy_of(n.lon, n.lat) for n in obj.nodes], dtype=float)
-                for a, b in zip(pts[:-1], pts[1:]):
-                    n = max(1, int(np.linalg.norm(b - a) // 9.0))
-                    for t in np.arange(n) / n:
-                        feats.trees.append(Tree(a + t * (b - a), float(rng.uniform(2.0, 4.0)), float(rng.uniform(6.0, 11.0))))
+                run = []  # consecutive nodes with a location; a missing one breaks the row
+                for nd in list(obj.nodes) + [None]:
+                    if nd is not None and nd.location.valid():
+                        run.append(xy_of(nd.lon, nd.lat))
+                        continue
+                    skipped["tree_row_gaps"] += int(nd is not None)
+                    feats.trees.extend(_tree_row(np.array(run, float).reshape(-1, 2), rng))
+                    run = []
     except (RuntimeError, osmium.InvalidLocationError) as exc:
-        raise NetworkBuildError(f"cannot read OSM features of {path}: {exc}") from None
+        raise NetworkBuildError(f"cannot read OSM features of {src}: {exc}") from None
+    skipped["buildings_incomplete"] = len(candidates - assembled)
+    for b in outlines:
+        if any(_inside(b.footprint, part.footprint.mean(axis=0)) for part in parts):
+            skipped["outlines_replaced_by_parts"] += 1
+        else:
+            feats.buildings.append(b)
+    feats.buildings.extend(parts)
     return feats
+
+
+def _tree_row(pts: np.ndarray, rng) -> list[Tree]:
+    """Trees every ~9 m along a polyline [N, 2] (none for fewer than two points)."""
+    trees = []
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(1, int(np.linalg.norm(b - a) // 9.0))
+        for t in np.arange(n) / n:
+            trees.append(Tree(a + t * (b - a), float(rng.uniform(2.0, 4.0)), float(rng.uniform(6.0, 11.0))))
+    return trees
+
+
+def _inside(poly: np.ndarray, xy: np.ndarray) -> bool:
+    """Is ``xy`` inside the polygon [N, 2] (even-odd rule)?"""
+    x, y = float(xy[0]), float(xy[1])
+    xs, ys = poly[:, 0], poly[:, 1]
+    xs2, ys2 = np.roll(xs, -1), np.roll(ys, -1)
+    crosses = (ys > y) != (ys2 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        at = xs + (y - ys) * (xs2 - xs) / (ys2 - ys)
+    return bool(np.count_nonzero(crosses & (x < at)) % 2)

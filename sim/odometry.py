@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import frames
-from sim.errors import CvloopError
+from errors import CvloopError
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,9 @@ class OdometrySensor:
         ``sideslip_mps``: the reference point's sideways speed (the vehicle centre slides in tight
         turns of a bicycle model; the car knows it from its steering angle), scaled like the speed."""
         p = self.params
-        self.bias_rad_s += math.radians(p.bias_walk_dps_per_sqrt_s) * math.sqrt(dt_s) * float(self.rng.standard_normal())
+        self.bias_rad_s += (
+            math.radians(p.bias_walk_dps_per_sqrt_s) * math.sqrt(dt_s) * float(self.rng.standard_normal())
+        )
         v = speed_mps * (1.0 + self.scale) + p.speed_noise_mps * float(self.rng.standard_normal())
         if abs(speed_mps) < 1e-3:  # standing still: the wheel encoders do not tick (the gyro still drifts)
             v = 0.0

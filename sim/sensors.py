@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 import frames
-from sim import geometry2d as g2
 from sim import draw, raycast
+from sim import geometry2d as g2
 from sim.materials import CANOPY_COLOUR, COARSE_STEP, colorize, grain_amplitudes, palette, periodic_noise, smooth_noise
 from sim.world import CAR_CABIN_TOP_M, SolidKind, Solids, World, car_outlines, car_solids
 
@@ -77,7 +77,7 @@ class SatelliteCapture:
 
 
 def _check_common(c) -> None:
-    from sim.errors import CvloopError
+    from errors import CvloopError
 
     if c.season not in SEASONS:
         raise CvloopError(f"season={c.season!r} is not one of {list(SEASONS)}")
@@ -506,15 +506,39 @@ class GroundCamera:
         cam = xy + frames.rot2(yaw) @ np.array([self.mount.forward_m, self.mount.left_m])
         cyl, ell = s.cyl[ck], s.ell[ek]
         raycast.render_columns(
-            img, depth, ids, float(cam[0]), float(cam[1]), float(yaw), self.mount.height_m, self.K.fx, self.K.fy, cx, cy,
-            np.ascontiguousarray(verts, np.float64), new_start.astype(np.int64), counts.astype(np.int64),
-            z0.astype(np.float64), z1.astype(np.float64), colour.astype(np.float64), roof.astype(np.float64),
-            kind.astype(np.int64), pid, self._column_ranges(verts, new_start, counts, cam, yaw),
-            np.ascontiguousarray(cyl, np.float64), s.cyl_colour[ck].astype(np.float64), (1_000_000 + ck).astype(np.int64),
+            img,
+            depth,
+            ids,
+            float(cam[0]),
+            float(cam[1]),
+            float(yaw),
+            self.mount.height_m,
+            self.K.fx,
+            self.K.fy,
+            cx,
+            cy,
+            np.ascontiguousarray(verts, np.float64),
+            new_start.astype(np.int64),
+            counts.astype(np.int64),
+            z0.astype(np.float64),
+            z1.astype(np.float64),
+            colour.astype(np.float64),
+            roof.astype(np.float64),
+            kind.astype(np.int64),
+            pid,
+            self._column_ranges(verts, new_start, counts, cam, yaw),
+            np.ascontiguousarray(cyl, np.float64),
+            s.cyl_colour[ck].astype(np.float64),
+            (1_000_000 + ck).astype(np.int64),
             self._circle_ranges(cyl[:, :2], cyl[:, 2], cam, yaw),
-            np.ascontiguousarray(ell, np.float64), self._canopy[ek].astype(np.float64), (2_000_000 + ek).astype(np.int64),
+            np.ascontiguousarray(ell, np.float64),
+            self._canopy[ek].astype(np.float64),
+            (2_000_000 + ek).astype(np.int64),
             self._circle_ranges(ell[:, :2], ell[:, 3], cam, yaw),
-            self.sun, self._haze, self.cond.haze_m)
+            self.sun,
+            self._haze,
+            self.cond.haze_m,
+        )
 
     def _columns_of(self, pts, cam, yaw) -> np.ndarray:
         """Level-image column of world points [N, 2]; points behind (or beside) the camera get +-inf."""
@@ -543,5 +567,7 @@ class GroundCamera:
         n = len(centres)
         if n == 0:
             return np.zeros((0, 2), np.int64)
-        corners = (centres[:, None, :] + radii[:, None, None] * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])).reshape(-1, 2)
+        corners = (centres[:, None, :] + radii[:, None, None] * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])).reshape(
+            -1, 2
+        )
         return self._column_ranges(corners, np.arange(0, 4 * n, 4), np.full(n, 4), cam, yaw)

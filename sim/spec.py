@@ -1,7 +1,8 @@
 """World specs: ``kind:key=value,...`` strings parsed into a frozen, validated dataclass.
 
 Examples: ``grid``, ``grid:seed=3,blocks=8``, ``spider:arms=7``, ``random:seed=2``,
-``highway:layout=roundabout``, ``osm:path/to/map.osm`` (``.osm``, ``.osm.gz``, ``.osm.pbf``).
+``highway:layout=roundabout``, ``osm:path/to/map.osm`` (``.osm``, ``.osm.gz``, ``.osm.pbf``; ``bbox=W,S,E,N`` crops
+it to a box of longitudes and latitudes).
 A world is a pure function of its spec (the seed is part of it).
 """
 
@@ -12,7 +13,7 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sim.errors import WorldSpecError
+from errors import WorldSpecError
 
 
 class WorldKind(str, enum.Enum):
@@ -49,7 +50,8 @@ _OPTIONS: dict[WorldKind, dict] = {
     WorldKind.RANDOM: {"iterations": (int, 60, (5, 2000)), "min_m": (float, 70.0, (30.0, 500.0)),
                        "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style)},
     WorldKind.OSM: {"path": (str, "", None), "style": (str, "urban", Style),
-                    "fill": (int, 0, (0, 1))},  # 1: also synthesise buildings and street trees
+                    "fill": (int, 0, (0, 1)),  # 1: also synthesise buildings and street trees
+                    "bbox": (str, "", None)},  # "W,S,E,N" [deg]: a bounding-box crop of the file
     WorldKind.HIGHWAY: {"layout": (str, "highway", HIGHWAY_LAYOUTS), "length_m": (float, 1500.0, (200.0, 10000.0)),
                         "style": (str, "rural", Style)},
 }
@@ -79,7 +81,8 @@ class WorldSpec:
         return parse_world_spec(self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in opts.items()))
 
     def __str__(self) -> str:
-        return self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in self.options)
+        """The canonical spec (every option, sorted; an empty text option such as no ``bbox`` left out)."""
+        return self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in self.options if v != "")
 
     @property
     def key(self) -> str:
@@ -109,6 +112,30 @@ def _coerce(kind: WorldKind, key: str, raw: str, typ, bounds):
     return value
 
 
+def parse_bbox(text: str) -> tuple[float, float, float, float]:
+    """An OSM spec's ``bbox``, ``W,S,E,N`` [deg of longitude / latitude], as a tuple; WorldSpecError if it is not."""
+    try:
+        w, s, e, n = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise WorldSpecError(f"world 'osm': bbox={text!r} is not W,S,E,N (four numbers)") from None
+    if not (-180.0 <= w < e <= 180.0 and -90.0 <= s < n <= 90.0):
+        raise WorldSpecError(f"world 'osm': bbox={text} needs -180 <= W < E <= 180 and -90 <= S < N <= 90")
+    return w, s, e, n
+
+
+def _join_bbox(parts: list[str]) -> list[str]:
+    """An OSM spec's ``bbox=W,S,E,N`` spans four comma-separated parts: join them into one."""
+    out, k = [], 0
+    while k < len(parts):
+        if parts[k].strip().startswith("bbox=") and parts[k].strip() != "bbox=":
+            out.append(",".join(p.strip() for p in parts[k:k + 4]))
+            k += 4
+        else:
+            out.append(parts[k])
+            k += 1
+    return out
+
+
 def parse_world_spec(text: str | WorldSpec) -> WorldSpec:
     """Parse ``kind[:k=v,...]``; ``osm:PATH[,k=v...]`` takes the path first. Raises WorldSpecError."""
     if isinstance(text, WorldSpec):
@@ -125,6 +152,8 @@ def parse_world_spec(text: str | WorldSpec) -> WorldSpec:
     parts = [p for p in rest.split(",") if p.strip()] if rest else []
     if kind is WorldKind.OSM and parts and "=" not in parts[0]:
         given["path"] = parts.pop(0).strip()
+    if kind is WorldKind.OSM:
+        parts = _join_bbox(parts)
     for part in parts:
         key, eq, value = part.partition("=")
         key = key.strip()
@@ -144,6 +173,8 @@ def parse_world_spec(text: str | WorldSpec) -> WorldSpec:
             raise WorldSpecError(f"world 'osm': file not found: {path}")
         if not str(path).lower().endswith((".osm", ".osm.gz", ".osm.pbf")):
             raise WorldSpecError(f"world 'osm': {path} is not .osm, .osm.gz or .osm.pbf")
+        if options["bbox"]:
+            parse_bbox(options["bbox"])
     if kind is WorldKind.RANDOM and options["min_m"] >= options["max_m"]:
         raise WorldSpecError("world 'random': min_m must be below max_m")
     return WorldSpec(kind, tuple(sorted(options.items())))

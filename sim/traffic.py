@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import frames
-from sim.errors import RouteError, SimulationError
+from errors import RouteError, SimulationError
 from sim.materials import CAR_COLOURS
 from sim.network import RoadNetwork
 from sim.paths import sumo_binary

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import frames
-from sim.errors import CvloopError
+from errors import CvloopError
 
 COLUMNS = ("time_s", "x_m", "y_m", "yaw_rad", "speed_mps")
 

@@ -24,11 +24,11 @@ import cv2
 import numpy as np
 
 import frames
+from errors import CvloopError
 from sim import draw
 from sim import geometry2d as g2
-from sim.errors import CvloopError
 from sim.materials import CAR_COLOURS, Mat
-from sim.network import RoadNetwork, build_net_file, load_network, read_osm_features
+from sim.network import RoadNetwork, build_net_file, load_network, osm_source, read_osm_features
 from sim.paths import cache_dir, private_tmp
 from sim.spec import Style, WorldKind, WorldSpec, parse_world_spec
 
@@ -151,12 +151,18 @@ class SolidsBuilder:
         start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int32) if len(count) else np.zeros(0, np.int32)
         return Solids(
             verts=np.concatenate(self.polys) if self.polys else np.zeros((0, 2)),
-            start=start, count=count,
-            z0=np.array([z[0] for z in self.pz], np.float32), z1=np.array([z[1] for z in self.pz], np.float32),
-            colour=np.array(self.pcol, np.float32).reshape(-1, 3), roof_colour=np.array(self.proof, np.float32).reshape(-1, 3),
+            start=start,
+            count=count,
+            z0=np.array([z[0] for z in self.pz], np.float32),
+            z1=np.array([z[1] for z in self.pz], np.float32),
+            colour=np.array(self.pcol, np.float32).reshape(-1, 3),
+            roof_colour=np.array(self.proof, np.float32).reshape(-1, 3),
             kind=np.array(self.pkind, np.int8),
-            cyl=np.array(self.cyl, float).reshape(-1, 5), cyl_colour=np.array(self.cyl_col, np.float32).reshape(-1, 3),
-            ell=np.array(self.ell, float).reshape(-1, 5), ell_tint=np.array(self.ell_tint, np.float32).reshape(-1, 3))
+            cyl=np.array(self.cyl, float).reshape(-1, 5),
+            cyl_colour=np.array(self.cyl_col, np.float32).reshape(-1, 3),
+            ell=np.array(self.ell, float).reshape(-1, 5),
+            ell_tint=np.array(self.ell_tint, np.float32).reshape(-1, 3),
+        )
 
 
 @dataclass
@@ -179,19 +185,35 @@ class World:
         return self.extent[2] - self.extent[0], self.extent[3] - self.extent[1]
 
     def summary(self) -> dict:
-        return {"spec": str(self.spec), "extent_m": list(self.extent), "size_m": list(self.size_m),
-                "road_length_m": round(self.network.total_length_m, 1), **self.stats}
+        return {
+            "spec": str(self.spec),
+            "extent_m": list(self.extent),
+            "size_m": list(self.size_m),
+            "road_length_m": round(self.network.total_length_m, 1),
+            **self.stats,
+        }
 
     def save(self, path: str | Path) -> Path:
         """Save everything (rasters, solids, the SUMO network) into one .npz (uncompressed, fast)."""
         path = Path(path)
-        meta = {"spec": str(self.spec), "extent": list(self.extent), "raster": self.raster.to_dict(),
-                "stats": self.stats, "version": 1}
+        meta = {
+            "spec": str(self.spec),
+            "extent": list(self.extent),
+            "raster": self.raster.to_dict(),
+            "stats": self.stats,
+            "version": 1,
+        }
         arrays = {f"solids_{k}": v for k, v in self.solids.arrays().items()}
         tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), mats=self.mats,
-                 sat_cars=self.sat_cars, sat_car_colour=self.sat_car_colour,
-                 net_xml=np.frombuffer(self.net_xml, np.uint8), **arrays)
+        np.savez(
+            tmp,
+            meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
+            mats=self.mats,
+            sat_cars=self.sat_cars,
+            sat_car_colour=self.sat_car_colour,
+            net_xml=np.frombuffer(self.net_xml, np.uint8),
+            **arrays,
+        )
         tmp.replace(path)
         return path
 
@@ -214,9 +236,18 @@ def load_world(path: str | Path) -> World:
         os.replace(tmp, net_file)
     r = meta["raster"]
     solids = Solids(**{k: z[f"solids_{k}"] for k in Solids.__dataclass_fields__})
-    return World(spec, tuple(meta["extent"]), load_network(net_file), frames.TileGeoref(
-        tuple(r["center_xy_m"]), r["m_per_px"], r["width"], r["height"]), z["mats"], solids,
-        z["sat_cars"], z["sat_car_colour"], net_xml, meta["stats"])
+    return World(
+        spec,
+        tuple(meta["extent"]),
+        load_network(net_file),
+        frames.TileGeoref(tuple(r["center_xy_m"]), r["m_per_px"], r["width"], r["height"]),
+        z["mats"],
+        solids,
+        z["sat_cars"],
+        z["sat_car_colour"],
+        net_xml,
+        meta["stats"],
+    )
 
 
 def _osm_spec_unchecked(text: str) -> WorldSpec:
@@ -248,13 +279,28 @@ class _StyleParams:
 _STYLES = {
     Style.URBAN: _StyleParams((2.5, 4.0), (0.3, 1.5), (10, 28), (12, 22), (0.0, 1.5), (4.5, 0.5), 0.12, 6.0, 0.95, 2),
     Style.SUBURBAN: _StyleParams((1.8, 2.5), (4.0, 8.0), (9, 14), (8, 12), (4.0, 10.0), (1.6, 0.3), 0.06, 25.0, 0.8, 1),
-    Style.RURAL: _StyleParams((0.0, 0.0), (10.0, 25.0), (10, 25), (8, 18), (30.0, 90.0), (1.3, 0.3), 0.02, 15.0, 0.25, 1),
+    Style.RURAL: _StyleParams(
+        (0.0, 0.0), (10.0, 25.0), (10, 25), (8, 18), (30.0, 90.0), (1.3, 0.3), 0.02, 15.0, 0.25, 1
+    ),
 }
 
-FACADE_COLOURS = np.array([(180, 160, 140), (200, 190, 170), (150, 120, 100), (120, 120, 125), (210, 205, 195),
-                           (170, 90, 70), (140, 150, 160), (225, 215, 190)], np.float32)
-ROOF_COLOURS = np.array([(120, 120, 118), (90, 90, 92), (150, 80, 60), (160, 160, 155), (70, 72, 80),
-                         (180, 175, 165), (110, 60, 50)], np.float32)
+FACADE_COLOURS = np.array(
+    [
+        (180, 160, 140),
+        (200, 190, 170),
+        (150, 120, 100),
+        (120, 120, 125),
+        (210, 205, 195),
+        (170, 90, 70),
+        (140, 150, 160),
+        (225, 215, 190),
+    ],
+    np.float32,
+)
+ROOF_COLOURS = np.array(
+    [(120, 120, 118), (90, 90, 92), (150, 80, 60), (160, 160, 155), (70, 72, 80), (180, 175, 165), (110, 60, 50)],
+    np.float32,
+)
 
 
 class _Painter:
@@ -306,7 +352,11 @@ def _dress_roads(net: RoadNetwork, paint: _Painter, rng: np.random.Generator, st
             if sw > 0:
                 paint.line(lane.shape, lane.width_m + 2 * (sw + strip + 0.25), Mat.SIDEWALK)
         if sw > 0:
-            paint.line(g2.offset_polyline(right.shape, -(right.width_m / 2 + strip / 2)), right.width_m / 2 + strip + 0.5, Mat.KERB)
+            paint.line(
+                g2.offset_polyline(right.shape, -(right.width_m / 2 + strip / 2)),
+                right.width_m / 2 + strip + 0.5,
+                Mat.KERB,
+            )
             paint.line(e.lanes[-1].shape, e.lanes[-1].width_m + 0.5, Mat.KERB)
     for j in net.junctions:
         if len(j.shape) >= 3:
@@ -396,8 +446,9 @@ def _mark_edge(e, net: RoadNetwork, paint: _Painter, parking: bool, style: Style
 def _occupancy(mats: np.ndarray, factor: int = 5) -> np.ndarray:
     """Coarse (0.5 m) mask of paved / built cells that buildings must not cover."""
     small = mats[::factor, ::factor]
-    occ = np.isin(small, [Mat.ASPHALT, Mat.PATCH, Mat.CRACK, Mat.SIDEWALK, Mat.KERB, Mat.WHITE, Mat.YELLOW,
-                          Mat.PARKING]).astype(np.uint8)
+    occ = np.isin(
+        small, [Mat.ASPHALT, Mat.PATCH, Mat.CRACK, Mat.SIDEWALK, Mat.KERB, Mat.WHITE, Mat.YELLOW, Mat.PARKING]
+    ).astype(np.uint8)
     return cv2.dilate(occ, np.ones((3, 3), np.uint8))
 
 
@@ -428,8 +479,20 @@ class _Occ:
             self.occ[sl] |= m
 
 
-def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: SolidsBuilder, paint: _Painter,
-                       sat_cars: list, trees_frac: float, counts: dict, synthesise: bool = True) -> None:
+def _place_along_roads(
+    net,
+    info,
+    occ: _Occ,
+    rng,
+    style: Style,
+    heights,
+    sb: SolidsBuilder,
+    paint: _Painter,
+    sat_cars: list,
+    trees_frac: float,
+    counts: dict,
+    synthesise: bool = True,
+) -> None:
     """Lamps and parked cars along every edge's right side; with ``synthesise`` also street trees,
     buildings and parking lots (OSM worlds take buildings and trees from the file instead)."""
     p = _STYLES[style]
@@ -454,12 +517,16 @@ def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: Sol
                     sb.car(c, yaw, length_car, width_car, col)
                     counts["parked_cars"] += 1
                 if rng.random() < 0.65:
-                    sat_cars.append(((c[0], c[1], yaw, length_car, width_car), CAR_COLOURS[rng.integers(len(CAR_COLOURS))]))
+                    sat_cars.append(
+                        ((c[0], c[1], yaw, length_car, width_car), CAR_COLOURS[rng.integers(len(CAR_COLOURS))])
+                    )
         # Street trees and lamps in the sidewalk, near the kerb.
         if inf["sidewalk_m"] > 0:
             kerb_line = g2.offset_polyline(right.shape, -(kerb_off + 0.8))
             if synthesise and inf["trees"] < trees_frac:
-                pts, tans, _ = g2.resample(kerb_line, rng.uniform(8.0, 13.0), rng.uniform(3, 8), g2.polyline_length(kerb_line) - 5)
+                pts, tans, _ = g2.resample(
+                    kerb_line, rng.uniform(8.0, 13.0), rng.uniform(3, 8), g2.polyline_length(kerb_line) - 5
+                )
                 for c in pts:
                     if rng.random() < 0.85:
                         _tree(sb, c + rng.normal(0, 0.2, 2), rng, street=True)
@@ -471,8 +538,20 @@ def _place_along_roads(net, info, occ: _Occ, rng, style: Style, heights, sb: Sol
                 counts["poles"] += 1
         # Buildings and lots facing the street; dense styles get a second row behind the first.
         for row in range(p.rows if synthesise else 0):
-            _frontage(outer, length, row * (p.depth_m[1] + 3.0), p, occ, rng, heights, sb, paint, sat_cars, counts,
-                      lots=row == 0)
+            _frontage(
+                outer,
+                length,
+                row * (p.depth_m[1] + 3.0),
+                p,
+                occ,
+                rng,
+                heights,
+                sb,
+                paint,
+                sat_cars,
+                counts,
+                lots=row == 0,
+            )
 
 
 def _frontage(outer, length, extra_setback, p, occ, rng, heights, sb, paint, sat_cars, counts, lots: bool) -> None:
@@ -496,8 +575,14 @@ def _frontage(outer, length, extra_setback, p, occ, rng, heights, sb, paint, sat
                 if lot:
                     _parking_lot(rect, centre, t, front, d, paint, sb, sat_cars, rng, counts)
                 elif rng.random() < p.building_prob:
-                    sb.prism(rect, 0.0, heights(rng), FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))],
-                             SolidKind.FACADE, ROOF_COLOURS[rng.integers(len(ROOF_COLOURS))])
+                    sb.prism(
+                        rect,
+                        0.0,
+                        heights(rng),
+                        FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))],
+                        SolidKind.FACADE,
+                        ROOF_COLOURS[rng.integers(len(ROOF_COLOURS))],
+                    )
                     paint.poly(rect, Mat.FOUNDATION)
                     counts["buildings"] += 1
                 occ.take(rect)
@@ -540,11 +625,17 @@ def _parking_lot(rect, centre, t, front, depth, paint: _Painter, sb, sat_cars, r
             paint.line(np.array([a - n * stall_l / 2, a + n * stall_l / 2]), 0.12, Mat.WHITE)
             yaw = float(np.arctan2(n[1], n[0]))
             if rng.random() < 0.55:
-                sb.car(c, yaw, rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9), CAR_COLOURS[rng.integers(len(CAR_COLOURS))])
+                sb.car(
+                    c, yaw, rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9), CAR_COLOURS[rng.integers(len(CAR_COLOURS))]
+                )
                 counts["parked_cars"] += 1
             if rng.random() < 0.55:
-                sat_cars.append(((c[0], c[1], yaw, rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9)),
-                                 CAR_COLOURS[rng.integers(len(CAR_COLOURS))]))
+                sat_cars.append(
+                    (
+                        (c[0], c[1], yaw, rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9)),
+                        CAR_COLOURS[rng.integers(len(CAR_COLOURS))],
+                    )
+                )
 
 
 def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts, trees: bool = True) -> None:
@@ -554,20 +645,24 @@ def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts,
     h, w = paint.mats.shape
     step = max(1, int(round(2.0 / paint.raster.m_per_px)))  # field sampled every 2 m
     ch, cw = h // step + 3, w // step + 3
-    field_ = cv2.resize(rng.standard_normal((ch // 12 + 2, cw // 12 + 2)).astype(np.float32), (cw, ch),
-                        interpolation=cv2.INTER_CUBIC)
-    field_ += 0.35 * cv2.resize(rng.standard_normal((ch // 3 + 2, cw // 3 + 2)).astype(np.float32), (cw, ch),
-                                interpolation=cv2.INTER_CUBIC)
+    field_ = cv2.resize(
+        rng.standard_normal((ch // 12 + 2, cw // 12 + 2)).astype(np.float32), (cw, ch), interpolation=cv2.INTER_CUBIC
+    )
+    field_ += 0.35 * cv2.resize(
+        rng.standard_normal((ch // 3 + 2, cw // 3 + 2)).astype(np.float32), (cw, ch), interpolation=cv2.INTER_CUBIC
+    )
     gravel = 0.9 if style is Style.URBAN else 99.0
     for r0 in range(0, h, 1024):
         r1 = min(h, r0 + 1024)
         f = upsample_rows(field_, step, r0, r1, w)
         m = paint.mats[r0:r1]
         bg = m == Mat.SOIL  # the canvas' initial value: nothing painted there
-        base = np.where(f > gravel, Mat.GRAVEL, np.where(f > 0.6, Mat.SOIL, np.where(f < -0.9, Mat.DRY_GRASS, Mat.GRASS)))
+        base = np.where(
+            f > gravel, Mat.GRAVEL, np.where(f > 0.6, Mat.SOIL, np.where(f < -0.9, Mat.DRY_GRASS, Mat.GRASS))
+        )
         m[bg] = base[bg]
     # Yard / park trees on free ground.
-    area_ha = (w * h) * paint.raster.m_per_px ** 2 / 1e4
+    area_ha = (w * h) * paint.raster.m_per_px**2 / 1e4
     n = rng.poisson(_STYLES[style].yard_tree_per_ha * area_ha) if trees else 0
     for _ in range(n):
         uv = rng.uniform([0, 0], [occ.occ.shape[1], occ.occ.shape[0]])
@@ -581,8 +676,14 @@ def _fill_open_ground(paint: _Painter, occ: _Occ, rng, style: Style, sb, counts,
 
 def _osm_objects(feats, sb: SolidsBuilder, paint: _Painter, occ: _Occ, rng, counts) -> None:
     for b in feats.buildings:
-        sb.prism(b.footprint, 0.0, b.height_m, FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))], SolidKind.FACADE,
-                 ROOF_COLOURS[rng.integers(len(ROOF_COLOURS))])
+        sb.prism(
+            b.footprint,
+            0.0,
+            b.height_m,
+            FACADE_COLOURS[rng.integers(len(FACADE_COLOURS))],
+            SolidKind.FACADE,
+            ROOF_COLOURS[rng.integers(len(ROOF_COLOURS))],
+        )
         paint.poly(b.footprint, Mat.FOUNDATION)
         occ.take(b.footprint)
         counts["buildings"] += 1
@@ -617,11 +718,24 @@ def build_world(spec: str | WorldSpec, progress=None) -> World:
     sat_cars: list = []
     heights = _style_heights(style)
     if spec.kind is WorldKind.OSM:
-        feats = read_osm_features(spec.get("path"), net_file, np.random.default_rng([spec.seed, 3]), heights)
+        feats = read_osm_features(osm_source(spec), net_file, np.random.default_rng([spec.seed, 3]), heights)
         _osm_objects(feats, sb, paint, occ, np.random.default_rng([spec.seed, 4]), counts)
+        counts["osm_skipped"] = dict(feats.skipped)
     synthesise = spec.kind is not WorldKind.OSM or bool(spec.get("fill"))
-    _place_along_roads(net, info, occ, np.random.default_rng([spec.seed, 2]), style, heights, sb, paint, sat_cars,
-                       float(spec.get("trees")), counts, synthesise)
+    _place_along_roads(
+        net,
+        info,
+        occ,
+        np.random.default_rng([spec.seed, 2]),
+        style,
+        heights,
+        sb,
+        paint,
+        sat_cars,
+        float(spec.get("trees")),
+        counts,
+        synthesise,
+    )
     _fill_open_ground(paint, occ, np.random.default_rng([spec.seed, 5]), style, sb, counts, trees=synthesise)
     solids = sb.build()
     sat = np.array([c for c, _ in sat_cars], float).reshape(-1, 5)

@@ -99,13 +99,13 @@ def test_a_car_asked_to_stop_stands_still_instead_of_creeping_at_full_lock(small
 
 
 def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leaves_the_road():
-    class Truth:
+    from localizer.base import Fix, Privileged
+
+    class Truth(Privileged):
         name = "truth"
 
-        def localize(self, q):
-            from localizer.base import Fix
-
-            return Fix(np.asarray(q.truth[0], float), float(q.truth[1]), 1.0)
+        def localize_with_truth(self, q, truth):
+            return Fix(np.asarray(truth.xy, float), float(truth.yaw_rad), 1.0)
 
     good = run_episode(_closed(), Truth(), seed=1, world=SMALL, progress=False)
     assert good["complete"] and good["control_mode"] == "closed"
@@ -156,8 +156,9 @@ def test_closed_control_run_records_the_lane_offset_in_rerun(tmp_path):
                     progress=False)
     series = read_scalars(tmp_path / "run.rrd")
     assert len(series["/control/lane_offset_m"]) > 50
-    assert s["control"]["lane_offset_m"]["max"] == pytest.approx(max(abs(v) for _, v in series["/control/lane_offset_m"]),
-                                                                 abs=1e-3)
+    assert s["control"]["lane_offset_m"]["max"] == pytest.approx(
+        max(abs(v) for _, v in series["/control/lane_offset_m"]), abs=1e-3
+    )
     assert "lane_offset_m" in (tmp_path / "series.csv").read_text().splitlines()[0]
 
 
@@ -210,8 +211,11 @@ def test_fixes_come_more_often_near_turns_when_asked(small_world):
     from sim.loop import LoopCore
 
     def fixes(**loc):
-        sc = load_scenario("default").replace(route={"length_m": 400.0}, traffic={"density_per_lane_km": 0.0},
-                                              localization={"every_m": 10.0, "fusion": "replace", **loc})
+        sc = load_scenario("default").replace(
+            route={"length_m": 400.0},
+            traffic={"density_per_lane_km": 0.0},
+            localization={"every_m": 10.0, "fusion": "replace", **loc},
+        )
         core = LoopCore(sc, world=small_world, images="on_fix")
         obs, _ = core.reset(np.random.default_rng(4))
         pieces, internal, _ = route_lane_pieces(small_world.network, core.route)

@@ -50,8 +50,13 @@ def _batch(flat_pair, cfg):
         rows.append((ground, tile, yaw + math.radians(d_yaw), [-d_yaw, t[0], t[1]]))
     to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
     K = scale_intrinsics(torch.as_tensor(cam.K.K, dtype=torch.float32), cfg.ground_hw[1] / cam.K.width)
-    return (to([r[0] for r in rows]), to([r[1] for r in rows]), K[None].repeat(len(rows), 1, 1),
-            torch.tensor([r[2] for r in rows], dtype=torch.float32), torch.tensor([r[3] for r in rows], dtype=torch.float32))
+    return (
+        to([r[0] for r in rows]),
+        to([r[1] for r in rows]),
+        K[None].repeat(len(rows), 1, 1),
+        torch.tensor([r[2] for r in rows], dtype=torch.float32),
+        torch.tensor([r[3] for r in rows], dtype=torch.float32),
+    )
 
 
 def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):

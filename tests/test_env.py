@@ -118,3 +118,21 @@ def test_the_tile_is_centred_on_a_world_grid_near_the_prior(env):
         assert all(np.allclose(geo.center_xy, prior) for prior, geo, _ in _fix_tiles(e, 5))
     finally:
         e.close()
+
+
+def test_the_observation_carries_what_a_localizer_query_needs(env):
+    """A gym user builds the localizer's Query from the observation alone; it is the loop core's own request."""
+    import dataclasses
+
+    obs, _ = env.reset(seed=3)
+    while not obs["fix_due"]:
+        obs, _, term, trunc, _ = env.step(np.zeros(4, np.float32))
+        assert not (term or trunc)
+    mine, core = CrossViewLoopEnv.query(obs), env.core.query(env._last)
+    for f in dataclasses.fields(core):
+        a, b = getattr(mine, f.name), getattr(core, f.name)
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b), f.name
+        else:
+            assert a == b, f.name
+    assert mine.intrinsics.width == obs["ground"].shape[1] and mine.mount.height_m == pytest.approx(1.65)

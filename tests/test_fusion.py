@@ -6,9 +6,10 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 import frames
+from interfaces import Fix, Pose
 from sim.env import CrossViewLoopEnv
-from sim.fusion import FilterParams, FixReport, ParticleFilter, Pose, Replace
-from sim.odometry import PRESETS, OdometrySensor, apply_increment, true_motion
+from sim.fusion import FilterParams, ParticleFilter, Replace
+from sim.odometry import PRESETS, OdometrySensor, true_motion
 
 DT = 0.1
 
@@ -16,7 +17,7 @@ DT = 0.1
 def _l_route(speed=10.0):
     """True poses every 0.1 s: 150 m east, a 90 deg left turn of radius 15 m, 150 m north."""
     poses = []
-    x, y, yaw = 0.0, 0.0, 0.0
+    x, y = 0.0, 0.0
     step = speed * DT
     for _ in range(int(150 / step)):
         x += step
@@ -44,7 +45,7 @@ def _line_map(truth_xy, yaw, rng, half_len_m=15.0, sigma_lat_m=0.5, px=0.2, size
     m = np.exp(-0.5 * (lat / sigma_lat_m) ** 2) * (np.abs(lon) < half_len_m)
     m = (m / m.sum()).reshape(size, size).astype(np.float32)
     peak = truth_xy + frames.heading_vector(yaw) * rng.uniform(-half_len_m, half_len_m)
-    return FixReport(peak, yaw, 1.0, m, geo)
+    return Fix(peak, yaw, 1.0, m, tile_geo=geo)
 
 
 def _drive(fusion, poses, fix_every_m=10.0, seed=0, preset="consumer", fixes=True, make_fix=None):
@@ -96,7 +97,7 @@ def test_a_confident_fix_far_from_every_particle_does_not_move_the_estimate():
     m = np.zeros((512, 512), np.float32)
     u, v = np.round(geo.uv_from_xy([40.0, 40.0])).astype(int)
     m[v, u] = 1.0
-    pf.update(FixReport(np.array([40.0, 40.0]), 0.0, 1.0, m, geo))
+    pf.update(Fix(np.array([40.0, 40.0]), 0.0, 1.0, m, tile_geo=geo))
     assert np.linalg.norm(pf.pose.xy - before.xy) < 0.1
     # ... while a fix inside the cloud pulls the estimate towards it. Prior N(0, 3 m), likelihood
     # 0.05 + 0.95 N(2 m, 1 m): the Gaussian part alone would move it 90 % of the way (1.8 m); its
@@ -105,7 +106,7 @@ def test_a_confident_fix_far_from_every_particle_does_not_move_the_estimate():
     u, v = np.round(geo.uv_from_xy(target)).astype(int)
     m[:] = 0.0
     m[v, u] = 1.0
-    pf.update(FixReport(target, 0.0, 1.0, m, geo))
+    pf.update(Fix(target, 0.0, 1.0, m, tile_geo=geo))
     assert 0.9 < pf.pose.xy[0] - before.xy[0] < 1.4
 
 
@@ -121,7 +122,7 @@ def test_a_run_of_fixes_that_miss_every_particle_cannot_drag_the_heading():
         m = np.zeros((256, 256), np.float32)
         u, v = np.round(geo.uv_from_xy(truth_xy + [0.0, 8.0])).astype(int)
         m[v, u] = 1.0
-        return FixReport(truth_xy + [0.0, 8.0], yaw - math.radians(5.0), 0.5, m, geo)
+        return Fix(truth_xy + [0.0, 8.0], yaw - math.radians(5.0), 0.5, m, tile_geo=geo)
 
     dead = _drive(ParticleFilter(PRESETS["consumer"]), poses, fixes=False)[-1]
     joint = _drive(ParticleFilter(PRESETS["consumer"]), poses, make_fix=wrong)[-1]
@@ -167,7 +168,7 @@ def test_fixes_told_the_filters_own_heading_are_not_weighed_by_it():
     flat = np.full((128, 128), 1.0 / 128 ** 2, np.float32)
     for pf in (narrow, wide):
         pf.reset(Pose(np.zeros(2), 0.0), np.random.default_rng(0))
-    a, b = (FixReport(np.zeros(2), math.radians(d), 1.0, flat, geo) for d in (0.0, 4.0))
+    a, b = (Fix(np.zeros(2), math.radians(d), 1.0, flat, tile_geo=geo) for d in (0.0, 4.0))
     assert np.array_equal(narrow.likelihood(a), narrow.likelihood(b))
     assert not np.allclose(wide.likelihood(a), wide.likelihood(b))
 
@@ -176,7 +177,7 @@ def test_zero_confidence_leaves_the_weights_unchanged():
     pf = ParticleFilter(PRESETS["consumer"])
     pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
     w = pf.w.copy()
-    pf.update(FixReport(np.array([0.5, 0.0]), 0.1, 0.0))
+    pf.update(Fix(np.array([0.5, 0.0]), 0.1, 0.0))
     assert np.allclose(pf.w, w, rtol=1e-12, atol=0)
 
 
@@ -188,7 +189,7 @@ def test_a_fix_is_weighed_by_its_map_whatever_its_confidence_unless_tempered():
     def pull(confidence, temper):
         pf = ParticleFilter(PRESETS["consumer"], FilterParams(init_sigma_m=2.0, temper=temper))
         pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
-        pf.update(FixReport(fix.xy, 0.0, confidence, fix.prob, fix.tile_geo))
+        pf.update(Fix(fix.xy, 0.0, confidence, fix.prob, tile_geo=fix.tile_geo))
         return pf.pose.xy[1]
 
     assert pull(0.2, False) == pull(1.0, False) > 0.8
@@ -206,16 +207,22 @@ def test_a_fix_that_states_its_maps_smoothing_is_smoothed_by_it():
     def at_truth(sigma, **params):
         pf = ParticleFilter(PRESETS["consumer"], FilterParams(init_sigma_m=0.01, **params))
         pf.reset(Pose(np.array([0.0, 0.0]), 0.0), np.random.default_rng(0))
-        return float(np.median(pf._position_inlier(FixReport(np.array([1.0, 0.0]), 0.0, 1.0, prob, geo, sigma))))
+        fix = Fix(np.array([1.0, 0.0]), 0.0, 1.0, prob, tile_geo=geo, map_sigma_m=sigma)
+        return float(np.median(pf._position_inlier(fix)))
 
     assert at_truth(None) == at_truth(0.3, fix_map_sigma=False) == at_truth(1.0) > 0.5
     assert at_truth(0.3) < 0.01
 
 
 def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
-    env = CrossViewLoopEnv("default", world="grid:seed=5,blocks=2,block_m=100",
-                           overrides={"route": {"length_m": 200.0}, "localization": {"every_m": 5.0, "fusion": "filter",
-                                                                                    "particles": 200}})
+    env = CrossViewLoopEnv(
+        "default",
+        world="grid:seed=5,blocks=2,block_m=100",
+        overrides={
+            "route": {"length_m": 200.0},
+            "localization": {"every_m": 5.0, "fusion": "filter", "particles": 200},
+        },
+    )
     try:
         check_env(env, skip_render_check=True)
         obs, info = env.reset(seed=3)
@@ -247,10 +254,15 @@ def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
 def test_the_filter_weighs_fixes_that_replace_would_reject():
     counts = {}
     for fusion in ("replace", "filter"):
-        env = CrossViewLoopEnv("default", world="grid:seed=5,blocks=2,block_m=100", images="on_fix",
-                               overrides={"route": {"length_m": 150.0},
-                                          "localization": {"every_m": 10.0, "fusion": fusion, "particles": 100,
-                                                           "confidence_threshold": 0.2}})
+        env = CrossViewLoopEnv(
+            "default",
+            world="grid:seed=5,blocks=2,block_m=100",
+            images="on_fix",
+            overrides={
+                "route": {"length_m": 150.0},
+                "localization": {"every_m": 10.0, "fusion": fusion, "particles": 100, "confidence_threshold": 0.2},
+            },
+        )
         try:
             obs, info = env.reset(seed=1)
             for _ in range(300):

@@ -10,7 +10,6 @@ pose optimizer exist to break.)
 import math
 
 import numpy as np
-import torch
 import torch.nn.functional as F
 from torch import nn
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import frames
-from localizer.base import Fix, OdometryOnly, Oracle, Query
-from localizer.combined import MapProduct
+from errors import CvloopError
+from localizer.base import Fix, OdometryOnly, Oracle, Pose, Query, ask
 from localizer.classical import ClassicalMatcher
+from localizer.combined import MapProduct
 from localizer.registry import make_localizer
-from sim.errors import CvloopError
 from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera
 from sim.world import SolidsBuilder
 
@@ -60,13 +60,13 @@ def test_oracle_and_odometry(flat):
     world, cam, sat = flat
     xy, yaw = _on_a_lane(world)
     tile, geo = sat.tile(xy + 3.0, 256)
-    q = Query(np.zeros((128, 512, 3), np.uint8), tile, geo, xy + 3.0, yaw, cam.K, cam.mount, truth=(xy, yaw))
-    fix = Oracle(sigma_m=0.1, sigma_deg=0.1).localize(q)
+    q = Query(np.zeros((128, 512, 3), np.uint8), tile, geo, xy + 3.0, yaw, cam.K, cam.mount)
+    fix = ask(Oracle(sigma_m=0.1, sigma_deg=0.1), q, Pose(xy, yaw))
     assert np.linalg.norm(fix.xy - xy) < 0.5 and fix.confidence == 1.0
-    none = OdometryOnly().localize(q)
+    none = ask(OdometryOnly(), q, Pose(xy, yaw))
     assert np.allclose(none.xy, q.prior_xy) and none.confidence == 0.0
-    with pytest.raises(ValueError):
-        Oracle().localize(dataclasses.replace(q, truth=None))
+    with pytest.raises(CvloopError, match="needs the ground truth"):  # the query itself carries none
+        Oracle().localize(q)
 
 
 def test_registry():

@@ -9,8 +9,12 @@ from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 
 def test_pose_l1_normalised_units():
     target = torch.zeros(1, 3)
-    assert math.isclose(float(pose_l1([torch.tensor([[10.0, 0.0, 0.0]])], target)), 1.0 / 3.0, rel_tol=1e-6)  # 10 deg = 1 unit
-    assert math.isclose(float(pose_l1([torch.tensor([[0.0, 20.0, 20.0]])], target)), 2.0 / 3.0, rel_tol=1e-6)  # 20 m: 1 unit
+    assert math.isclose(
+        float(pose_l1([torch.tensor([[10.0, 0.0, 0.0]])], target)), 1.0 / 3.0, rel_tol=1e-6
+    )  # 10 deg = 1 unit
+    assert math.isclose(
+        float(pose_l1([torch.tensor([[0.0, 20.0, 20.0]])], target)), 2.0 / 3.0, rel_tol=1e-6
+    )  # 20 m: 1 unit
     both = pose_l1([torch.tensor([[10.0, 0.0, 0.0]]), torch.zeros(1, 3)], target)
     assert math.isclose(float(both), 1.0 / 6.0, rel_tol=1e-6)  # averaged over outputs
 

@@ -209,7 +209,7 @@ def test_the_rotation_search_picks_the_yaw_of_the_highest_peak_refined_between_c
     assert dataclasses.replace(cfg, yaw_search_deg=0.0).yaw_search() is None
     import pytest
 
-    from sim.errors import CvloopError
+    from errors import CvloopError
 
     with pytest.raises(CvloopError, match="a level of"):
         dataclasses.replace(cfg, yaw_search_level=3)

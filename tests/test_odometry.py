@@ -3,11 +3,10 @@
 import math
 
 import numpy as np
-
-import frames
 import pytest
 
-from sim.errors import CvloopError
+import frames
+from errors import CvloopError
 from sim.odometry import PRESETS, OdometrySensor, apply_increment, increment, odometry_params, true_motion
 
 

@@ -15,7 +15,9 @@ def _project(cam, image, yaw, t_xy, size=256, mpp=0.2):
     K = torch.as_tensor(cam.K.K, dtype=torch.float32)[None]
     R_cv, t_vc = camera_matrices(cam.mount)
     grid = overhead_grid(size, size, mpp)
-    return project_to_overhead(feat, K, R_cv, t_vc, torch.tensor([yaw]), torch.tensor([t_xy], dtype=torch.float32), grid)
+    return project_to_overhead(
+        feat, K, R_cv, t_vc, torch.tensor([yaw]), torch.tensor([t_xy], dtype=torch.float32), grid
+    )
 
 
 def _ncc(a, b, m):
@@ -51,8 +53,9 @@ def test_projection_is_differentiable_in_the_pose(flat_pair):
     yaw_t = torch.tensor([yaw], requires_grad=True)
     t = torch.zeros(1, 2, requires_grad=True)
     R_cv, t_vc = camera_matrices(cam.mount)
-    out, _ = project_to_overhead(feat, torch.as_tensor(cam.K.K, dtype=torch.float32)[None], R_cv, t_vc, yaw_t, t,
-                                 overhead_grid(64, 64, 0.4))
+    out, _ = project_to_overhead(
+        feat, torch.as_tensor(cam.K.K, dtype=torch.float32)[None], R_cv, t_vc, yaw_t, t, overhead_grid(64, 64, 0.4)
+    )
     out.sum().backward()
     assert torch.isfinite(yaw_t.grad).all() and yaw_t.grad.abs().item() > 0 and t.grad.abs().sum() > 0
 

@@ -8,8 +8,8 @@ import pytest
 import frames
 from benchmarks.cli import main
 from benchmarks.eval import evaluate, paper_table
+from errors import CvloopError
 from localizer.protocol import SPLIT_WORLDS, load_split, make_split, save_split
-from sim.errors import CvloopError
 from sim.spec import parse_world_spec
 
 SMALL = "grid:seed=5,blocks=2,block_m=100"
@@ -102,11 +102,13 @@ def test_eval_can_move_the_truths_off_the_lane_centre_and_measures_the_pull_back
     doc = load_split(str(split_file))
     seen = []
 
-    class LaneCentre:
+    from localizer.base import Privileged
+
+    class LaneCentre(Privileged):
         name = "lane-centre"
 
-        def localize(self, q):
-            txy, tyaw = q.truth
+        def localize_with_truth(self, q, truth):
+            txy, tyaw = truth.xy, truth.yaw_rad
             seen.append((np.array(txy), np.array(q.prior_xy)))
             centre = np.asarray(txy) - frames.rot2(tyaw) @ np.array([0.0, 1.2])
             return Fix(centre, tyaw, 1.0, None)
@@ -191,7 +193,8 @@ def test_eval_of_several_localizers_and_splits_writes_the_papers_table_and_resum
     assert main([*args[:-5], "--n", "2", "--quiet", "--out", str(out)]) == 0 and len(calls) == 4
     # A bad name anywhere in the list fails before the first evaluation.
     calls.clear()
-    assert main(["eval", "--localizer", "oracle,nonesuch", "--split", str(split_file), "--quiet", "--out", str(out)]) == 2
+    argv = ["eval", "--localizer", "oracle,nonesuch", "--split", str(split_file), "--quiet", "--out", str(out)]
+    assert main(argv) == 2
     assert calls == []
 
 

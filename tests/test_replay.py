@@ -6,11 +6,42 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.replay import (FusionRecorder, compare, load_log, log_names, parse_variant, replay, table,
-                               turn_entries)
+from benchmarks.replay import FusionRecorder, compare, load_log, log_names, parse_variant, replay, table, turn_entries
+from interfaces import Pose
 from sim.fusion import FilterParams, ParticleFilter
 from tests.test_fusion import _drive, _l_route, _line_map
 from tests.test_run import SMALL
+
+
+class Observed:
+    """A fusion driven as the loop core drives it: each call also reaches the observer, as LoopCore's do."""
+
+    def __init__(self, fusion, observer) -> None:
+        self.fusion, self.observer = fusion, observer
+
+    def reset(self, pose, rng=None):
+        self.fusion.reset(pose, rng)
+        self.observer.on_reset(self.fusion)
+
+    def predict(self, inc, dt_s):
+        self.fusion.predict(inc, dt_s)
+        self.observer.on_predict(inc, dt_s)
+
+    def update(self, fix):
+        self.fusion.update(fix)
+        self.observer.on_update(fix)
+
+    @property
+    def pose(self):
+        return self.fusion.pose
+
+
+def _steps(poses):
+    """Step records of a synthetic drive (what FusionRecorder.save reads of sim.loop.StepInfo)."""
+    from types import SimpleNamespace
+
+    return [SimpleNamespace(truth=Pose(np.array(p[:2], float), float(p[2])), distance_m=float(i))
+            for i, p in enumerate(poses)]
 
 
 def test_a_replay_from_the_recorded_start_reproduces_the_filter_and_a_variant_differs(tmp_path):
@@ -22,14 +53,13 @@ def test_a_replay_from_the_recorded_start_reproduces_the_filter_and_a_variant_di
 
     def binary_line_map(truth_xy, yaw, rng):
         fix = _line_map(truth_xy, yaw, rng)
-        return type(fix)(fix.xy, fix.yaw_rad, 0.7, (fix.prob > 0.2 * fix.prob.max()).astype(np.float32), fix.tile_geo,
-                         0.6 if rng.random() < 0.5 else None)  # half of them state their map's smoothing
+        return type(fix)(fix.xy, fix.yaw_rad, 0.7, (fix.prob > 0.2 * fix.prob.max()).astype(np.float32),
+                         tile_geo=fix.tile_geo,
+                         map_sigma_m=0.6 if rng.random() < 0.5 else None)  # half of them state their map's smoothing
 
-    rec = FusionRecorder(ParticleFilter(PRESETS["consumer"]))
-    run = _drive(rec, poses, make_fix=binary_line_map, seed=3)
-    assert rec.xy is rec.inner.xy  # the run's recording reads the particles through the recorder
-    rows = [{"true_pose": [*p[:2], p[2]], "distance_m": float(i)} for i, p in enumerate(poses)]
-    rec.save(tmp_path / "log.npz", rows, PRESETS["consumer"], {"what": "test"})
+    rec = FusionRecorder()
+    run = _drive(Observed(ParticleFilter(PRESETS["consumer"]), rec), poses, make_fix=binary_line_map, seed=3)
+    rec.save(tmp_path / "log.npz", _steps(poses), PRESETS["consumer"], {"what": "test"})
     log = load_log(tmp_path / "log.npz")
     assert len(log.inc) == len(poses) - 1 and len(log.fix_at) == len(rec.fixes) > 20
     # _drive reads the estimate after a step's fix, the loop (and the replay) before the next step's:
@@ -73,7 +103,7 @@ def test_cvloop_run_records_a_fusion_log_that_cvloop_replay_replays(tmp_path, ca
 @pytest.mark.parametrize("text, match", [("joint=maybe", "not a bool"), ("nope=1", "not FIELD=VALUE"),
                                          ("floor", "not FIELD=VALUE"), ("n_particles=1.5", "not a int")])
 def test_a_bad_variant_is_a_clear_error(text, match):
-    from sim.errors import CvloopError
+    from errors import CvloopError
 
     with pytest.raises(CvloopError, match=match):
         parse_variant(text)
@@ -116,10 +146,9 @@ def test_the_replay_rows_read_the_turns_and_pool_the_logs(tmp_path):
     poses = _l_route()
     logs = {}
     for seed in (1, 2):
-        rec = FusionRecorder(ParticleFilter(PRESETS["consumer"], FilterParams(n_particles=300)))
-        _drive(rec, poses, seed=seed)
-        rows = [{"true_pose": list(p), "distance_m": float(i)} for i, p in enumerate(poses)]
-        rec.save(tmp_path / f"l{seed}.npz", rows, PRESETS["consumer"], {})
+        rec = FusionRecorder()
+        _drive(Observed(ParticleFilter(PRESETS["consumer"], FilterParams(n_particles=300)), rec), poses, seed=seed)
+        rec.save(tmp_path / f"l{seed}.npz", _steps(poses), PRESETS["consumer"], {})
         logs[f"l{seed}"] = load_log(tmp_path / f"l{seed}.npz")
     out = compare(logs, {"default": {}}, seeds=1)
     assert [r["log"] for r in out] == ["l1", "l2", "all"]
@@ -140,7 +169,7 @@ def test_the_replay_rows_read_the_turns_and_pool_the_logs(tmp_path):
 
 
 def test_logs_are_named_by_as_many_folders_as_tell_them_apart():
-    from sim.errors import CvloopError
+    from errors import CvloopError
 
     assert log_names(["runs/x/r0.npz", "runs/x/r1.npz"]) == ["r0", "r1"]
     assert log_names(["d/a/seed0/fusion.npz", "d/a/seed1/fusion.npz"]) == ["seed0/fusion", "seed1/fusion"]

@@ -9,18 +9,18 @@ import pytest
 from benchmarks.cli import main
 from benchmarks.rrlog import read_scalars
 from benchmarks.run import run_episode
-from localizer.base import Fix, Query
+from localizer.base import Fix, Privileged, Query
 
 SMALL = "grid:seed=5,blocks=2,block_m=100"
 
 
-class LeftOfTruth:
+class LeftOfTruth(Privileged):
     """A localizer that answers the truth moved 2 m to the vehicle's left, fully confident."""
 
     name = "left-of-truth"
 
-    def localize(self, q: Query) -> Fix:
-        xy, yaw = q.truth
+    def localize_with_truth(self, q: Query, truth) -> Fix:
+        xy, yaw = truth.xy, truth.yaw_rad
         return Fix(np.asarray(xy) + 2.0 * np.array([-math.sin(yaw), math.cos(yaw)]), yaw, 1.0)
 
 
@@ -84,7 +84,7 @@ def test_recording_holds_one_value_per_step_of_each_series(run_dir):
 
 
 def test_sumo_failing_mid_run_leaves_an_incomplete_summary(tmp_path, monkeypatch, capsys):
-    from sim.errors import SimulationError
+    from errors import SimulationError
     from sim.traffic import TrafficSim
 
     real_step = TrafficSim.step
@@ -97,7 +97,9 @@ def test_sumo_failing_mid_run_leaves_an_incomplete_summary(tmp_path, monkeypatch
         return real_step(self)
 
     monkeypatch.setattr(TrafficSim, "step", failing)
-    code = main(["run", "--world", SMALL, "--route-m", "300", "--localizer", "odometry", "--quiet", "--out", str(tmp_path)])
+    code = main(
+        ["run", "--world", SMALL, "--route-m", "300", "--localizer", "odometry", "--quiet", "--out", str(tmp_path)]
+    )
     assert code == 2
     assert "injected" in capsys.readouterr().err
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -118,16 +120,21 @@ def test_interrupted_run_flushes_what_it_has(tmp_path, monkeypatch):
         return real_step(self)
 
     monkeypatch.setattr(TrafficSim, "step", interrupted)
-    code = main(["run", "--world", SMALL, "--route-m", "300", "--localizer", "odometry", "--quiet", "--out", str(tmp_path)])
+    code = main(
+        ["run", "--world", SMALL, "--route-m", "300", "--localizer", "odometry", "--quiet", "--out", str(tmp_path)]
+    )
     assert code == 130
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["complete"] is False and s["error"] == "interrupted"
 
 
-@pytest.mark.parametrize("args,match", [
-    (["--localizer", "telepathy"], "unknown localizer"),
-    (["--scenario", "nosuch"], "unknown scenario"),
-])
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["--localizer", "telepathy"], "unknown localizer"),
+        (["--scenario", "nosuch"], "unknown scenario"),
+    ],
+)
 def test_run_bad_input(args, match, tmp_path, capsys):
     code = main(["run", "--world", SMALL, "--quiet", "--out", str(tmp_path), *args])
     err = capsys.readouterr().err.strip()
@@ -136,7 +143,7 @@ def test_run_bad_input(args, match, tmp_path, capsys):
 
 def test_run_corrupt_scenario_and_unwritable_output(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
-    bad.write_bytes(b"world = \"grid\"\n[route\x00\xff")
+    bad.write_bytes(b'world = "grid"\n[route\x00\xff')
     assert main(["run", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "bad.toml" in capsys.readouterr().err
     blocker = tmp_path / "file"
@@ -146,8 +153,10 @@ def test_run_corrupt_scenario_and_unwritable_output(tmp_path, capsys):
 
 
 def _baseline(tmp_path, value):
-    b = {"config": {"scenario": "default", "world": SMALL, "route_m": 200.0, "seed": 0, "localizers": ["odometry"]},
-         "metrics": {"odometry.position_median_m": {"value": value, "better": "lower", "abs": 0.01, "rel": 0.0}}}
+    b = {
+        "config": {"scenario": "default", "world": SMALL, "route_m": 200.0, "seed": 0, "localizers": ["odometry"]},
+        "metrics": {"odometry.position_median_m": {"value": value, "better": "lower", "abs": 0.01, "rel": 0.0}},
+    }
     p = tmp_path / f"baseline-{value}.json"
     p.write_text(json.dumps(b))
     return p
@@ -164,12 +173,26 @@ def test_regress_fails_when_a_metric_gets_worse(tmp_path, capsys):
 def test_regress_measures_the_same_over_worker_processes():
     from benchmarks.regress import measure
 
-    config = {"scenario": "default", "world": SMALL, "route_m": 150.0, "seed": 0,
-              "localizers": ["odometry+replace", "classical+filter"]}
+    config = {
+        "scenario": "default",
+        "world": SMALL,
+        "route_m": 150.0,
+        "seed": 0,
+        "localizers": ["odometry+replace", "classical+filter"],
+    }
     serial = measure(config)
-    assert set(serial) == {f"{n}.{k}" for n in config["localizers"] for k in
-                           ("position_median_m", "position_p95_m", "lateral_median_m", "longitudinal_median_m",
-                            "heading_median_deg", "accepted_fixes")}
+    assert set(serial) == {
+        f"{n}.{k}"
+        for n in config["localizers"]
+        for k in (
+            "position_median_m",
+            "position_p95_m",
+            "lateral_median_m",
+            "longitudinal_median_m",
+            "heading_median_deg",
+            "accepted_fixes",
+        )
+    }
     assert serial["classical+filter.accepted_fixes"] > 0
     assert measure(config, workers=2) == serial
 
@@ -187,17 +210,27 @@ class RecordsRanges(LeftOfTruth):
     def __init__(self):
         self.ranges = []
 
-    def localize(self, q: Query) -> Fix:
+    def localize_with_truth(self, q: Query, truth) -> Fix:
         self.ranges.append(q.rotation_range_deg)
-        return super().localize(q)
+        return super().localize_with_truth(q, truth)
 
 
 @pytest.mark.parametrize("fusion, stated", [("filter", 2.0), ("replace", 20.0)])
 def test_each_fix_is_told_the_heading_range_of_the_fusion_that_holds_the_prior(fusion, stated):
     loc = RecordsRanges()
-    run_episode("default", loc, seed=1, out=None, progress=False, world=SMALL,
-                overrides={"route": {"length_m": 60.0}, "localization": {"fusion": fusion},
-                           "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 2.0}})
+    run_episode(
+        "default",
+        loc,
+        seed=1,
+        out=None,
+        progress=False,
+        world=SMALL,
+        overrides={
+            "route": {"length_m": 60.0},
+            "localization": {"fusion": fusion},
+            "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 2.0},
+        },
+    )
     assert loc.ranges and set(loc.ranges) == {stated}
 
 
@@ -224,6 +257,13 @@ def test_an_episode_on_the_process_s_kept_scene_equals_one_on_a_fresh_build():
     assert again["fixes"]["accepted"] == fresh["fixes"]["accepted"] > 5
     assert again["errors"] == fresh["errors"]
     # A different scene replaces the kept one.
-    run_episode("default", "odometry", seed=1, out=None, progress=False, world="grid:seed=6,blocks=2,block_m=100",
-                overrides={"route": {"length_m": 50.0}})
+    run_episode(
+        "default",
+        "odometry",
+        seed=1,
+        out=None,
+        progress=False,
+        world="grid:seed=6,blocks=2,block_m=100",
+        overrides={"route": {"length_m": 50.0}},
+    )
     assert len(loop._SCENE) == 1 and loop._SCENE[next(iter(loop._SCENE))] is not kept

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import frames
-from sim.errors import RouteError, SimulationError
+from errors import RouteError, SimulationError
 from sim.traffic import TrafficSim, plan_route
 from sim.trajectory import Trajectory
 

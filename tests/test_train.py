@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from benchmarks.cli import main
+from errors import CvloopError
 from localizer.train import load_checkpoint, model_from_checkpoint
-from sim.errors import CvloopError
 
 TINY = """
 [model]
@@ -86,7 +86,11 @@ def test_rotation_negatives_resume_like_an_uninterrupted_run_and_are_logged(tmp_
     """The wrong headings are drawn from (seed, step, rank): a resumed run draws the same ones."""
     def config(steps):
         p = tmp_path / f"rot{steps}.toml"
-        p.write_text(TINY.replace("STEPS", str(steps)).replace("[train]", "[train]\nrotation_negatives = 2\ntriplet_at = \"truth\""))
+        p.write_text(
+            TINY.replace("STEPS", str(steps)).replace(
+                "[train]", '[train]\nrotation_negatives = 2\ntriplet_at = "truth"'
+            )
+        )
         return str(p)
 
     straight, split = tmp_path / "straight", tmp_path / "split"
@@ -111,8 +115,17 @@ def test_the_rotation_term_compares_the_true_heading_with_wrong_ones_and_reaches
     from localizer.projection import camera_matrices
     from localizer.train import optimise, rotation_probe
 
-    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4, heads=2,
-                              optimizer_dim=8, window=4, search_m=16.0)
+    cfg = dataclasses.replace(
+        CPU,
+        ground_hw=(32, 128),
+        sat_px=128,
+        sat_m_per_px=0.8,
+        width=4,
+        heads=2,
+        optimizer_dim=8,
+        window=4,
+        search_m=16.0,
+    )
     batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
     yaws, t = rotation_probe(batch, 3, (2.0, 6.0), torch.Generator().manual_seed(0))
     true = batch.yaw0 + torch.deg2rad(batch.target[:, 0])
@@ -215,10 +228,20 @@ def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
 
     out = tmp_path / "model"
     assert main(["train", "--config", _config(tmp_path, 1), "--out", str(out), "--quiet"]) == 0
-    split = save_split(tmp_path / "s.json", "test2", make_split("test2", 2, seed=1, worlds=["grid:seed=5,blocks=2,block_m=100"]),
-                       "test", 1, 20.0, 10.0)
+    split = save_split(
+        tmp_path / "s.json",
+        "test2",
+        make_split("test2", 2, seed=1, worlds=["grid:seed=5,blocks=2,block_m=100"]),
+        "test",
+        1,
+        20.0,
+        10.0,
+    )
     ev = tmp_path / "eval"
-    assert main(["eval", "--checkpoint", str(out / "checkpoint.pt"), "--split", str(split), "--quiet", "--out", str(ev)]) == 0
+    assert (
+        main(["eval", "--checkpoint", str(out / "checkpoint.pt"), "--split", str(split), "--quiet", "--out", str(ev)])
+        == 0
+    )
     m = json.loads((ev / "metrics.json").read_text())
     assert m["n"] == 2 and m["localizer"] == "seed"
 
@@ -227,7 +250,9 @@ def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys, monkeyp
     import localizer.seed
 
     monkeypatch.setattr(localizer.seed, "CHECKPOINT_DIR", tmp_path / "empty")
-    assert main(["eval", "--localizer", "seed-gp", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
+    assert (
+        main(["eval", "--localizer", "seed-gp", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
+    )
     assert "no shipped checkpoint" in capsys.readouterr().err
 
 
@@ -236,9 +261,7 @@ def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
 
     from localizer.base import Query
     from localizer.registry import make_localizer
-    from localizer.seed import CHECKPOINT_DIR
-
-    from localizer.seed import SHIPPED
+    from localizer.seed import CHECKPOINT_DIR, SHIPPED
 
     path = CHECKPOINT_DIR / SHIPPED["seed"]
     assert path.stat().st_size < 20 * 2**20
@@ -250,8 +273,15 @@ def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
     K = frames.Intrinsics.kitti_like()
     geo = frames.TileGeoref((0.0, 0.0), 0.2, 512, 512)
     rng = np.random.default_rng(0)
-    q = Query(rng.integers(0, 255, (128, 512, 3), dtype=np.uint8), rng.integers(0, 255, (512, 512, 3), dtype=np.uint8),
-              geo, np.zeros(2), 0.3, K, frames.CameraMount())
+    q = Query(
+        rng.integers(0, 255, (128, 512, 3), dtype=np.uint8),
+        rng.integers(0, 255, (512, 512, 3), dtype=np.uint8),
+        geo,
+        np.zeros(2),
+        0.3,
+        K,
+        frames.CameraMount(),
+    )
     fix = loc.localize(q)
     assert np.all(np.abs(fix.xy) <= 20.5) and 0.0 <= fix.confidence <= 1.0
     assert fix.prob.shape == (512, 512) and abs(float(fix.prob.sum()) - 1.0) < 1e-4
@@ -266,8 +296,11 @@ def test_sigterm_writes_a_checkpoint(tmp_path):
 
     out = tmp_path / "term"
     cfg = _config(tmp_path, 1000)
-    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.cli", "train", "--config", cfg, "--out", str(out),
-                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.cli", "train", "--config", cfg, "--out", str(out), "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     log = out / "train_log.csv"
     deadline = time.time() + 120
     while time.time() < deadline and (not log.exists() or len(log.read_text().splitlines()) < 4):
@@ -329,8 +362,11 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
     assert torch.equal(kendall.log_var.detach(), src["kendall"]["log_var"])
     # Through `cvloop train`: the ablation's run records where it started.
     cfg = tmp_path / "gp.toml"
-    cfg.write_text(TINY.replace("STEPS", "1").replace("search_m = 16.0", "search_m = 16.0\nuse_transformer = false")
-                   .replace("[train]", f"[train]\ninit_from = \"{full / 'checkpoint.pt'}\""))
+    cfg.write_text(
+        TINY.replace("STEPS", "1")
+        .replace("search_m = 16.0", "search_m = 16.0\nuse_transformer = false")
+        .replace("[train]", f'[train]\ninit_from = "{full / "checkpoint.pt"}"')
+    )
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "gp"), "--quiet"]) == 0
     assert model_from_checkpoint(tmp_path / "gp" / "checkpoint.pt").attention is None
     assert '"init_from"' in (tmp_path / "gp" / "config.json").read_text()
@@ -376,10 +412,13 @@ def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_serv
     _is_fine_tune_served_with_the_search(SHIPPED["seed"], "seed-rot.toml", "seed-cpu.pt")
 
 
-@pytest.mark.parametrize("checkpoint, config, field, value", [
-    ("seed-cpu-lat.pt", "seed-lat.toml", "truth_lateral_m", 1.6),
-    ("seed-cpu-junction.pt", "seed-junction.toml", "near_junction_share", 0.5),
-])
+@pytest.mark.parametrize(
+    "checkpoint, config, field, value",
+    [
+        ("seed-cpu-lat.pt", "seed-lat.toml", "truth_lateral_m", 1.6),
+        ("seed-cpu-junction.pt", "seed-junction.toml", "near_junction_share", 0.5),
+    ],
+)
 def test_each_candidate_is_its_config_fine_tuned_from_the_shipped_seed(checkpoint, config, field, value):
     """The candidates in localizer/checkpoints that are not the default (see their configs' headers): the
     lane-wide one and the one trained with half its truths near junctions."""
@@ -398,7 +437,9 @@ def test_the_shipped_ablation_configs_start_from_the_base_seed_checkpoint(name):
     from localizer.train import init_weights, load_config
 
     cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
-    assert (cfg.model.use_transformer, cfg.model.use_uncertainty) == ((False, True) if name == "seed-gp" else (True, False))
+    assert (cfg.model.use_transformer, cfg.model.use_uncertainty) == (
+        (False, True) if name == "seed-gp" else (True, False)
+    )
     left_over = init_weights(SeedModel(cfg.model), KendallWeights(), cfg.train.init_from)
     assert bool(left_over) == (name == "seed-gp")
     # ... and the shipped ablation is that configuration, loaded strictly.
@@ -416,10 +457,21 @@ def test_the_triplet_can_correlate_at_the_true_yaw():
     from localizer.train import TrainConfig, load_config
 
     torch.manual_seed(0)
-    cfg = dataclasses.replace(load_config("cpu").model, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4,
-                              heads=2, optimizer_dim=8, window=4, search_m=16.0)
+    cfg = dataclasses.replace(
+        load_config("cpu").model,
+        ground_hw=(32, 128),
+        sat_px=128,
+        sat_m_per_px=0.8,
+        width=4,
+        heads=2,
+        optimizer_dim=8,
+        window=4,
+        search_m=16.0,
+    )
     model = SeedModel(cfg).eval()
-    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None].repeat(2, 1, 1)
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[
+        None
+    ].repeat(2, 1, 1)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     ground, sat = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128)
     yaw0, yaw_true = torch.tensor([0.3, -1.0]), torch.tensor([0.4, -1.1])
@@ -455,8 +507,11 @@ def test_training_samples_its_truths_as_wide_as_its_config_says(tmp_path, monkey
 
     monkeypatch.setattr(localizer.data, "sample_poses", recording)
     cfg = tmp_path / "wide.toml"
-    cfg.write_text(TINY.replace("STEPS", "1").replace("[train]", "[train]\ntruth_lateral_m = 1.25\n"
-                                                                "near_junction_share = 0.25\nnear_junction_m = 12.0"))
+    cfg.write_text(
+        TINY.replace("STEPS", "1").replace(
+            "[train]", "[train]\ntruth_lateral_m = 1.25\nnear_junction_share = 0.25\nnear_junction_m = 12.0"
+        )
+    )
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "w"), "--quiet"]) == 0
     # every training truth drawn up to 1.25 m off its lane centre, a quarter within 12 m of a junction
     assert asked and set(asked) == {(1.25, 0.25, 12.0)}

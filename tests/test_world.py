@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.errors import CvloopError, NetworkBuildError, WorldSpecError
+from errors import CvloopError, NetworkBuildError, WorldSpecError
 from sim.spec import parse_world_spec
 from sim.world import SolidKind, build_world, load_world
 from tests.osm_fixtures import write_small_town

@@ -1,0 +1,219 @@
+"""Localizers from outside the package (``module.path:factory``, entry points) and the truth kept from them."""
+
+import json
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from errors import CvloopError
+from localizer.registry import make_localizer, plugin_kwargs
+from tests.test_protocol import split_file  # noqa: F401  (the fixture)
+from tests.test_run import SMALL
+
+# A localizer that lives outside the package: it answers its prior moved ``offset_m`` east and, on every
+# query, writes down every field name it was handed and every number in it (images aside), so that the
+# test can look for the truth in what a plugin sees.
+PLUGIN = textwrap.dedent('''
+    import dataclasses
+    import json
+    import os
+
+    import numpy as np
+
+    from interfaces import Fix
+
+
+    def _walk(obj, path, names, numbers):
+        if dataclasses.is_dataclass(obj):
+            for f in dataclasses.fields(obj):
+                names.append(path + "." + f.name)
+                _walk(getattr(obj, f.name), path + "." + f.name, names, numbers)
+        elif isinstance(obj, dict):
+            for k, v in obj.items():
+                names.append(path + "." + str(k))
+                _walk(v, path + "." + str(k), names, numbers)
+        elif isinstance(obj, (tuple, list)):
+            for v in obj:
+                _walk(v, path, names, numbers)
+        elif isinstance(obj, np.ndarray):
+            if obj.dtype != np.uint8:  # not an image
+                numbers.extend(float(x) for x in obj.ravel())
+        elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
+            numbers.append(float(obj))
+
+
+    class Snoop:
+        def __init__(self, log, offset_m=0.0):
+            self.name, self.log, self.offset_m, self.resets = "snoop", log, offset_m, 0
+
+        def reset(self):
+            self.resets += 1
+
+        def localize(self, q):
+            names, numbers = [], []
+            _walk(q, "q", names, numbers)
+            with open(self.log, "a") as fh:
+                fh.write(json.dumps({"pid": os.getpid(), "time_s": q.time_s, "names": names, "numbers": numbers,
+                                     "resets": self.resets, "attrs": sorted(vars(q))}) + "\\n")
+            return Fix(np.asarray(q.prior_xy, float) + [self.offset_m, 0.0], q.prior_yaw_rad, 1.0)
+
+
+    def make(log, offset_m=0.0):
+        return Snoop(log, offset_m)
+
+
+    def broken():
+        raise RuntimeError("no weights here")
+
+
+    class NanFix(Snoop):
+        def localize(self, q):
+            return Fix(np.array([np.nan, 0.0]), 0.0, 1.0)
+
+
+    def nan_fix():
+        return NanFix("/dev/null")
+
+
+    def wrong_map():
+        class WrongMap(Snoop):
+            def localize(self, q):
+                return Fix(np.asarray(q.prior_xy, float), q.prior_yaw_rad, 1.0, np.ones((3, 3)) / 9)
+        return WrongMap("/dev/null")
+''')
+
+
+@pytest.fixture()
+def plugin(tmp_path, monkeypatch):
+    """The plugin module written outside the package and put on sys.path (worker processes inherit it)."""
+    (tmp_path / "ext").mkdir()
+    (tmp_path / "ext" / "snoop_loc.py").write_text(PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path / "ext"))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path / "ext"))
+    yield tmp_path / "snoop.jsonl"
+    sys.modules.pop("snoop_loc", None)
+
+
+def _records(log):
+    return [json.loads(line) for line in log.read_text().splitlines()]
+
+
+def test_a_plugin_localizer_runs_and_never_sees_the_truth(plugin, tmp_path):
+    spec = f"snoop_loc:make?log={plugin}&offset_m=0.5"
+    out = tmp_path / "run"
+    assert main(["run", "--world", SMALL, "--route-m", "150", "--localizer", spec, "--fusion", "replace", "--quiet",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["localizer"] == "snoop" and summary["complete"] and summary["privileged"] is False
+    recs = _records(plugin)
+    assert len(recs) == summary["fixes"]["attempted"] > 5
+    assert all(r["resets"] == 1 for r in recs)  # reset() once, at the episode's start
+    truth = np.loadtxt(out / "groundtruth.tum")  # time x y ... at every step
+    for r in recs:
+        assert r["attrs"] == sorted(["ground", "tile", "tile_geo", "prior_xy", "prior_yaw_rad", "intrinsics", "mount",
+                                     "search_range_m", "rotation_range_deg", "time_s"])
+        assert not [n for n in r["names"] if "truth" in n.lower() or "true" in n.lower()]
+        x, y = truth[np.argmin(np.abs(truth[:, 0] - r["time_s"])), 1:3]  # the truth when it was asked
+        nums = np.array(r["numbers"])
+        assert not (np.any(np.abs(nums - x) < 1e-3) and np.any(np.abs(nums - y) < 1e-3)), "the truth is in the query"
+    # The fix's 0.5 m east went into the estimate (replace): the plugin's answer was used.
+    assert summary["fixes"]["accepted"] == summary["fixes"]["attempted"]
+
+
+def test_a_plugin_in_eval_and_in_a_two_worker_drift(plugin, tmp_path, split_file):  # noqa: F811
+    spec = f"snoop_loc:make?log={plugin}"
+    assert main(["eval", "--localizer", spec, "--split", str(split_file), "--quiet", "--out", str(tmp_path / "e")]) == 0
+    m = json.loads((tmp_path / "e" / "metrics.json").read_text())
+    assert m["localizer"] == "snoop" and m["n"] == 8 and m["privileged"] is False
+    assert len(_records(plugin)) == 8
+    plugin.unlink()
+    out = tmp_path / "drift"
+    assert (
+        main(
+            [
+                "drift",
+                "--scenarios",
+                "default",
+                "--odometry",
+                "consumer",
+                "--localizers",
+                spec,
+                "--fusion",
+                "filter",
+                "--route-m",
+                "100",
+                "--seeds",
+                "2",
+                "--workers",
+                "2",
+                "--no-rrd",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    rows = json.loads((out / "drift.json").read_text())["rows"]
+    assert len(rows) == 2 and all(r["complete"] and r["localizer"] == spec for r in rows)
+    import os
+
+    asked = _records(plugin)
+    assert len(asked) > 10 and os.getpid() not in {r["pid"] for r in asked}  # asked in the worker processes
+
+
+def test_the_oracle_is_the_privileged_one(tmp_path):
+    out = tmp_path / "run"
+    assert (
+        main(["run", "--world", SMALL, "--route-m", "100", "--localizer", "oracle", "--quiet", "--out", str(out)]) == 0
+    )
+    assert json.loads((out / "summary.json").read_text())["privileged"] is True
+    assert make_localizer("oracle+classical").members[0].name == "oracle"
+
+
+def test_plugin_arguments_and_bad_plugins(plugin):
+    assert plugin_kwargs("x", "a=1&b=0.5&c=true&d=text") == {"a": 1, "b": 0.5, "c": True, "d": "text"}
+    assert make_localizer(f"snoop_loc:make?log={plugin}&offset_m=2").offset_m == 2
+    cases = {
+        "nosuchmodule_xyz:make": "cannot import 'nosuchmodule_xyz'",
+        "snoop_loc:nothing": "has no 'nothing'",
+        "snoop_loc:broken": "the factory raised RuntimeError: no weights here",
+        "snoop_loc:make?offset_m=1": "the factory raised TypeError",
+        "no-such-localizer": "unknown localizer",
+    }
+    for spec, message in cases.items():
+        with pytest.raises(CvloopError, match=message.replace("(", r"\(")):
+            make_localizer(spec)
+
+
+@pytest.mark.parametrize(
+    "factory,message", [("nan_fix", "a fix position"), ("wrong_map", "a probability map of shape")]
+)
+def test_a_malformed_fix_ends_the_run_with_one_line_and_keeps_what_it_had(plugin, tmp_path, capsys, factory, message):
+    out = tmp_path / "run"
+    assert (
+        main(
+            [
+                "run",
+                "--world",
+                SMALL,
+                "--route-m",
+                "100",
+                "--localizer",
+                f"snoop_loc:{factory}",
+                "--fusion",
+                "filter",
+                "--quiet",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False and message in summary["error"]
