@@ -34,6 +34,31 @@ _drift = _lazy("benchmarks.drift", "drift_command")
 _replay = _lazy("benchmarks.replay", "replay_command")
 
 
+def _number(kind, lo: float, what: str, strict: bool = False):
+    """An argparse type: ``kind`` (int or float) at least ``lo`` (above it when ``strict``); anything else is
+    argparse's one-line usage error (exit 2) naming the option."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if v < lo or (strict and v == lo) or (kind is float and v != v):
+            raise argparse.ArgumentTypeError(f"{text} is not {what}")
+        return v
+
+    parse.__name__ = what
+    return parse
+
+
+SEED = _number(int, 0, "a seed >= 0")
+COUNT = _number(int, 1, "a count >= 1")
+STEPS = _number(int, 0, "a step count >= 0")
+METRES = _number(float, 0.0, "a length > 0 [m]", strict=True)
+MINUTES = _number(float, 0.0, "a time > 0 [min]", strict=True)
+WIDTH = _number(float, 0.0, "a width >= 0")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -48,8 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--fusion", default=None, choices=["replace", "filter"], help="estimate update (default: the scenario's)"
     )
     r.add_argument("--control", default=None, choices=["open", "closed"], help="who drives (default: the scenario's)")
-    r.add_argument("--seed", type=int, default=None, help="episode seed (default: the scenario's)")
-    r.add_argument("--route-m", type=float, default=None, help="route length [m] (default: the scenario's)")
+    r.add_argument("--seed", type=SEED, default=None, help="episode seed (default: the scenario's)")
+    r.add_argument("--route-m", type=METRES, default=None, help="route length [m] (default: the scenario's)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--out", default="runs/run", help="output folder (default: runs/run)")
     r.add_argument(
@@ -62,26 +87,26 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("regress", help="small fixed benchmark vs the committed baseline (exit 1 on a regression)")
     g.add_argument("--baseline", default=None, help="baseline JSON (default: benchmarks/baselines/regress.json)")
     g.add_argument("--update", action="store_true", help="rewrite the baseline's values from this run")
-    g.add_argument("--workers", type=int, default=1, help="worker processes for its episodes (one libsumo each)")
+    g.add_argument("--workers", type=COUNT, default=1, help="worker processes for its episodes (one libsumo each)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=_regress)
     t = sub.add_parser("train", help="train the seed model on simulator data (torchrun for DDP)")
     t.add_argument("--config", default="cpu", help="cpu | paper | a TOML file with [model] and [train]")
     t.add_argument("--out", required=True)
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    t.add_argument("--until", type=int, default=None, help="stop (with a checkpoint) after this step")
+    t.add_argument("--until", type=COUNT, default=None, help="stop (with a checkpoint) after this step")
     t.add_argument(
         "--overfit",
-        type=int,
+        type=COUNT,
         default=None,
         metavar="N",
         help="the overfit check: train on N fixed pairs only and print how many the paper's pipeline "
         "localises (heading < 1 deg, lateral / longitudinal < 1 m); writes overfit.csv / .json",
     )
-    t.add_argument("--minutes", type=float, default=30.0, help="with --overfit: the time limit (default 30)")
-    t.add_argument("--overfit-shift-m", type=float, default=20.0, metavar="M",
+    t.add_argument("--minutes", type=MINUTES, default=30.0, help="with --overfit: the time limit (default 30)")
+    t.add_argument("--overfit-shift-m", type=WIDTH, default=20.0, metavar="M",
                    help="with --overfit: the pairs' priors within +-M m (default 20, the paper's; 0: heading alone)")
-    t.add_argument("--overfit-rot-deg", type=float, default=10.0, metavar="D",
+    t.add_argument("--overfit-rot-deg", type=WIDTH, default=10.0, metavar="D",
                    help="with --overfit: the pairs' priors within +-D deg (default 10, the paper's)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
@@ -104,13 +129,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument(
         "--n",
-        type=int,
+        type=COUNT,
         default=None,
         help="N queries, spread evenly over the split's worlds (default: all; 100 on a world of one's own)",
     )
     e.add_argument(
         "--query-seed",
-        type=int,
+        type=SEED,
         default=0,
         help="with --world W not among the split's worlds: the seed its queries are drawn from",
     )
@@ -132,9 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--splits", default="test1,test2", help="comma-separated splits (default: test1,test2)")
     w.add_argument("--values", default=None, help="comma-separated full widths [deg or m] (default: the paper's)")
     w.add_argument("--world", default=None, help="only the splits' queries on this world")
-    w.add_argument("--n", type=int, default=100, help="queries per split and value (default 100)")
-    w.add_argument("--seed", type=int, default=0, help="seed of the redrawn priors")
-    w.add_argument("--workers", type=int, default=1, help="worker processes (one libsumo / model each)")
+    w.add_argument("--n", type=COUNT, default=100, help="queries per split and value (default 100)")
+    w.add_argument("--seed", type=SEED, default=0, help="seed of the redrawn priors")
+    w.add_argument("--workers", type=COUNT, default=1, help="worker processes (one libsumo / model each)")
     w.add_argument("--ray", default=None, metavar="ADDRESS", help="run the tasks on Ray ('local': a local instance)")
     w.add_argument("--quiet", action="store_true")
     w.add_argument("--out", default="runs/sweep")
@@ -148,11 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated localizer names or plugin specs (module.path:factory[?k=v&...])",
     )
     d.add_argument("--fusion", default="replace,filter", help="comma-separated fusion modes")
-    d.add_argument("--route-m", type=float, default=None, help="route length [m] (default: each scenario's)")
-    d.add_argument("--seed", type=int, default=0, help="first route seed")
-    d.add_argument("--seeds", type=int, default=1, help="routes per combination (seeds seed .. seed+K-1)")
+    d.add_argument("--route-m", type=METRES, default=None, help="route length [m] (default: each scenario's)")
+    d.add_argument("--seed", type=SEED, default=0, help="first route seed")
+    d.add_argument("--seeds", type=COUNT, default=1, help="routes per combination (seeds seed .. seed+K-1)")
     d.add_argument("--control", default="open", choices=["open", "closed"], help="who drives (default: open)")
-    d.add_argument("--workers", type=int, default=1, help="worker processes (one libsumo each)")
+    d.add_argument("--workers", type=COUNT, default=1, help="worker processes (one libsumo each)")
     d.add_argument("--ray", default=None, metavar="ADDRESS", help="run the episodes on Ray ('local': a local instance)")
     d.add_argument("--no-rrd", action="store_true", help="skip the rerun recordings (they are ~7 MB per km)")
     d.add_argument(
@@ -172,23 +197,23 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=VALUE[,FIELD=VALUE]",
         help="changes to each log's own FilterParams, one variant per flag (the run's filter is always the first row)",
     )
-    y.add_argument("--seeds", type=int, default=5, help="filter seeds per log and variant (default: 5)")
+    y.add_argument("--seeds", type=COUNT, default=5, help="filter seeds per log and variant (default: 5)")
     y.add_argument("--out", default=None, help="also write the rows as JSON here")
     y.set_defaults(func=_replay)
     b = sub.add_parser("bench", help="speed of renderer, env step and localizers -> speed.json")
     b.add_argument("--out", default="runs/bench")
     b.add_argument("--scenario", default="default")
     b.add_argument("--world", default=None)
-    b.add_argument("--threads", type=int, default=1, help="numba, OpenCV and torch threads (default 1: one core)")
-    b.add_argument("--n", type=int, default=100, help="repetitions per timing")
+    b.add_argument("--threads", type=COUNT, default=1, help="numba, OpenCV and torch threads (default 1: one core)")
+    b.add_argument("--n", type=COUNT, default=100, help="repetitions per timing")
     b.set_defaults(func=_bench)
     r = sub.add_parser("render", help="one ground image and one satellite tile (or the whole map with --map)")
     r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
     r.add_argument("--world", default=None, help="world spec overriding the scenario's, e.g. grid:seed=3")
-    r.add_argument("--seed", type=int, default=None, help="seed of route and traffic (default: the scenario's)")
-    r.add_argument("--step", type=int, default=0, help="simulation steps (0.1 s each) driven before rendering")
-    r.add_argument("--route-m", type=float, default=None, help="ego route length [m] (default: the scenario's)")
-    r.add_argument("--tile-px", type=int, default=512, help="tile size [px]")
+    r.add_argument("--seed", type=SEED, default=None, help="seed of route and traffic (default: the scenario's)")
+    r.add_argument("--step", type=STEPS, default=0, help="simulation steps (0.1 s each) driven before rendering")
+    r.add_argument("--route-m", type=METRES, default=None, help="ego route length [m] (default: the scenario's)")
+    r.add_argument("--tile-px", type=COUNT, default=512, help="tile size [px]")
     r.add_argument("--paper", action="store_true", help="paper resolution ground image (256x1024)")
     r.add_argument("--map", action="store_true", help="also write map.png: the whole world overhead, route drawn")
     r.add_argument("--out", required=True, help="output folder")

@@ -353,10 +353,6 @@ def _names(arg: str) -> list[str]:
 
 
 def eval_command(args) -> int:
-    if args.n is not None and args.n < 1:
-        raise CvloopError(f"--n {args.n}: at least one query")
-    if args.query_seed < 0:
-        raise CvloopError(f"--query-seed {args.query_seed}: a seed >= 0")
     out = out_dir(args.out)
     names = [args.checkpoint] if args.checkpoint else _names(args.localizer)
     splits = _names(args.split)

@@ -459,10 +459,6 @@ def train_command(args) -> int:
     if getattr(args, "overfit", None) is not None:
         from localizer.overfit import overfit
 
-        if args.overfit < 1 or args.minutes <= 0 or args.overfit_shift_m < 0 or args.overfit_rot_deg < 0:
-            raise CvloopError(f"--overfit {args.overfit} --minutes {args.minutes} --overfit-shift-m "
-                              f"{args.overfit_shift_m} --overfit-rot-deg {args.overfit_rot_deg}: at least one pair, "
-                              "a time > 0 and prior widths >= 0")
         r = overfit(cfg, args.overfit, out, minutes=args.minutes, progress=not args.quiet,
                     shift_m=args.overfit_shift_m, rot_deg=args.overfit_rot_deg)
         print(
