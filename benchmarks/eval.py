@@ -43,7 +43,7 @@ def _block(abs_err: np.ndarray) -> dict:
             "within": {str(t): float(100.0 * np.mean(a < t)) for t in THRESHOLDS}}
 
 
-class _Sensors:
+class SplitSensors:
     """The world and sensors of the current (world, capture time); queries come grouped by them, so
     only one world's sensors are held at a time."""
 
@@ -77,22 +77,7 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
     its worlds). A ``world`` that is not one of the split's gets ``n`` (default 100) queries of its own, drawn
     by the paper's protocol (the split's capture times and prior widths) from ``query_seed``: the same
     request draws the same queries."""
-    doc = load_split(split)
-    drawn = world is not None and not _has_world(doc, world)
-    if drawn:
-        from localizer.protocol import make_split
-        from sim.spec import parse_world_spec
-
-        queries = make_split(
-            doc["split"],
-            n or DRAWN_N,
-            seed=query_seed,
-            shift_m=doc["shift_m"],
-            rot_deg=doc["rot_deg"],
-            worlds=[str(parse_world_spec(world))],
-        )
-    else:
-        queries = spread(queries_on(doc, world), n)
+    doc, queries, drawn = select_queries(split, n, world, query_seed)
     m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress, truth_lateral_m)
     if not Path(split).suffix:  # a stored split by name: its name labels it (test2-junction is of split test2)
         m["split"] = split
@@ -111,6 +96,23 @@ def evaluate(localizer, split: str, n: int | None = None, world: str | None = No
         query_seed=query_seed if drawn else None,
     )
     return m
+
+
+def select_queries(split: str, n: int | None = None, world: str | None = None, query_seed: int = 0):
+    """(split document, queries, drawn): the split's queries (on ``world`` only, if given; ``n`` of them
+    spread over its worlds), or, for a ``world`` that is not one of the split's, ``n`` (default 100) queries
+    drawn on it by the split's protocol from ``query_seed`` (``drawn`` True)."""
+    doc = load_split(split)
+    drawn = world is not None and not _has_world(doc, world)
+    if drawn:
+        from localizer.protocol import make_split
+        from sim.spec import parse_world_spec
+
+        queries = make_split(doc["split"], n or DRAWN_N, seed=query_seed, shift_m=doc["shift_m"],
+                             rot_deg=doc["rot_deg"], worlds=[str(parse_world_spec(world))])
+    else:
+        queries = spread(queries_on(doc, world), n)
+    return doc, queries, drawn
 
 
 def _has_world(doc: dict, world: str) -> bool:
@@ -177,6 +179,18 @@ def evaluate_queries(
     return evaluate_query_sets(localizer, doc, [(queries, shift_m, rot_deg)], progress, truth_lateral_m)[0]
 
 
+def render_query(sensors: "SplitSensors", q, shift_m: float, rot_deg: float) -> tuple[Query, Pose]:
+    """The localizer query of split query ``q`` (a QuerySpec) under a prior of +-``shift_m``, +-``rot_deg``, and
+    its truth: the ground image at the truth (the query's rendering seed), the tile around the prior."""
+    cam, sat = sensors.get(q.world, q.time)
+    (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
+    ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
+    tile, geo = sat.tile(pxy, tile_px_for(shift_m), 0.2)
+    query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m,
+                  rotation_range_deg=2 * rot_deg)
+    return query, Pose(np.asarray(txy, float), float(tyaw))
+
+
 def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth_lateral_m: float = 0.0) -> list[dict]:
     """:func:`evaluate_queries` for each ``(queries, shift_m, rot_deg)`` of ``sets`` (a prior sweep's
     points), in one pass over the split's worlds: each (world, capture time) is built once for all sets."""
@@ -187,21 +201,15 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
         key=lambda j: (j[0].world, j[0].time),
     )
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
-    sensors = _Sensors(doc["times"])
+    sensors = SplitSensors(doc["times"])
     errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
     for q, k in tqdm(jobs, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
         _, shift_m, rot_deg = sets[k]
-        cam, sat = sensors.get(q.world, q.time)
-        (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
-        ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
-        tile, geo = sat.tile(pxy, tile_px_for(shift_m), 0.2)
-        query = Query(
-            ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m, rotation_range_deg=2 * rot_deg
-        )
+        query, truth = render_query(sensors, q, shift_m, rot_deg)
         t0 = time.perf_counter()
-        fix = ask(loc, query, Pose(np.asarray(txy, float), float(tyaw)))
+        fix = ask(loc, query, truth)
         ms = (time.perf_counter() - t0) * 1000.0
-        errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, txy, tyaw), ms))
+        errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, truth.xy, truth.yaw_rad), ms))
     return [
         {
             **_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m),
