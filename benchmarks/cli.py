@@ -77,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--control", default=None, choices=["open", "closed"], help="who drives (default: the scenario's)")
     r.add_argument("--seed", type=SEED, default=None, help="episode seed (default: the scenario's)")
     r.add_argument("--route-m", type=METRES, default=None, help="route length [m] (default: the scenario's)")
+    r.add_argument("--route", default=None, metavar="FILE",
+                   help="drive a stored route: a run's summary.json, or a JSON list of edge ids")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--out", default="runs/run", help="output folder (default: runs/run)")
     r.add_argument(

@@ -9,6 +9,7 @@ An interrupted or failed run still writes what it has, with ``"complete": false`
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -36,22 +37,15 @@ def resolve_scenario(scenario, world: str | None = None, overrides: dict | None 
     return sc.replace(**overrides) if overrides else sc
 
 
-def run_episode(
-    scenario,
-    localizer="classical",
-    seed: int | None = None,
-    out: Path | None = None,
-    progress: bool = True,
-    world: str | None = None,
-    overrides: dict | None = None,
-    record: bool = True,
-    fusion_log: Path | None = None,
-) -> dict:
+def run_episode(scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
+                progress: bool = True, world: str | None = None, overrides: dict | None = None,
+                record: bool = True, fusion_log: Path | None = None, route_edges=None) -> dict:
     """Run one episode and write its outputs into ``out`` (if given); returns the summary.
 
     ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol;
     ``record=False`` leaves out the rerun recording; ``fusion_log`` (a ``.npz`` path) records the fusion's
-    inputs for :mod:`benchmarks.replay` (written even when the episode stops early). The loop core
+    inputs for :mod:`benchmarks.replay` (written even when the episode stops early); ``route_edges`` a stored
+    route to drive instead of the one the seed plans (see :func:`read_route`). The loop core
     (:class:`sim.loop.LoopCore`) asks for a fix with a :class:`~interfaces.Query`; the truth stays here
     and reaches a privileged localizer (the oracle) only, through :func:`localizer.base.ask`.
     """
@@ -67,7 +61,8 @@ def run_episode(
         from benchmarks.replay import FusionRecorder
 
         fusion_rec = FusionRecorder()
-    core = LoopCore(sc, images="on_fix", observers=[fusion_rec] if fusion_rec else [])
+    core = LoopCore(sc, images="on_fix", observers=[fusion_rec] if fusion_rec else [],
+                    route_edges=tuple(route_edges) if route_edges is not None else None)
     recorder = None
     steps: list[StepInfo] = []
     loc_ms: list[float] = []
@@ -450,6 +445,24 @@ def report(summary: dict) -> str:
     )
 
 
+def read_route(path: str | Path) -> list[str]:
+    """The edges of a stored route: a run's ``summary.json`` (its ``provenance.route.edges``), or a JSON file
+    holding a list of edge ids or ``{"edges": [...]}``."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CvloopError(f"route file not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CvloopError(f"route file {path} is not JSON ({exc})") from None
+    if isinstance(doc, dict) and "provenance" in doc:
+        doc = (doc["provenance"] or {}).get("route") or {}
+    edges = doc.get("edges") if isinstance(doc, dict) else doc
+    if not isinstance(edges, list) or not edges or not all(isinstance(e, str) for e in edges):
+        raise CvloopError(f"route file {path}: no list of edge ids (a summary.json, [ids] or {{\"edges\": [ids]}})")
+    return edges
+
+
 def run_command(args) -> int:
     from scenarios import load_scenario
 
@@ -468,15 +481,9 @@ def run_command(args) -> int:
     overrides = overrides or None
     print(f"building world {sc.world} ...", flush=True)
     try:
-        summary = run_episode(
-            sc,
-            loc,
-            seed=seed,
-            out=out,
-            progress=not args.quiet,
-            overrides=overrides,
-            fusion_log=Path(args.fusion_log) if args.fusion_log else None,
-        )
+        summary = run_episode(sc, loc, seed=seed, out=out, progress=not args.quiet, overrides=overrides,
+                              fusion_log=Path(args.fusion_log) if args.fusion_log else None,
+                              route_edges=read_route(args.route) if args.route else None)
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out} (summary.json marked incomplete)")
         raise

@@ -32,12 +32,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import frames
+from errors import RouteError
 from interfaces import Fix, Pose, Query
 from sim.fusion import ParticleFilter, make_fusion
 from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion, true_sideslip_mps
 from sim.sensors import GroundCamera, GroundConditions, GroundFrame, SatelliteCamera, SatelliteCapture
 from sim.spec import parse_world_spec
-from sim.traffic import EgoState, Route, TrafficSim, plan_route
+from sim.traffic import EgoState, Route, TrafficSim, plan_route, route_from_edges
 from sim.world import World, build_world
 
 
@@ -144,6 +145,9 @@ class LoopCore:
     images: str = "always"
     counts: FixCounts = field(default_factory=FixCounts)
     observers: list = field(default_factory=list)  # LoopObserver instances
+    # A stored route (edge ids) every episode drives instead of one planned from its seed (traffic still
+    # follows the seed); None: planned.
+    route_edges: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         sc = self.scenario
@@ -160,7 +164,16 @@ class LoopCore:
     def reset(self, rng: np.random.Generator) -> tuple[Observation, StepInfo]:
         sc = self.scenario
         self._rng = rng
-        self.route = plan_route(self.world.network, sc.route.length_m, rng)
+        if self.route_edges is None:
+            self.route = plan_route(self.world.network, sc.route.length_m, rng)
+        else:
+            # The seed's plan is drawn all the same, so that the episode's later draws (traffic, odometry) are
+            # those of the seed: a run's stored route with its seed is that run again.
+            try:
+                plan_route(self.world.network, sc.route.length_m, rng)
+            except RouteError:
+                pass
+            self.route = route_from_edges(self.world.network, self.route_edges)
         if self.sim is not None:
             self.sim.close()
         self.sim = TrafficSim(self.world.network, self.route, seed=int(rng.integers(2**31 - 1)),

@@ -74,6 +74,21 @@ def plan_route(net: RoadNetwork, length_m: float, rng: np.random.Generator, trie
                      f"(no edge used twice) is {best[0]:.0f} m")
 
 
+def route_from_edges(net: RoadNetwork, edges) -> Route:
+    """A stored route (edge ids in driving order) checked against ``net``: every edge on it and each followed
+    by one it connects to; RouteError names the first that is not."""
+    edges = [str(e) for e in edges]
+    if not edges:
+        raise RouteError("the stored route has no edges")
+    succ = _successors(net)
+    for k, e in enumerate(edges):
+        if e not in net.edges:
+            raise RouteError(f"the stored route's edge {e!r} is not in this network")
+        if k and e not in succ.get(edges[k - 1], []):
+            raise RouteError(f"the stored route's edge {e!r} does not follow {edges[k - 1]!r} in this network")
+    return Route(tuple(edges), float(sum(net.edges[e].length_m for e in edges)))
+
+
 @dataclass(frozen=True)
 class EgoState:
     time_s: float

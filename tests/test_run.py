@@ -267,3 +267,18 @@ def test_an_episode_on_the_process_s_kept_scene_equals_one_on_a_fresh_build():
         overrides={"route": {"length_m": 50.0}},
     )
     assert len(loop._SCENE) == 1 and loop._SCENE[next(iter(loop._SCENE))] is not kept
+
+
+def test_a_stored_route_is_driven_and_with_its_seed_is_the_run_again(run_dir, tmp_path, capsys):
+    first = json.loads((run_dir / "summary.json").read_text())
+    edges = first["provenance"]["route"]["edges"]
+    again = tmp_path / "again"
+    assert main(["run", "--world", SMALL, "--route-m", "300", "--localizer", "oracle", "--quiet",
+                 "--route", str(run_dir / "summary.json"), "--out", str(again)]) == 0
+    second = json.loads((again / "summary.json").read_text())
+    assert second["provenance"]["route"]["edges"] == edges
+    assert second["errors"] == first["errors"] and second["distance_m"] == first["distance_m"]
+    (tmp_path / "r.json").write_text(json.dumps(edges[:1] + ["no-such-edge"]))
+    assert main(["run", "--world", SMALL, "--quiet", "--route", str(tmp_path / "r.json"), "--out",
+                 str(tmp_path / "bad")]) == 2
+    assert "'no-such-edge' is not in this network" in capsys.readouterr().err
