@@ -26,10 +26,9 @@ def pin_allocator(threshold_bytes: int = 1 << 30) -> bool:
     """On glibc, fix malloc's mmap and trim thresholds (``mallopt``) so that the seed model's large
     temporaries are reused from the heap instead of being mapped afresh (and page-faulted) per forward.
 
-    glibc adapts its mmap threshold to what the process frees; after the renderer has run, the
-    forward's temporaries went back to fresh mmaps: 130 -> 169 ms per seed query in one process,
-    106.7 ms before and after with the thresholds fixed (issue 4's note). The price is that freed
-    heap memory is not returned to the system (the process keeps its peak). Returns False where
+    glibc adapts its mmap threshold to what the process frees; after the renderer has run, the forward's
+    temporaries otherwise go back to fresh mmaps, a slower seed query (docs/findings.md). The price is that
+    freed heap memory is not returned to the system (the process keeps its peak). Returns False where
     there is no glibc (nothing changed)."""
     import ctypes
 

@@ -47,11 +47,9 @@ class TrainConfig:
     threads: int = 2
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
     run: int = 32  # samples drawn per (world, capture time) before switching
-    # Levels whose correlation the triplet loss supervises (the mean over them). The paper supervises
-    # the read-out level (1/2) and starts from ImageNet features; from scratch, the coarser levels
-    # otherwise get only the pose loss, whose residuals carry no signal while their features are
-    # random — measured at step 1850 of the 1/2-only run: their mean cosine with the satellite
-    # features is ~0 at the true pose, and the pose optimizer never left its zero output.
+    # Levels whose correlation the triplet loss supervises (the mean over them). The paper supervises the
+    # read-out level (1/2) and starts from ImageNet features; from scratch the coarser levels need a matching
+    # signal of their own (docs/findings.md, "Training from scratch").
     triplet_levels: tuple[int, ...] = LEVELS
     # A checkpoint whose weights (and Kendall weights) start this run instead of a random init; the
     # optimiser state and the step count start afresh; a relative path is relative to the config file.
@@ -59,28 +57,26 @@ class TrainConfig:
     # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``, ``seed-rot.toml``): the modules an ablation
     # removes are the only weights allowed to be missing or left over.
     init_from: str = ""
-    # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's, as
-    # the paper does) or "truth". With the estimate ~5 deg off, the features are rewarded for matching
-    # despite the rotation error (rotation-tolerant features, which starves the optimizer's heading; see
-    # issue 4's fifth-session note); "truth" is the experiment against that.
+    # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's) or
+    # "truth" (the public code's translation branch): at the estimate, features are rewarded for matching
+    # despite a heading error, i.e. for being rotation-tolerant, which starves the optimizer's heading.
     triplet_at: str = "estimate"
-    # Rotation negatives: per sample, this many wrong headings (the true one +- a magnitude uniform in
-    # ``rotation_negative_deg``, random sign) at the true translation; a triplet term per level,
-    # softplus(gamma (cos_wrong - cos_true)) on the mean feature cosine (``SeedModel.aligned_cosine``),
-    # added to the correlation loss. The read-out's triplet has no negative at another heading, so nothing
-    # asks the features to tell headings apart (the fifth session's rotation search over the shipped
-    # features found heading < 1 deg for 8-16 % of test2 pairs); 0 = off (the paper's objective).
+    # Rotation negatives (not in the paper; 0 = off): per sample, this many wrong headings (the true one +- a
+    # magnitude uniform in ``rotation_negative_deg``, random sign) at the true translation; a triplet term per
+    # level, softplus(gamma (cos_wrong - cos_true)) on the mean feature cosine (``SeedModel.aligned_cosine``),
+    # added to the correlation loss: the read-out's triplet has no negative at another heading, so nothing
+    # else asks the features to tell headings apart.
     rotation_negatives: int = 0
     rotation_negative_deg: tuple[float, float] = (1.0, 10.0)
-    # How far off its lane's centreline a training truth may lie (uniform, +-m). The test splits keep
-    # 0.5 m (the paper's vehicles keep their lane); trained on that alone, the seed pulls a truth that is
-    # 1 m off the centre 0.4-0.6 m back towards it (eighth session) — in closed control, where the truth
-    # is wherever the estimate's error put it, that bias is a lateral error. 1.6 m covers a whole lane.
+    # How far off its lane's centreline a training truth may lie (uniform, +-m). The test splits keep 0.5 m
+    # (the paper's vehicles keep their lane); a model trained on that alone pulls an off-centre truth back
+    # towards the centre, a lateral error in closed control, where the truth lies wherever the estimate's
+    # error put it. 1.6 m covers a whole lane.
     truth_lateral_m: float = 0.5
     # The share of training truths drawn near a junction (``localizer.protocol.sample_poses``: on its interior
     # lanes or within ``near_junction_m`` of a lane's end or start). The uniform draw keeps 10 % of each lane's
-    # length off either end, so the metres just before and after a junction, where closed control's turns
-    # turn a longitudinal error into a lateral one, were never trained (eighteenth / nineteenth session).
+    # length off either end, so without it the metres just before and after a junction, where closed
+    # control's turns turn a longitudinal error into a lateral one, are never trained.
     near_junction_share: float = 0.0
     near_junction_m: float = 30.0
 

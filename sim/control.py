@@ -210,10 +210,7 @@ class RouteFollower:
           heading of its 1 m samples: those step at every sample, and the curvature from them swung
           the car 0.4-0.5 m wide out of some tight right turns.
 
-        Fed the truth (no estimate error, no traffic), the worst lane offset of a route (lane pieces,
-        where a departure counts; a wheel is over the edge at 0.7 m): default scenario, 12 routes of
-        1000 m, median 0.23 -> 0.08 m, max 0.32 -> 0.13 m; the tests' small grid at 12 m/s, 10 routes
-        of 600 m, 0.25 -> 0.11 m, max 0.45 -> 0.18 m (the session note has the held-out routes).
+        (Its worst lane offset fed the truth, against the plain law: docs/findings.md.)
 
         ``s``, ``lat``: the estimate's distance along the chain and offset from its piece's centre
         (highway-env's frame)."""
