@@ -4,29 +4,25 @@ Both implement :class:`Fusion`: ``reset(pose)`` at the known start, ``predict(in
 odometry step, ``update(fix)`` with each accepted fix, and ``pose`` for the current estimate.
 
 * :class:`Replace` — the estimate becomes the fix (the paper's single-frame setting).
-* :class:`ParticleFilter` — every fix is weighed (the loop's confidence gate is for Replace):
-  particles over (x, y, yaw) plus each particle's own wheel-speed scale error and gyro bias. The
-  process model is the odometry preset's noise model (what a datasheet says), run per particle;
-  while the wheels stand still (a red light) a car cannot turn, so the gyro's reading is taken as a
-  measurement of its bias instead of a rotation (a zero angular rate update: without it a 60 s stop
-  turned the heading by the bias times 60 s, 3 deg for the consumer gyro, and the drive after it
-  went off sideways). The measurement model is the localizer's probability map on the tile grid
-  (smoothed by ``FilterParams.map_sigma_m``, 1.0 m for the seed's 0.8 m cells, or by what the fix
-  asks, ``Fix.map_sigma_m``: 0.5 m for the sharper maps of localizer.combined; normalised to
-  its peak) times a Gaussian on the fix's heading, as one inlier term beside an outlier floor:
-  ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a whole (a wrong place
-  comes with a wrong heading), so a fix whose map misses every particle says nothing about their
-  headings either; floored separately (``FilterParams.joint = False``), a run of
-  such fixes (the seed on one suburb stretch: 20 fixes one lane off and 4-5 deg off) dragged the
-  heading and the cloud off the road for good. Fixes told the heading within the heading Gaussian's
-  width of the filter's own (the shipped scenarios' +-1 deg) answer with that heading handed back,
-  so their headings are not weighed (``FilterParams.weigh_heading``, set by :func:`make_fusion`). A
-  fix with zero confidence is no answer and leaves the weights as they are; any other fix is weighed
-  by its map as it is (``FilterParams.temper`` raises the likelihood to the fix's confidence
-  instead, ``L ** c``: the seed's confidences, median 0.2, flatten its maps so much that the fused
-  lateral error was worse than a single fix's). A map that is long along the road (the longitudinal
-  ambiguity of single fixes) narrows to a point as the road turns and as later fixes intersect it
-  with the odometry's motion.
+* :class:`ParticleFilter` — every fix is weighed (the loop's confidence gate is for Replace): particles over
+  (x, y, yaw) plus each particle's own wheel-speed scale error and gyro bias. The process model is the
+  odometry preset's noise model (what a datasheet says), run per particle; while the wheels stand still (a red
+  light) a car cannot turn, so the gyro's reading is taken as a measurement of its bias instead of a rotation
+  (a zero angular rate update: without it a 60 s stop turned the heading by the bias times 60 s, 3 deg for the
+  consumer gyro, and the drive after it went off sideways). The measurement model is the localizer's
+  probability map on the tile grid (smoothed by ``FilterParams.map_sigma_m``, 1.0 m for the seed's 0.8 m
+  cells, or by what the fix asks, ``Fix.map_sigma_m``: 0.5 m for the sharper maps of localizer.combined;
+  normalised to its peak) times a Gaussian on the fix's heading, as one inlier term beside an outlier floor:
+  ``floor + (1 - floor) * map(x) * gauss(yaw)``. A fix is right or wrong as a whole (a wrong place comes with
+  a wrong heading), so a fix whose map misses every particle says nothing about their headings either; floored
+  separately (``FilterParams.joint = False``), a run of such fixes can drag the heading and the cloud off the
+  road for good (docs/findings.md). Fixes told the heading within the heading Gaussian's width of the filter's
+  own (the shipped scenarios' +-1 deg) answer with that heading handed back, so their headings are not weighed
+  (``FilterParams.weigh_heading``, set by :func:`make_fusion`). A fix with zero confidence is no answer and
+  leaves the weights as they are; any other fix is weighed by its map as it is (``FilterParams.temper`` raises
+  the likelihood to the fix's confidence instead, ``L ** c``, which flattens low-confidence maps). A map that
+  is long along the road (the longitudinal ambiguity of single fixes) narrows to a point as the road turns and
+  as later fixes intersect it with the odometry's motion.
 """
 
 from __future__ import annotations

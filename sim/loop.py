@@ -18,10 +18,9 @@ satellite tile is cut around the *estimate*.
 The tile's centre is the estimate rounded to a world grid of ``sensors.tile_snap_m`` (0.8 m: a
 multiple of the seed's read-out cells, the classical matcher's and the tile's pixels). Every
 localizer's map has its cells on the tile's grid, and a sub-cell peak refinement locks toward
-cell centres; with the tile centred on the estimate itself, those centres sat at the estimate, so
-fixes were pulled toward it, which the filter, weighing each fix as new evidence, then counted
-twice (the main job: a fix's lateral error followed the estimate's by a slope of 0.27; on the grid,
--0.01).
+cell centres; with the tile centred on the estimate itself, those centres sit at the estimate, so
+fixes are pulled toward it, which the filter, weighing each fix as new evidence, counts twice
+(measured: docs/findings.md).
 """
 
 from __future__ import annotations
@@ -286,11 +285,8 @@ class LoopCore:
         """The odometry distance between fixes here (0: none by distance): ``every_m``, or ``turn_every_m``
         where the estimate lies within ``turn_within_m`` of a junction interior of the route that turns
         (``turn_min_deg`` or more). In a turn the estimate's along-road error becomes an error across the
-        new lane, which the controller then drives (closed control departs just after a turn's exit
-        when it was entered about 0.7 m off along the road); more fixes there give more chances to catch
-        it, though the fixes inside the arc itself are the least accurate across the road (23 % more than
-        1.5 m off, 2-3 % elsewhere), which is why the gain measured is small (the scenario comment's
-        51 / 60 routes against 48 / 60)."""
+        new lane, which the controller then drives; more fixes there give more chances to catch it, though
+        the fixes inside the arc itself are the least accurate across the road (docs/findings.md)."""
         loc = self.scenario.localization
         if loc.turn_every_m > 0 and len(self._turn_xy):
             d2 = np.min(np.sum((self._turn_xy - self.estimate.xy) ** 2, axis=1))
