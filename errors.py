@@ -19,3 +19,12 @@ class RouteError(CvloopError):
 
 class SimulationError(CvloopError):
     """SUMO failed while running."""
+
+
+class Stopped(KeyboardInterrupt):
+    """A run stopped by a signal (SIGINT, SIGTERM, SIGHUP): handled as an interrupt (what was measured is
+    written, marked incomplete); ``signum`` gives the exit code 128 + signum."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum

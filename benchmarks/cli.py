@@ -7,9 +7,10 @@ no traceback. Each subcommand is also reachable as ``python -m benchmarks.cli SU
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
-from errors import CvloopError
+from errors import CvloopError, Stopped
 
 
 def _lazy(module: str, function: str):
@@ -242,14 +243,34 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     pin_allocator()
+    previous = _stop_on_signals()
     try:
         return int(args.func(args) or 0)
     except CvloopError as exc:
         print(f"cvloop: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("cvloop: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Stopped) else signal.SIGINT
+        print(f"cvloop: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+        return 128 + int(signum)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _stop_on_signals() -> dict:
+    """SIGTERM and SIGHUP (what ``timeout``, schedulers and ``kill`` send) end a command as SIGINT does: a
+    :class:`errors.Stopped` raised where the command is, so that what it measured is written. Returns the
+    handlers it replaced (none outside the main thread, where Python takes no signal handlers)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def stop(signum, frame):
+        raise Stopped(signum)
+
+    return {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGHUP)}
 
 
 if __name__ == "__main__":

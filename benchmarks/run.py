@@ -20,7 +20,7 @@ from tqdm import tqdm
 from benchmarks.metrics import drift_reduction, error_block, trajectory_block
 from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 from benchmarks.render import out_dir
-from errors import CvloopError, SimulationError
+from errors import CvloopError, SimulationError, Stopped
 from localizer.base import ask, is_privileged
 from localizer.base import reset as reset_localizer
 from localizer.registry import make_localizer
@@ -69,6 +69,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     step_ms: list[float] = []
     status = {"complete": False, "error": None}
     bar = None
+    stop = None  # the interrupt that ended the run, raised again once its outputs are written
     try:
         obs, info = core.reset(np.random.default_rng(seed))
         reset_localizer(loc)
@@ -121,8 +122,9 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
             if done:
                 break
         status["complete"] = True
-    except KeyboardInterrupt:
-        status["error"] = "interrupted"
+    except KeyboardInterrupt as exc:
+        status["error"] = "interrupted" if not isinstance(exc, Stopped) else f"stopped by signal {exc.signum}"
+        stop = exc
     except SimulationError as exc:
         status["error"] = str(exc)
     except CvloopError as exc:  # e.g. a route the network cannot provide: recorded, then raised as it is
@@ -165,8 +167,8 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
                     "complete": status["complete"],
                 },
             )
-    if status["error"] == "interrupted":
-        raise KeyboardInterrupt
+    if stop is not None:
+        raise stop
     if status["error"]:
         raise SimulationError(f"{status['error']} (partial results written, marked incomplete)")
     return summary

@@ -282,3 +282,29 @@ def test_a_stored_route_is_driven_and_with_its_seed_is_the_run_again(run_dir, tm
     assert main(["run", "--world", SMALL, "--quiet", "--route", str(tmp_path / "r.json"), "--out",
                  str(tmp_path / "bad")]) == 2
     assert "'no-such-edge' is not in this network" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_a_terminated_run_writes_what_it_measured_and_exits_with_the_signal(tmp_path, sig):
+    """kill (SIGTERM) or a closed terminal (SIGHUP) ends a run as SIGINT does: summary, series and report are
+    written, marked incomplete, and the exit code is 128 + the signal."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.cli", "run", "--world", SMALL, "--route-m", "2000",
+                             "--localizer", "classical", "--quiet", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "run.rrd").exists() and time.monotonic() < deadline:  # the episode has begun
+        time.sleep(0.2)
+    time.sleep(3.0)
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + getattr(signal, sig), err
+    assert f"stopped by {sig}" in err and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is False and s["error"] == f"stopped by signal {int(getattr(signal, sig))}"
+    assert s["distance_m"] > 0 and (out / "series.csv").stat().st_size > 100 and (out / "report.md").exists()
