@@ -28,7 +28,7 @@ import frames
 from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 from benchmarks.render import out_dir
 from errors import CvloopError
-from localizer.base import Pose, Query, ask, is_privileged
+from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
 from localizer.protocol import load_split
 from localizer.registry import checkpoint_files, make_localizer
 
@@ -203,13 +203,24 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = SplitSensors(doc["times"])
     errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
+    pending: list = []  # (query, truth, set index) not yet asked: a batch for a localizer with localize_batch
+
+    def flush():
+        t0 = time.perf_counter()
+        fixes = ask_batch(loc, [p[0] for p in pending], [p[1] for p in pending])
+        ms = (time.perf_counter() - t0) * 1000.0 / max(1, len(pending))  # a batch's time shared by its queries
+        for (_, truth, k), fix in zip(pending, fixes):
+            errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, truth.xy, truth.yaw_rad), ms))
+        pending.clear()
+
+    size = batch_size(loc)
     for q, k in tqdm(jobs, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
         _, shift_m, rot_deg = sets[k]
-        query, truth = render_query(sensors, q, shift_m, rot_deg)
-        t0 = time.perf_counter()
-        fix = ask(loc, query, truth)
-        ms = (time.perf_counter() - t0) * 1000.0
-        errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, truth.xy, truth.yaw_rad), ms))
+        pending.append((*render_query(sensors, q, shift_m, rot_deg), k))
+        if len(pending) >= size:
+            flush()
+    if pending:
+        flush()
     return [
         {
             **_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m),

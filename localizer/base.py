@@ -18,13 +18,14 @@ import frames
 from errors import CvloopError
 from interfaces import Fix, Pose, Query, fix_problem
 
-__all__ = ["Fix", "Localizer", "OdometryOnly", "Oracle", "Pose", "Privileged", "Query", "ask", "is_privileged",
-           "reset"]
+__all__ = ["Fix", "Localizer", "OdometryOnly", "Oracle", "Pose", "Privileged", "Query", "ask", "ask_batch",
+           "batch_size", "is_privileged", "reset"]
 
 
 class Localizer(Protocol):
     """``name`` labels its results; ``localize`` answers one query. Optional: ``reset()``, called at the
-    start of every episode (a localizer with memory of earlier fixes clears it there)."""
+    start of every episode (a localizer with memory of earlier fixes clears it there), and
+    ``localize_batch(queries) -> [Fix]``, which ``cvloop eval`` calls with up to ``BATCH`` queries at once."""
 
     name: str
 
@@ -57,6 +58,30 @@ def ask(loc, q: Query, truth: Pose) -> Fix:
     if problem:
         raise CvloopError(f"localizer {getattr(loc, 'name', type(loc).__name__)!r} {problem}")
     return fix
+
+
+BATCH = 8  # queries per localize_batch call in eval
+
+
+def batch_size(loc) -> int:
+    """How many queries :func:`ask_batch` hands ``loc`` at once: ``BATCH`` for a localizer with a
+    ``localize_batch(queries) -> [Fix]`` method (optional; not for a privileged one), else 1."""
+    return BATCH if callable(getattr(loc, "localize_batch", None)) and not is_privileged(loc) else 1
+
+
+def ask_batch(loc, queries: list[Query], truths: list[Pose]) -> list[Fix]:
+    """:func:`ask` for several queries: one ``localize_batch`` call where ``loc`` has one (each answer
+    checked), else one ``ask`` per query."""
+    if batch_size(loc) == 1:
+        return [ask(loc, q, t) for q, t in zip(queries, truths)]
+    fixes = list(loc.localize_batch(list(queries)))
+    if len(fixes) != len(queries):
+        raise CvloopError(f"localizer {loc.name!r} answered {len(fixes)} fixes to {len(queries)} queries")
+    for q, fix in zip(queries, fixes):
+        problem = fix_problem(fix, q.tile.shape)
+        if problem:
+            raise CvloopError(f"localizer {loc.name!r} {problem}")
+    return fixes
 
 
 def reset(loc) -> None:

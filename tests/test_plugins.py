@@ -78,6 +78,17 @@ PLUGIN = textwrap.dedent('''
         return NanFix("/dev/null")
 
 
+    class Batched(Snoop):
+        def localize_batch(self, queries):
+            with open(self.log, "a") as fh:
+                fh.write(json.dumps({"batch": len(queries)}) + "\\n")
+            return [Fix(np.asarray(q.prior_xy, float), q.prior_yaw_rad, 1.0) for q in queries]
+
+
+    def batched(log):
+        return Batched(log)
+
+
     def wrong_map():
         class WrongMap(Snoop):
             def localize(self, q):
@@ -163,6 +174,15 @@ def test_a_plugin_in_eval_and_in_a_two_worker_drift(plugin, tmp_path, split_file
 
     asked = _records(plugin)
     assert len(asked) > 10 and os.getpid() not in {r["pid"] for r in asked}  # asked in the worker processes
+
+
+def test_eval_hands_a_batched_localizer_its_queries_in_batches(plugin, tmp_path, split_file):  # noqa: F811
+    assert main(["eval", "--localizer", f"snoop_loc:batched?log={plugin}", "--split", str(split_file), "--quiet",
+                 "--out", str(tmp_path / "e")]) == 0
+    batches = [r["batch"] for r in _records(plugin)]
+    assert sum(batches) == 8 and max(batches) > 1  # 8 queries; a (world, time) of them per batch at most
+    m = json.loads((tmp_path / "e" / "metrics.json").read_text())
+    assert m["n"] == 8 and m["longitudinal_m"]["within"]["1"] < 100.0  # answered the priors: errors measured
 
 
 def test_the_oracle_is_the_privileged_one(tmp_path):
