@@ -58,6 +58,12 @@ class SeedConfig:
     # Each optimizer update bounded by tanh to +-(10 deg, 20 m) (True), or the head's linear output in
     # those units (False, as the public code's Swin head).
     update_cap: bool = True
+    # Two more input channels for the optimizer: each seen cell's position in the frame of the current
+    # estimate (forward, left; over the grid's half width). Its convolutions, attention windows without a
+    # position bias and the mean over cells are otherwise blind to where a residual lies, and a heading error
+    # is a displacement that turns with the side of the vehicle (forward on one, backward on the other),
+    # which averages to nothing without it.
+    optimizer_coords: bool = False
     # Serving: a rotation search after the pose optimizer (``SeedModel.search_yaw``) over its yaw
     # +- yaw_search_deg in yaw_search_step_deg steps, on the correlation peak at yaw_search_level;
     # 0 = off (the paper's heading: the optimizer's last rotation).
@@ -128,7 +134,7 @@ class SeedModel(nn.Module):
         self.optimizers = nn.ModuleDict(
             {
                 str(lv): NeuralPoseOptimizer(
-                    chans[lv],
+                    chans[lv] + (2 if cfg.optimizer_coords else 0),
                     cfg.optimizer_dim,
                     2,
                     cfg.heads // 2 or 1,
@@ -145,6 +151,16 @@ class SeedModel(nn.Module):
         """The overhead grid of a level for a satellite input of ``sat_px`` (default: the config's)."""
         n = (sat_px or self.cfg.sat_px) // level
         return overhead_grid(n, n, self.cfg.sat_m_per_px * level, device=device)
+
+    def cell_coords(self, level: int, yaw: torch.Tensor, t: torch.Tensor, sat_px: int | None = None) -> torch.Tensor:
+        """Each cell of a level's grid in the frame of the pose (yaw [B], t [B, 2]): (forward, left) over the
+        grid's half width, [B, 2, n, n]."""
+        grid = self._grid(level, yaw.device, sat_px)  # [n, n, 2] east, north [m]
+        half = 0.5 * grid.shape[0] * self.cfg.sat_m_per_px * level
+        d = grid[None] - t[:, None, None, :]
+        c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
+        fwd, left = c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]
+        return torch.stack([fwd, left], dim=1) / half
 
     def project(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None = None):
         """The plain geometry-projected ground features of one level at pose (yaw, t), unit length per
@@ -222,7 +238,10 @@ class SeedModel(nn.Module):
                 else:
                     f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=S)[lv]
                 s = fs[LEVELS.index(lv)]
-                d = self.optimizers[str(lv)]((f - s) * m, m)  # (dyaw deg, dx, dy)
+                r = (f - s) * m
+                if cfg.optimizer_coords:
+                    r = torch.cat([r, self.cell_coords(lv, yaw.detach(), t.detach(), S) * m], dim=1)
+                d = self.optimizers[str(lv)](r, m)  # (dyaw deg, dx, dy)
                 yaw = yaw + torch.deg2rad(d[:, 0])
                 t = t + d[:, 1:]
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))

@@ -1,5 +1,6 @@
 """The seed model's parts: backbone levels, geometry-guided cross-attention locality."""
 
+import pytest
 import torch
 
 from localizer.attention import GeometryGuidedCrossAttention
@@ -278,3 +279,28 @@ def test_an_overhead_map_rotated_about_the_vehicle_is_the_map_synthesised_at_the
         x, y = (got * m).flatten(), (want * m).flatten()
         cos[sign] = float(F.cosine_similarity(x - x.mean(), y - y.mean(), dim=0))
     assert cos[1] > 0.98 and cos[1] - cos[-1] > 0.02
+
+
+def test_the_optimizers_cell_coordinates_are_in_the_estimates_frame():
+    """optimizer_coords: a cell ahead of the vehicle is forward, one to its left is left, at any heading."""
+    import dataclasses
+    import math
+
+    from localizer.model import CPU, SeedModel
+
+    model = SeedModel(dataclasses.replace(CPU, optimizer_coords=True))
+    n = CPU.sat_px // 8
+    half = 0.5 * n * CPU.sat_m_per_px * 8
+    yaw = torch.tensor([0.0, math.pi / 2])
+    t = torch.tensor([[0.0, 0.0], [3.2, 0.0]])
+    c = model.cell_coords(8, yaw, t)
+    assert c.shape == (2, 2, n, n)
+    grid = model._grid(8, "cpu")
+    east = int(torch.argmin((grid[..., 0] - 9.6).abs() + grid[..., 1].abs()))  # the cell 9.6 m east of the centre
+    v, u = divmod(east, n)
+    assert c[0, 0, v, u] * half == pytest.approx(9.6, abs=1.7) and abs(c[0, 1, v, u] * half) < 1.7
+    # heading north from (3.2, 0): that cell is 6.4 m to the right (left < 0), not ahead
+    assert c[1, 1, v, u] * half == pytest.approx(-6.4, abs=1.7) and abs(c[1, 0, v, u] * half) < 1.7
+    out = model(torch.rand(1, 3, 64, 256), torch.rand(1, 3, 256, 256), torch.eye(3)[None] * 100, torch.eye(3),
+                torch.zeros(3), torch.zeros(1))
+    assert torch.isfinite(out["t"]).all()
