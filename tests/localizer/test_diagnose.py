@@ -12,7 +12,7 @@ import frames
 from localizer.diagnose import diagnose, main
 from localizer.model import CPU, SeedModel
 from localizer.projection import scale_intrinsics
-from tests.test_lm import Pyramid
+from tests.localizer.test_lm import Pyramid
 
 
 class TakeGP(torch.nn.Module):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from benchmarks.metrics import ape, rpe, segment_pairs
-from tests.test_run import run_dir  # noqa: F401  (the fixture: an oracle run of 300 m)
+from tests.benchmarks.test_run import run_dir  # noqa: F401  (the fixture: an oracle run of 300 m)
 
 
 def _straight(n=251):

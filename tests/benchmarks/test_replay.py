@@ -9,8 +9,8 @@ from benchmarks.cli import main
 from benchmarks.replay import FusionRecorder, compare, load_log, log_names, parse_variant, replay, table, turn_entries
 from interfaces import Pose
 from sim.fusion import FilterParams, ParticleFilter
-from tests.test_fusion import _drive, _l_route, _line_map
-from tests.test_run import SMALL
+from tests.benchmarks.test_run import SMALL
+from tests.sim.test_fusion import _drive, _l_route, _line_map
 
 
 class Observed:

@@ -98,7 +98,7 @@ def test_drift_runs_every_combination_once(tmp_path):
 
 
 def test_drift_takes_a_scenario_file_and_names_its_outputs_in_one_level(tmp_path):
-    toml = Path(__file__).resolve().parents[1] / "scenarios" / "default.toml"
+    toml = Path(__file__).resolve().parents[2] / "scenarios" / "default.toml"
     rel = "scenarios/default.toml"
     assert Path(tasks_for([rel], ["good"], ["odometry"], ["replace"], 0, 100.0, tmp_path, False)[0]["dir"]) \
         .relative_to(tmp_path).parts[0] == "scenarios_default.toml"

@@ -10,8 +10,8 @@ import pytest
 from benchmarks.cli import main
 from errors import CvloopError
 from localizer.registry import make_localizer, plugin_kwargs
-from tests.test_protocol import split_file  # noqa: F401  (the fixture)
-from tests.test_run import SMALL
+from tests.benchmarks.test_run import SMALL
+from tests.localizer.test_protocol import split_file  # noqa: F401  (the fixture)
 
 # A localizer that lives outside the package: it answers its prior moved ``offset_m`` east and, on every
 # query, writes down every field name it was handed and every number in it (images aside), so that the

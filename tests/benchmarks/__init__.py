@@ -1,0 +1,1 @@
+"""Tests of the `benchmarks` package (one file per module)."""

@@ -1,0 +1,1 @@
+"""Tests of the `localizer` package (one file per module)."""

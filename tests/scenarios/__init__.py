@@ -1,0 +1,1 @@
+"""Tests of the `scenarios` package (one file per module)."""

@@ -1,0 +1,1 @@
+"""Tests of the `sim` package (one file per module)."""
