@@ -267,20 +267,8 @@ class SeedModel(nn.Module):
             out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
         return out
 
-    def search_yaw(
-        self,
-        fg,
-        fs,
-        us,
-        K,
-        R_cv,
-        t_vc,
-        yaw,
-        deltas_deg,
-        level: int,
-        search_m: float | None = None,
-        sat_px: int | None = None,
-    ) -> torch.Tensor:
+    def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,
+                   sat_px: int | None = None) -> torch.Tensor:
         """A rotation search around ``yaw`` [B]: the candidate yaw + delta (``deltas_deg``, evenly spaced)
         whose correlation peak at ``level`` is highest, refined between its neighbours by a quadratic fit
         of the peak scores; [B]. The features are synthesised once, at ``yaw``; each candidate's are
@@ -329,19 +317,8 @@ class SeedModel(nn.Module):
         mpp = self.cfg.sat_m_per_px * level
         return max(1, int(math.ceil((self.cfg.search_m if search_m is None else search_m) / mpp)))
 
-    def level_scores(
-        self,
-        fg,
-        fs,
-        us,
-        K,
-        R_cv,
-        t_vc,
-        yaw,
-        search_m: float | None = None,
-        sat_px: int | None = None,
-        levels: tuple = (LEVELS[-1],),
-    ) -> dict:
+    def level_scores(self, fg, fs, us, K, R_cv, t_vc, yaw, search_m: float | None = None, sat_px: int | None = None,
+                     levels: tuple = (LEVELS[-1],)) -> dict:
         """Correlation scores [B, N, N] per level in ``levels``: the features synthesised at the estimated
         yaw and t = 0 slid over the satellite features. The finest level (the read-out) is
         uncertainty-guided when the configuration says so; the U map lives only there."""
