@@ -21,6 +21,7 @@ from benchmarks.metrics import drift_reduction, error_block, trajectory_block
 from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 from benchmarks.render import out_dir
 from errors import CvloopError, SimulationError, Stopped
+from interfaces import Query
 from localizer.base import ask, is_privileged
 from localizer.base import reset as reset_localizer
 from localizer.registry import make_localizer
@@ -95,29 +96,7 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
             i += 1
             steps.append(info)
             if recorder is not None:
-                if fix is not None:
-                    recorder.fix(
-                        q.ground,
-                        q.tile,
-                        q.tile_geo,
-                        fix.prob,
-                        q.prior_xy,
-                        fix.xy,
-                        truth_asked.xy,
-                        bool(info.fix_applied),
-                    )
-                recorder.step(
-                    i,
-                    info.time_s,
-                    info.errors,
-                    info.odometry_errors,
-                    info.truth.xy,
-                    info.odometry_only.xy,
-                    info.estimate.xy,
-                    info.control,
-                )
-                if fix is not None and core.particles_xy() is not None:
-                    recorder.particles(core.particles_xy())
+                _record(recorder, core, i, info, q, fix, truth_asked)
             bar.update(max(0, round(info.distance_m) - bar.n))
             if done:
                 break
@@ -140,38 +119,32 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
         summary["control_mode"] = sc.control.mode
         summary["privileged"] = is_privileged(loc)
         summary["world_summary"] = core.world.summary()
-        summary["provenance"] = provenance(
-            [spec],
-            sc,
-            localizer=spec,
-            seeds={"episode": seed},
-            route={"edges": list(core.route.edges), "length_m": core.route.length_m}
-            if core.route is not None
-            else None,
-        )
+        route = {"edges": list(core.route.edges), "length_m": core.route.length_m} if core.route else None
+        summary["provenance"] = provenance([spec], sc, localizer=spec, seeds={"episode": seed}, route=route)
         if events is not None:
             summary["control"] = events.as_dict()
         if out is not None:
             write_outputs(out, summary, steps, recorder)
-        if fusion_rec is not None:
-            fusion_rec.save(
-                Path(fusion_log),
-                steps,
-                core.odometry.params,
-                {
-                    "scenario": sc.name,
-                    "localizer": localizer,
-                    "seed": seed,
-                    "fusion": sc.localization.fusion,
-                    "control": sc.control.mode,
-                    "complete": status["complete"],
-                },
-            )
+        if fusion_rec is not None and steps:
+            meta = {"scenario": sc.name, "localizer": localizer, "seed": seed, "fusion": sc.localization.fusion,
+                    "control": sc.control.mode, "complete": status["complete"]}
+            fusion_rec.save(Path(fusion_log), steps, core.odometry.params, meta)
     if stop is not None:
         raise stop
     if status["error"]:
         raise SimulationError(f"{status['error']} (partial results written, marked incomplete)")
     return summary
+
+
+def _record(recorder, core, i: int, info: StepInfo, q: Query | None, fix, truth_asked) -> None:
+    """One step into the rerun recording: the fix (its query's images and map, the truth when it was asked)
+    where there was one, the errors and tracks, and the particles after a fix."""
+    if fix is not None:
+        recorder.fix(q.ground, q.tile, q.tile_geo, fix.prob, q.prior_xy, fix.xy, truth_asked.xy, bool(info.fix_applied))
+    recorder.step(i, info.time_s, info.errors, info.odometry_errors, info.truth.xy, info.odometry_only.xy,
+                  info.estimate.xy, info.control)
+    if fix is not None and core.particles_xy() is not None:
+        recorder.particles(core.particles_xy())
 
 
 def summarise(sc, localizer, seed, rows: list[StepInfo], counts, loc_ms, step_ms, status) -> dict:
