@@ -33,6 +33,16 @@ worlds = ["grid:seed=5,blocks=2,block_m=100"]
 """
 
 
+
+def tiny_config():
+    """A seed configuration small enough to train a few steps in a test (the CPU one, scaled down)."""
+    import dataclasses
+
+    from localizer.model import CPU
+
+    return dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4, heads=2,
+                               optimizer_dim=8, window=4, search_m=16.0)
+
 def _config(tmp_path, steps):
     p = tmp_path / f"tiny{steps}.toml"
     p.write_text(TINY.replace("STEPS", str(steps)))
@@ -58,17 +68,15 @@ def test_train_checkpoint_and_resume_match_an_uninterrupted_run(tmp_path):
 
 def test_the_triplet_loss_reaches_the_coarse_features_only_when_their_level_is_supervised():
     """The read-out level's correlation gives the 1/8 features no gradient; supervising 1/8 does."""
-    import dataclasses
 
     import frames
     from localizer.data import PairGenerator
     from localizer.losses import KendallWeights
-    from localizer.model import CPU, SeedModel
+    from localizer.model import SeedModel
     from localizer.projection import camera_matrices
     from localizer.train import optimise
 
-    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=4, heads=2,
-                              optimizer_dim=8, window=4, search_m=16.0)
+    cfg = tiny_config()
     batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     grads = {}
@@ -106,26 +114,15 @@ def test_rotation_negatives_resume_like_an_uninterrupted_run_and_are_logged(tmp_
 
 
 def test_the_rotation_term_compares_the_true_heading_with_wrong_ones_and_reaches_the_features():
-    import dataclasses
 
     import frames
     from localizer.data import PairGenerator
     from localizer.losses import KendallWeights
-    from localizer.model import CPU, SeedModel
+    from localizer.model import SeedModel
     from localizer.projection import camera_matrices
     from localizer.train import optimise, rotation_probe
 
-    cfg = dataclasses.replace(
-        CPU,
-        ground_hw=(32, 128),
-        sat_px=128,
-        sat_m_per_px=0.8,
-        width=4,
-        heads=2,
-        optimizer_dim=8,
-        window=4,
-        search_m=16.0,
-    )
+    cfg = tiny_config()
     batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
     yaws, t = rotation_probe(batch, 3, (2.0, 6.0), torch.Generator().manual_seed(0))
     true = batch.yaw0 + torch.deg2rad(batch.target[:, 0])
@@ -449,25 +446,14 @@ def test_the_shipped_ablation_configs_start_from_the_base_seed_checkpoint(name):
 
 
 def test_the_triplet_can_correlate_at_the_true_yaw():
-    import dataclasses
 
     import frames
     from localizer.model import SeedModel
     from localizer.projection import camera_matrices, scale_intrinsics
-    from localizer.train import TrainConfig, load_config
+    from localizer.train import TrainConfig
 
     torch.manual_seed(0)
-    cfg = dataclasses.replace(
-        load_config("cpu").model,
-        ground_hw=(32, 128),
-        sat_px=128,
-        sat_m_per_px=0.8,
-        width=4,
-        heads=2,
-        optimizer_dim=8,
-        window=4,
-        search_m=16.0,
-    )
+    cfg = tiny_config()
     model = SeedModel(cfg).eval()
     K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[
         None

@@ -67,10 +67,17 @@ def test_async_vector_env_runs_one_sumo_per_process():
         envs.close()
 
 
-def test_a_sideways_fix_is_reported_as_lateral(env):
-    obs, info = env.reset(seed=3)
+def _until_fix(env, seed: int):
+    """Reset with ``seed`` and step with no correction until a fix is due: (observation, info)."""
+    obs, info = env.reset(seed=seed)
     while not obs["fix_due"]:
-        obs, _, _, _, info = env.step(np.zeros(4, np.float32))
+        obs, _, term, trunc, info = env.step(np.zeros(4, np.float32))
+        assert not (term or trunc), "the episode ended before a fix was due"
+    return obs, info
+
+
+def test_a_sideways_fix_is_reported_as_lateral(env):
+    obs, info = _until_fix(env, seed=3)
     tx, ty, tyaw = info["true_pose"]
     prior = obs["prior"]
     left = np.array([-math.sin(tyaw), math.cos(tyaw)])
@@ -124,10 +131,7 @@ def test_the_observation_carries_what_a_localizer_query_needs(env):
     """A gym user builds the localizer's Query from the observation alone; it is the loop core's own request."""
     import dataclasses
 
-    obs, _ = env.reset(seed=3)
-    while not obs["fix_due"]:
-        obs, _, term, trunc, _ = env.step(np.zeros(4, np.float32))
-        assert not (term or trunc)
+    obs, _ = _until_fix(env, seed=3)
     mine, core = CrossViewLoopEnv.query(obs), env.core.query(env._last)
     for f in dataclasses.fields(core):
         a, b = getattr(mine, f.name), getattr(core, f.name)
