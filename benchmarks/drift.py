@@ -13,6 +13,7 @@ off-road endings and collisions.
 from __future__ import annotations
 
 import csv
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ def episode_dir(out: Path, t: dict) -> Path:
 
 
 def run_task(t: dict) -> dict:
-    """One episode (top level, for worker processes)."""
+    """One episode (top level, for worker processes): its row of ``drift.json``."""
     from benchmarks.run import run_episode
     from scenarios import load_scenario
 
@@ -51,16 +52,38 @@ def run_task(t: dict) -> dict:
         s = run_episode(sc, t["localizer"], seed=t["seed"], out=d, progress=False, overrides=ov, record=t["record"],
                         fusion_log=d / FUSION_LOG if t.get("fusion_log") else None)
     except Exception as exc:  # recorded as an incomplete row; the folder holds what was written
-        return {**_key(t), "complete": False, "error": str(exc)}
+        return failed_row(t, f"{type(exc).__name__}: {exc}")
     e = s["errors"]
-    return {**_key(t), "complete": s["complete"], "distance_m": s["distance_m"],
+    return {**_key(t), "complete": s["complete"], **({"error": s["error"]} if s.get("error") else {}),
+            "distance_m": s["distance_m"],
             "position_median_m": e["position_m"]["median"], "position_p95_m": e["position_m"]["p95"],
             "position_final_m": e["position_m"]["final"], "longitudinal_median_m": e["longitudinal_m"]["median"],
             "longitudinal_p95_m": e["longitudinal_m"]["p95"], "lateral_median_m": e["lateral_m"]["median"],
             "lateral_p95_m": e["lateral_m"]["p95"], "heading_median_deg": e["heading_deg"]["median"],
             "odometry_position_final_m": s["baseline_odometry"]["position_m"]["final"],
             "drift_reduction": s["drift_reduction"], "fixes": s["fixes"],
-            "localizer_ms_median": s["timing"]["localizer_ms_median"], "control": s.get("control")}
+            "control": s.get("control"), "timing": s["timing"]}
+
+
+def failed_row(t: dict, reason: str) -> dict:
+    """The row of an episode that raised or whose worker died."""
+    return {**_key(t), "complete": False, "error": reason}
+
+
+def task_request(t: dict) -> dict:
+    """What an episode's row depends on: its key, the route length and each checkpoint's hash."""
+    from benchmarks.provenance import localizer_id
+
+    return {**_key(t), "localizer": localizer_id(t["localizer"]), "route_m": t.get("route_m")}
+
+
+ROW_FILE = "row.json"  # a finished episode's row beside its summary (a rerun reads it back)
+
+
+def task_store():
+    from benchmarks.fanout import TaskStore
+
+    return TaskStore(lambda t: Path(t["dir"]) / ROW_FILE, task_request, keep=lambda r: bool(r.get("complete")))
 
 
 def _key(t: dict) -> dict:
@@ -243,34 +266,48 @@ def drift_command(args) -> int:
         args.control,
         args.fusion_logs,
     )
-    rows = fan_out(run_task, tasks, args.workers, args.ray, progress=not args.quiet, desc="drift")
+    from benchmarks.fanout import Interrupted
+
+    stopped = None
+    try:
+        rows = fan_out(run_task, tasks, args.workers, args.ray, progress=not args.quiet, desc="drift",
+                       failed=failed_row, store=task_store())
+    except Interrupted as exc:  # what was done is written, marked incomplete; a rerun picks it up
+        rows, stopped = [r for r in exc.results if r is not None], exc.cause
+    meta = {"scenarios": scenarios, "odometry": presets, "fusion": fusions, "control": args.control,
+            "route_m": args.route_m, "seeds": list(range(args.seed, args.seed + args.seeds))}
+    failed = write_outputs(out, rows, tasks, localizers, meta, stopped)
+    if stopped is not None:
+        raise stopped
+    return 0 if not failed else 1
+
+
+def write_outputs(out: Path, rows: list[dict], tasks: list[dict], localizers: list[str], meta: dict,
+                  stopped: KeyboardInterrupt | None = None) -> int:
+    """``drift.json``, ``table.md`` and the plots of the rows there are; prints the table. ``complete`` is
+    false when the benchmark was stopped before every task ran. Returns the number of failed episodes."""
     from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 
-    write_json(
-        out / "drift.json",
-        {
-            "schema_version": SCHEMA_VERSION,
-            "rows": rows,
-            "provenance": provenance(
-                localizers,
-                scenarios=scenarios,
-                odometry=presets,
-                fusion=fusions,
-                control=args.control,
-                route_m=args.route_m,
-                seeds=list(range(args.seed, args.seed + args.seeds)),
-            ),
-        },
-        indent=1,
-    )
+    failed = sum(not r.get("complete") for r in rows)
+    doc = {"schema_version": SCHEMA_VERSION, "complete": stopped is None, "tasks": len(tasks), "done": len(rows),
+           "failed": failed, "rows": rows, "provenance": provenance(localizers, **meta)}
+    if stopped is not None:
+        doc["stopped"] = signal.Signals(getattr(stopped, "signum", signal.SIGINT)).name
+    write_json(out / "drift.json", doc, indent=1)
     md = table_md(rows)
     ct = control_table(rows)
     if ct:
         md += "\n\nClosed control:\n\n" + ct
+    note = []
+    if failed:
+        note.append(f"{failed} of {len(rows)} episodes failed (their reasons are in the table).")
+    if stopped is not None:
+        note.append(f"Stopped after {len(rows)} of {len(tasks)} episodes; the same command again runs the rest.")
+    md += "".join("\n\n" + n for n in note)
     plots = plot(out, tasks)
     (out / "table.md").write_text(
         "# Drift benchmark\n\n" + md + "\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in plots) + "\n"
     )
     print(md)
     print(f"wrote {out / 'drift.json'}, {out / 'table.md'} and {len(plots)} plots")
-    return 0 if all(r.get("complete") for r in rows) else 1
+    return failed

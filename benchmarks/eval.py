@@ -25,12 +25,13 @@ import numpy as np
 from tqdm import tqdm
 
 import frames
-from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
+from benchmarks.fanout import Interrupted
+from benchmarks.provenance import SCHEMA_VERSION, localizer_id, provenance, write_json
 from benchmarks.render import out_dir
 from errors import CvloopError
 from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
 from localizer.protocol import load_split
-from localizer.registry import checkpoint_files, make_localizer
+from localizer.registry import make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 
@@ -72,30 +73,46 @@ DRAWN_N = 100  # queries drawn on a world of one's own when --n does not say
 
 
 def evaluate(localizer, split: str, n: int | None = None, world: str | None = None, progress: bool = True,
-             truth_lateral_m: float = 0.0, query_seed: int = 0) -> dict:
+             truth_lateral_m: float = 0.0, query_seed: int = 0, log: Path | None = None) -> dict:
     """Metrics of ``localizer`` on the split's queries (on ``world`` only, if given; ``n`` of them spread over
     its worlds). A ``world`` that is not one of the split's gets ``n`` (default 100) queries of its own, drawn
     by the paper's protocol (the split's capture times and prior widths) from ``query_seed``: the same
-    request draws the same queries."""
+    request draws the same queries. ``log``: each query's errors are appended there as they are measured,
+    and a rerun of the same request skips the queries it holds (see :func:`evaluate_query_sets`). Stopped
+    by an interrupt: :class:`benchmarks.fanout.Interrupted` whose ``results[0]`` are the metrics of the
+    queries done (``complete`` false)."""
     doc, queries, drawn = select_queries(split, n, world, query_seed)
-    m = evaluate_queries(localizer, doc, queries, doc["shift_m"], doc["rot_deg"], progress, truth_lateral_m)
-    if not Path(split).suffix:  # a stored split by name: its name labels it (test2-junction is of split test2)
-        m["split"] = split
-    m["world"] = world or "all"
-    m["protocol"].update(
-        {"split_command": doc["command"], "split_seed": doc["seed"]}
-        if not drawn
-        else {"drawn_on_world": True, "query_seed": query_seed, "times_of_split": doc["split"]}
-    )
-    m["schema_version"] = SCHEMA_VERSION
-    m["provenance"] = provenance(
-        [localizer] if isinstance(localizer, str) else [],
-        split=split,
-        world=world,
-        n=len(queries),
-        query_seed=query_seed if drawn else None,
-    )
-    return m
+    name = localizer if isinstance(localizer, str) else localizer.name
+    request = {"localizer": localizer_id(name) if isinstance(localizer, str) else name, "split": split, "n": n,
+               "world": world, "query_seed": query_seed, "truth_lateral_m": truth_lateral_m}
+
+    def finish(m: dict, complete: bool) -> dict:
+        if not Path(split).suffix:  # a stored split by name: its name labels it (test2-junction is of split test2)
+            m["split"] = split
+        m["world"] = world or "all"
+        m["complete"] = complete
+        m["protocol"].update(
+            {"split_command": doc["command"], "split_seed": doc["seed"]}
+            if not drawn
+            else {"drawn_on_world": True, "query_seed": query_seed, "times_of_split": doc["split"]}
+        )
+        m["schema_version"] = SCHEMA_VERSION
+        m["provenance"] = provenance(
+            [localizer] if isinstance(localizer, str) else [],
+            split=split,
+            world=world,
+            n=len(queries),
+            query_seed=query_seed if drawn else None,
+        )
+        return m
+
+    try:
+        m = evaluate_query_sets(localizer, doc, [(queries, doc["shift_m"], doc["rot_deg"])], progress,
+                                truth_lateral_m, log=log, request=request)[0]
+    except Interrupted as exc:
+        exc.results = [finish(exc.results[0], False)]
+        raise
+    return finish(m, True)
 
 
 def select_queries(split: str, n: int | None = None, world: str | None = None, query_seed: int = 0):
@@ -191,9 +208,15 @@ def render_query(sensors: "SplitSensors", q, shift_m: float, rot_deg: float) -> 
     return query, Pose(np.asarray(txy, float), float(tyaw))
 
 
-def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth_lateral_m: float = 0.0) -> list[dict]:
+def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth_lateral_m: float = 0.0,
+                        log: Path | None = None, request: dict | None = None) -> list[dict]:
     """:func:`evaluate_queries` for each ``(queries, shift_m, rot_deg)`` of ``sets`` (a prior sweep's
-    points), in one pass over the split's worlds: each (world, capture time) is built once for all sets."""
+    points), in one pass over the split's worlds: each (world, capture time) is built once for all sets.
+
+    ``log`` (a CSV file): each query's errors are appended as they are measured, under a first line that
+    states ``request``; a log of the same request is read back first and its queries are not asked again,
+    so that a stopped evaluation resumes where it was. Stopped by an interrupt:
+    :class:`benchmarks.fanout.Interrupted` with the metrics of the queries done per set."""
     if not -5.0 <= truth_lateral_m <= 5.0:
         raise CvloopError(f"truth lateral offset {truth_lateral_m} m: within +-5 m of the lane centre")
     jobs = sorted(
@@ -203,31 +226,90 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = SplitSensors(doc["times"])
     errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
-    pending: list = []  # (query, truth, set index) not yet asked: a batch for a localizer with localize_batch
+    done = read_query_log(log, request, errs) if log is not None else set()
+    fh = open_query_log(log, request, bool(done)) if log is not None else None
+    pending: list = []  # (query, truth, set index, job index) not yet asked: a batch for localize_batch
 
     def flush():
         t0 = time.perf_counter()
         fixes = ask_batch(loc, [p[0] for p in pending], [p[1] for p in pending])
         ms = (time.perf_counter() - t0) * 1000.0 / max(1, len(pending))  # a batch's time shared by its queries
-        for (_, truth, k), fix in zip(pending, fixes):
-            errs[k].append((*frames.pose_errors(fix.xy, fix.yaw_rad, truth.xy, truth.yaw_rad), ms))
+        for (_, truth, k, j), fix in zip(pending, fixes):
+            e = (*frames.pose_errors(fix.xy, fix.yaw_rad, truth.xy, truth.yaw_rad), ms)
+            errs[k].append(e)
+            if fh is not None:
+                fh.write(f"{k},{j}," + ",".join(f"{float(x):.9g}" for x in e) + "\n")
+        if fh is not None:
+            fh.flush()
         pending.clear()
 
+    def metrics() -> list[dict]:
+        return [
+            {
+                **_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg,
+                           truth_lateral_m),
+                "privileged": is_privileged(loc),
+            }
+            for e, (_, shift_m, rot_deg) in zip(errs, sets)
+        ]
+
     size = batch_size(loc)
-    for q, k in tqdm(jobs, disable=not progress, desc=f"eval {loc.name} {doc['split']}", unit="q"):
-        _, shift_m, rot_deg = sets[k]
-        pending.append((*render_query(sensors, q, shift_m, rot_deg), k))
-        if len(pending) >= size:
+    try:
+        bar = tqdm(total=len(jobs), initial=len(done), disable=not progress, desc=f"eval {loc.name} {doc['split']}",
+                   unit="q")
+        for j, (q, k) in enumerate(jobs):
+            if j in done:
+                continue
+            _, shift_m, rot_deg = sets[k]
+            pending.append((*render_query(sensors, q, shift_m, rot_deg), k, j))
+            if len(pending) >= size:
+                flush()
+            bar.update()
+        if pending:
             flush()
-    if pending:
-        flush()
-    return [
-        {
-            **_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m),
-            "privileged": is_privileged(loc),
-        }
-        for e, (_, shift_m, rot_deg) in zip(errs, sets)
-    ]
+        bar.close()
+    except KeyboardInterrupt as exc:
+        pending.clear()  # asked, not answered
+        raise Interrupted(metrics(), exc) from None
+    finally:
+        if fh is not None:
+            fh.close()
+    return metrics()
+
+
+QUERY_LOG = "queries.csv"  # each query's errors as measured (see evaluate_query_sets)
+LOG_COLUMNS = "set,job,longitudinal_m,lateral_m,heading_deg,ms"
+
+
+def read_query_log(path: Path, request: dict | None, errs: list[list]) -> set[int]:
+    """The jobs a query log of ``request`` holds, their errors appended to ``errs`` (per set); an absent log
+    or one of another request holds none."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        return set()
+    if len(lines) < 2 or lines[0] != "# request: " + json.dumps(request, sort_keys=True) or lines[1] != LOG_COLUMNS:
+        return set()
+    done = set()
+    for line in lines[2:]:
+        parts = line.split(",")
+        if len(parts) != 6:  # a line cut short by a kill: asked again
+            continue
+        try:
+            k, j, *e = int(parts[0]), int(parts[1]), *map(float, parts[2:])
+        except ValueError:
+            continue
+        if 0 <= k < len(errs) and j not in done:
+            errs[k].append(tuple(e))
+            done.add(j)
+    return done
+
+
+def open_query_log(path: Path, request: dict | None, append: bool):
+    """The query log open for appending (a new one, with its request and header lines, unless ``append``)."""
+    if not append:
+        Path(path).write_text("# request: " + json.dumps(request, sort_keys=True) + "\n" + LOG_COLUMNS + "\n")
+    return Path(path).open("a")
 
 
 def _metrics(split: str, name: str, e: np.ndarray, shift_m: float, rot_deg: float, truth_lateral_m: float) -> dict:
@@ -284,18 +366,6 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
     return "\n".join(lines)
 
 
-def _request_id(name: str) -> str:
-    """What a stored result was computed with: the name, and for a model (seed, its ablations, lm on the
-    seed's features, a .pt path) each checkpoint's content hash (a retrained checkpoint is not the result
-    on disk)."""
-    from benchmarks.provenance import sha256
-
-    if "+" in name:  # a map product: its members' ids
-        return "+".join(_request_id(part) for part in name.split("+"))
-    files = checkpoint_files(name)
-    return name if not files else f"{name}@" + "+".join(sha256(p)[:12] for p in files)
-
-
 def _folder(name: str) -> str:
     if "+" in name:
         return "+".join(_folder(part) for part in name.split("+"))
@@ -320,7 +390,8 @@ def eval_many(
     for name in names:
         for split in splits:
             sub = out_dir(out / _folder(name) / Path(split).stem)
-            request = {"localizer": _request_id(name), "split": split, "n": n, "world": world, "query_seed": query_seed}
+            request = {"localizer": localizer_id(name), "split": split, "n": n, "world": world,
+                       "query_seed": query_seed}
             if truth_lateral_m:
                 request["truth_lateral_m"] = truth_lateral_m
             path = sub / "metrics.json"
@@ -330,12 +401,15 @@ def eval_many(
                     m = json.loads(path.read_text())
                 except json.JSONDecodeError:
                     m = None
-                if m is not None and m.get("request") != request:
+                if m is not None and (m.get("request") != request or m.get("complete") is False):
                     m = None
             if m is None:
-                m = evaluate(
-                    name, split, n, world, progress=progress, truth_lateral_m=truth_lateral_m, query_seed=query_seed
-                )
+                try:
+                    m = evaluate(name, split, n, world, progress=progress, truth_lateral_m=truth_lateral_m,
+                                 query_seed=query_seed, log=sub / QUERY_LOG)
+                except Interrupted as exc:  # the pair's queries so far, marked incomplete; a rerun resumes
+                    write_json(path, {**exc.results[0], "request": request})
+                    raise exc.cause from None
                 m["request"] = request
                 write_json(path, m)
             elif progress:
@@ -381,15 +455,14 @@ def eval_command(args) -> int:
         for split in splits:
             load_split(split)
     if len(names) == 1 and len(splits) == 1:
-        m = evaluate(
-            names[0],
-            splits[0],
-            args.n,
-            args.world,
-            progress=not args.quiet,
-            truth_lateral_m=args.truth_lateral_m,
-            query_seed=args.query_seed,
-        )
+        try:
+            m = evaluate(names[0], splits[0], args.n, args.world, progress=not args.quiet,
+                         truth_lateral_m=args.truth_lateral_m, query_seed=args.query_seed, log=out / QUERY_LOG)
+        except Interrupted as exc:  # what was measured, marked incomplete; the same command resumes
+            write_json(out / "metrics.json", exc.results[0])
+            print(f"stopped after {exc.results[0]['n']} queries: {out / 'metrics.json'} (incomplete); the same "
+                  f"command again resumes from {out / QUERY_LOG}")
+            raise exc.cause from None
         write_json(out / "metrics.json", m)
         moved = f"truth moved {args.truth_lateral_m:+g} m sideways; " if args.truth_lateral_m else ""
         (out / "table.md").write_text(

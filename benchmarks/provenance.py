@@ -68,6 +68,18 @@ def checkpoints(localizer_names) -> dict:
     return out
 
 
+def localizer_id(name: str) -> str:
+    """What a stored result was computed with: the localizer's name, and for a model (seed, its ablations,
+    lm on the seed's features, a .pt path) each checkpoint's content hash (a retrained checkpoint does not
+    give the result on disk); a map product ``A+B`` as its members' ids."""
+    from localizer.registry import checkpoint_files
+
+    if "+" in name:
+        return "+".join(localizer_id(part) for part in name.split("+"))
+    files = checkpoint_files(name)
+    return name if not files else f"{name}@" + "+".join(sha256(p)[:12] for p in files)
+
+
 def provenance(localizers=(), scenario=None, **extra) -> dict:
     """The provenance block (see the module doc); ``scenario`` a Scenario (all its fields are written),
     ``extra`` anything else the caller states (route, seeds, split, world)."""

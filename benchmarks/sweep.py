@@ -68,13 +68,35 @@ def run_task(task: dict) -> list[dict]:
     return rows
 
 
+def failed_rows(task: dict, reason: str) -> list[dict]:
+    """The rows of a task that raised or whose worker died: one per value, with the reason."""
+    return [{"kind": task["kind"], "value": v, "localizer_arg": task["localizer"], "split": task["split"],
+             "n": task["n"], "error": reason} for v in task["values"]]
+
+
+def task_store(out: Path):
+    """Each finished task's rows under ``out/parts/`` (a rerun of the same sweep reads them back)."""
+    from benchmarks.drift import slug
+    from benchmarks.fanout import TaskStore
+    from benchmarks.provenance import localizer_id
+
+    def path(t: dict) -> Path:
+        values = "_".join(f"{v:g}" for v in t["values"])
+        return out / "parts" / f"{t['kind']}-{slug(t['localizer'])}-{slug(t['split'])}-{values}.json"
+
+    return TaskStore(path, lambda t: {**t, "localizer": localizer_id(t["localizer"])},
+                     keep=lambda rows: not any("error" in r for r in rows))
+
+
 def sweep(kind: str, localizers: list[str], splits: list[str], values: list[float], n: int, seed: int = 0,
           workers: int = 1, ray_address: str | None = None, progress: bool = True,
-          world: str | None = None) -> list[dict]:
+          world: str | None = None, out: Path | None = None) -> list[dict]:
     """Every (value, localizer, split) point's metrics (``world``: only the splits' queries on it). A
     task is one (localizer, split) with a share of the values: as many shares as keep ``workers`` busy
     (one value each on Ray), since a task builds each of its queries' worlds once, however many values
-    it measures."""
+    it measures. A task that fails gives rows with its ``error``; with ``out``, finished tasks are kept
+    under ``out/parts`` and read back by a rerun. Stopped by an interrupt:
+    :class:`benchmarks.fanout.Interrupted` with the rows done."""
     if kind not in DEFAULT_VALUES:
         raise CvloopError(f"--kind {kind!r} is not one of {sorted(DEFAULT_VALUES)}")
     if kind == "rotation" and any(not 0 < v <= 360 for v in values):
@@ -85,12 +107,23 @@ def sweep(kind: str, localizers: list[str], splits: list[str], values: list[floa
     shares = len(values) if ray_address else min(len(values), -(-max(workers, 1) // len(pairs)))
     tasks = [{"kind": kind, "values": [float(v) for v in values[i::shares]], "localizer": loc, "split": s, "n": n,
               "seed": seed, "world": world} for loc, s in pairs for i in range(shares)]
-    return [m for rows in fan_out(run_task, tasks, workers, ray_address, progress, desc=f"sweep {kind}") for m in rows]
+    from benchmarks.fanout import Interrupted
+
+    store = task_store(out) if out is not None else None
+    try:
+        done = fan_out(run_task, tasks, workers, ray_address, progress, desc=f"sweep {kind}", failed=failed_rows,
+                       store=store)
+    except Interrupted as exc:
+        exc.results = [m for rows in exc.results if rows is not None for m in rows]
+        raise
+    return [m for rows in done for m in rows]
 
 
 def _cells(m: dict | None) -> list[str]:
     if m is None:
         return ["-"] * 9
+    if "error" in m:
+        return ["failed"] * 9
     return [f"{m[k]['within'][str(t)]:.2f}" for k in KEYS for t in THRESHOLDS]
 
 
@@ -142,8 +175,12 @@ def plot(path: Path, kind: str, rows: list[dict]) -> None:
             ax = axes[si, col[k]]
             for li, loc in enumerate(sorted({r["localizer_arg"] for r in rows})):
                 pts = sorted(
-                    (r["value"], r[k]["within"]["1"]) for r in rows if r["localizer_arg"] == loc and r["split"] == s
+                    (r["value"], r[k]["within"]["1"])
+                    for r in rows
+                    if r["localizer_arg"] == loc and r["split"] == s and "error" not in r
                 )
+                if not pts:
+                    continue
                 (line,) = ax.plot(*zip(*pts), "o-", label=f"{loc} (sim)")
                 ref = paper.get(loc)
                 if ref:
@@ -172,26 +209,28 @@ def sweep_command(args) -> int:
 
     for loc in localizers:
         make_localizer(loc)  # fail early on an unknown localizer or a missing checkpoint
-    rows = sweep(
-        args.kind,
-        localizers,
-        splits,
-        values,
-        args.n,
-        args.seed,
-        args.workers,
-        args.ray,
-        progress=not args.quiet,
-        world=args.world,
-    )
-    (out / "table.json").write_text(
-        json.dumps(
-            {"kind": args.kind, "n": args.n, "seed": args.seed, "world": args.world or "all", "rows": rows}, indent=1
-        )
-    )
-    md = table_md(args.kind, rows)
+    from benchmarks.fanout import Interrupted
+
+    stopped = None
+    try:
+        rows = sweep(args.kind, localizers, splits, values, args.n, args.seed, args.workers, args.ray,
+                     progress=not args.quiet, world=args.world, out=out)
+    except Interrupted as exc:  # the finished tasks are written, marked incomplete; a rerun picks them up
+        rows, stopped = exc.results, exc.cause
+    failed = sorted({(r["localizer_arg"], r["split"], r["error"]) for r in rows if "error" in r})
+    from benchmarks.provenance import write_json
+
+    write_json(out / "table.json", {"kind": args.kind, "n": args.n, "seed": args.seed, "world": args.world or "all",
+                                    "complete": stopped is None, "failed": len(failed), "rows": rows}, indent=1)
+    md = table_md(args.kind, rows) if rows else "# Prior sweep\n\nNo task finished.\n"
+    md += "".join(f"\nFailed: {loc} on {split}: {why}\n" for loc, split, why in failed)
+    if stopped is not None:
+        md += "\nStopped before every task ran; the same command again runs the rest.\n"
     (out / "table.md").write_text(md)
-    plot(out / f"recall_{args.kind}.png", args.kind, rows)
+    if rows:
+        plot(out / f"recall_{args.kind}.png", args.kind, rows)
     print(md)
     print(f"wrote {out / 'table.json'}, {out / 'table.md'}, {out / f'recall_{args.kind}.png'}")
-    return 0
+    if stopped is not None:
+        raise stopped
+    return 1 if failed else 0

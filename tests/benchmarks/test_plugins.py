@@ -89,6 +89,28 @@ PLUGIN = textwrap.dedent('''
         return Batched(log)
 
 
+    class DiesOnce(Snoop):
+        """Kills its own process (SIGKILL, as the kernel's out-of-memory killer does) on its third query,
+        in the first episode to get there (the flag file says one did)."""
+
+        asked = 0
+
+        def localize(self, q):
+            self.asked += 1
+            if self.asked == 3:
+                try:
+                    os.close(os.open(self.log, os.O_CREAT | os.O_EXCL))
+                except FileExistsError:
+                    pass
+                else:
+                    os.kill(os.getpid(), 9)
+            return Fix(np.asarray(q.prior_xy, float), q.prior_yaw_rad, 1.0)
+
+
+    def dies_once(flag):
+        return DiesOnce(flag)
+
+
     def wrong_map():
         class WrongMap(Snoop):
             def localize(self, q):
@@ -237,3 +259,42 @@ def test_a_malformed_fix_ends_the_run_with_one_line_and_keeps_what_it_had(plugin
     assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is False and message in summary["error"]
+
+
+def _drift(spec: str, out, *extra: str) -> int:
+    return main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", spec, "--fusion",
+                 "filter", "--route-m", "100", "--no-rrd", "--quiet", "--out", str(out), *extra])
+
+
+def test_a_worker_that_dies_fails_its_episode_alone_and_a_rerun_runs_only_what_is_missing(plugin, tmp_path, capsys):
+    flag = tmp_path / "died"
+    spec = f"snoop_loc:dies_once?flag={flag}"
+    out = tmp_path / "drift"
+    assert _drift(spec, out, "--seeds", "3", "--workers", "2") == 1
+    doc = json.loads((out / "drift.json").read_text())
+    rows = doc["rows"]
+    assert doc["complete"] and doc["tasks"] == doc["done"] == 3 and doc["failed"] == 1 and flag.exists()
+    dead = [r for r in rows if not r["complete"]]
+    assert len(dead) == 1 and "killed by SIGKILL" in dead[0]["error"]
+    assert sum(r["complete"] for r in rows) == 2  # the other episodes completed, in the worker that replaced it
+    table = (out / "table.md").read_text()
+    assert "1 of 3 episodes failed" in table and "killed by SIGKILL" in table
+    capsys.readouterr()
+    # The same command again: the two finished episodes are read back, the failed one runs (and now passes).
+    assert main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", spec, "--fusion",
+                 "filter", "--route-m", "100", "--no-rrd", "--out", str(out), "--seeds", "3", "--workers", "2"]) == 0
+    assert "2 of 3 tasks read back from an earlier run" in capsys.readouterr().out
+    again = json.loads((out / "drift.json").read_text())["rows"]
+    assert all(r["complete"] for r in again)
+    assert [r for r in again if r["seed"] != dead[0]["seed"]] == [r for r in rows if r["complete"]]
+
+
+def test_a_plugin_localizer_in_a_drift_on_a_local_ray_instance(plugin, tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "drift"
+    assert _drift(f"snoop_loc:make?log={plugin}", out, "--seeds", "2", "--ray", "local") == 0
+    rows = json.loads((out / "drift.json").read_text())["rows"]
+    assert len(rows) == 2 and all(r["complete"] for r in rows)
+    import os
+
+    assert os.getpid() not in {r["pid"] for r in _records(plugin)}  # asked in Ray's worker processes

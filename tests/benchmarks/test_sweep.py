@@ -1,7 +1,6 @@
-"""Prior sweeps, the drift benchmark and the fan-out over processes and Ray."""
+"""Prior sweeps and the drift benchmark."""
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -9,16 +8,9 @@ import pytest
 
 from benchmarks.cli import main
 from benchmarks.drift import control_table, tasks_for
-from benchmarks.fanout import fan_out
 from benchmarks.replay import load_log
 from benchmarks.sweep import PAPER, prior_widths, redraw_priors
 from localizer.protocol import load_split
-
-
-def square(t: dict) -> dict:  # top level: worker processes import it
-    import os
-
-    return {"x": t["x"] ** 2, "pid": os.getpid()}
 
 
 def test_priors_are_redrawn_within_the_widths_and_deterministically():
@@ -159,20 +151,3 @@ def test_the_closed_control_table_counts_failed_routes_and_skips_failed_open_row
     cells = [c.strip() for c in lines[2].strip("|").split("|")]
     assert cells[4] == "1 (1 failed)" and cells[5] == "0 (0 %)" and cells[6] == "2" and cells[7] == "7"
     assert control_table(rows[2:]) == ""
-
-
-def test_fan_out_over_processes_keeps_the_task_order():
-    tasks = [{"x": x} for x in range(6)]
-    res = fan_out(square, tasks, workers=2, progress=False)
-    assert [r["x"] for r in res] == [x * x for x in range(6)]
-    # Ran in worker processes (how the pool spreads six quick tasks over its two is its own affair: under
-    # load one worker can take all of them before the other has started, which made ">= 2 pids" flaky).
-    assert all(r["pid"] != os.getpid() for r in res)
-
-
-def test_fan_out_on_a_local_ray_instance():
-    pytest.importorskip("ray")
-    tasks = [{"x": x} for x in range(4)]
-    res = fan_out(square, tasks, ray_address="local", progress=False)
-    assert [r["x"] for r in res] == [0, 1, 4, 9]
-    assert all(r["pid"] != os.getpid() for r in res)  # ran in Ray's worker processes

@@ -199,11 +199,12 @@ def test_eval_of_several_localizers_and_splits_writes_the_papers_table_and_resum
 
 
 def test_a_map_products_stored_results_are_keyed_by_its_members_checkpoints():
-    from benchmarks.eval import _folder, _request_id
+    from benchmarks.eval import _folder
+    from benchmarks.provenance import localizer_id
 
-    seed = _request_id("seed")
+    seed = localizer_id("seed")
     assert "@" in seed  # the shipped checkpoint's hash
-    assert _request_id("seed+classical") == f"{seed}+classical"
+    assert localizer_id("seed+classical") == f"{seed}+classical"
     assert _folder("runs/x/cand.pt+classical") == "checkpoint-cand+classical"
 
 
