@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -71,6 +72,22 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     status = {"complete": False, "error": None}
     bar = None
     stop = None  # the interrupt that ended the run, raised again once its outputs are written
+
+    def build_summary() -> dict:
+        summary = summarise(sc, localizer, seed, steps, core.counts, loc_ms, step_ms, status)
+        summary["control_mode"] = sc.control.mode
+        summary["privileged"] = is_privileged(loc)
+        summary["world_summary"] = core.world.summary()
+        # Wall-clock figures live in "timing" only: the rest of the summary is a function of the command.
+        summary["timing"]["world_build_s"] = summary["world_summary"].pop("build_s", None)
+        summary["timing"]["peak_rss_mb"] = peak_rss_mb()
+        route = {"edges": list(core.route.edges), "length_m": core.route.length_m} if core.route else None
+        summary["provenance"] = provenance([spec], sc, localizer=spec, seeds={"episode": seed}, route=route)
+        if core.events is not None:
+            summary["control"] = core.events.as_dict()
+        return summary
+
+    flushed = time.monotonic()
     try:
         obs, info = core.reset(np.random.default_rng(seed))
         reset_localizer(loc)
@@ -100,6 +117,9 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
             bar.update(max(0, round(info.distance_m) - bar.n))
             if done:
                 break
+            if out is not None and time.monotonic() - flushed > FLUSH_EVERY_S:
+                flush_partial(out, build_summary(), steps)
+                flushed = time.monotonic()
         status["complete"] = True
     except KeyboardInterrupt as exc:
         status["error"] = "interrupted" if not isinstance(exc, Stopped) else f"stopped by signal {exc.signum}"
@@ -112,17 +132,8 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     finally:
         if bar is not None:
             bar.close()
-        counts = core.counts
-        events = core.events
+        summary = build_summary()
         core.close()
-        summary = summarise(sc, localizer, seed, steps, counts, loc_ms, step_ms, status)
-        summary["control_mode"] = sc.control.mode
-        summary["privileged"] = is_privileged(loc)
-        summary["world_summary"] = core.world.summary()
-        route = {"edges": list(core.route.edges), "length_m": core.route.length_m} if core.route else None
-        summary["provenance"] = provenance([spec], sc, localizer=spec, seeds={"episode": seed}, route=route)
-        if events is not None:
-            summary["control"] = events.as_dict()
         if out is not None:
             write_outputs(out, summary, steps, recorder)
         if fusion_rec is not None and steps:
@@ -134,6 +145,26 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     if status["error"]:
         raise SimulationError(f"{status['error']} (partial results written, marked incomplete)")
     return summary
+
+
+def peak_rss_mb() -> float | None:
+    """This process's peak resident memory so far [MiB] (None where the platform does not say)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(kb / (1024.0 * 1024.0) if sys.platform == "darwin" else kb / 1024.0, 1)  # bytes on macOS
+
+
+FLUSH_EVERY_S = 30.0  # a running episode's summary and series are rewritten this often (wall-clock seconds)
+
+
+def flush_partial(out: Path, summary: dict, rows: list[StepInfo]) -> None:
+    """The summary (marked incomplete: the run is still going) and series of a running episode, so that a
+    kill that leaves no time to write (SIGKILL, a power cut) loses at most the last ``FLUSH_EVERY_S``."""
+    write_json(out / "summary.json", {**summary, "complete": False, "error": "running (a periodic flush)"})
+    _series(out / "series.csv", rows)
 
 
 def _record(recorder, core, i: int, info: StepInfo, q: Query | None, fix, truth_asked) -> None:
@@ -234,7 +265,9 @@ def _series(path: Path, rows) -> None:
         fe = ",".join(f"{e:.4f}" for e in r.fix_error) if r.fix_error is not None else ",,"
         lane = f"{r.control['lane_offset_m']:.4f}" if r.control else ""
         lines.append(",".join(f"{v:.4f}" for v in _series_values(r)) + f",{fix},{fe},{lane}")
-    path.write_text("\n".join(lines) + "\n")
+    tmp = path.with_name(path.name + ".tmp")  # renamed into place: a kill mid-write leaves the last whole file
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
 
 
 def write_outputs(out: Path, summary: dict, rows: list[StepInfo], recorder) -> None:
