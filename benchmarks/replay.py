@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -160,8 +161,8 @@ def load_log(path: str | Path) -> FusionLog:
             )
     except FileNotFoundError:
         raise CvloopError(f"fusion log not found: {path}") from None
-    except (OSError, ValueError, KeyError) as exc:
-        raise CvloopError(f"{path} is not a fusion log ({exc})") from None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # damaged, cut short, foreign
+        raise CvloopError(f"{path} is not a fusion log ({type(exc).__name__}: {exc})") from None
 
 
 def replay(log: FusionLog, params: FilterParams | None = None, seed: int | None = 0) -> np.ndarray:

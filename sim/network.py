@@ -195,11 +195,14 @@ def osm_xml_path(path: Path) -> Path:
 
 def _check_osm_readable(path: Path) -> None:
     """Fail early, with the file named, on a file that is not OSM XML."""
-    opener = gzip.open if str(path).lower().endswith(".gz") else open
+    gz = str(path).lower().endswith(".gz")
     try:
-        with opener(path, "rb") as fh:
+        with (gzip.open if gz else open)(path, "rb") as fh:
             head = fh.read(2048)
-    except OSError as exc:
+            if gz:  # a cut-off download: read the stream to its end (gzip checks its length and CRC there)
+                while fh.read(1 << 20):
+                    pass
+    except (OSError, EOFError, zlib.error) as exc:
         raise NetworkBuildError(f"cannot read {path}: {exc}") from None
     if b"<osm" not in head:
         raise NetworkBuildError(f"{path} is not an OpenStreetMap XML file (no <osm> element)")

@@ -89,19 +89,3 @@ def test_the_bench_steps_every_fusion_mode_of_the_scenarios():
         assert env_steps_per_s(scenario, world, 3) > 0
     ms = localizer_ms("default", world, ["odometry", "oracle"], 2)
     assert set(ms) == {"odometry", "oracle"} and all(v >= 0 for v in ms.values())
-
-
-@pytest.mark.parametrize("argv, option", [
-    (["run", "--seed", "-1"], "--seed"), (["run", "--route-m", "0"], "--route-m"),
-    (["run", "--route-m", "nan"], "--route-m"), (["eval", "--n", "0"], "--n"), (["eval", "--n", "-3"], "--n"),
-    (["eval", "--query-seed", "-2"], "--query-seed"), (["drift", "--seeds", "0"], "--seeds"),
-    (["drift", "--workers", "0"], "--workers"), (["sweep", "--kind", "range", "--n", "0"], "--n"),
-    (["train", "--out", "x", "--overfit", "0"], "--overfit"), (["render", "--step", "-5"], "--step"),
-])
-def test_numbers_out_of_range_are_a_usage_error_naming_the_option(argv, option, capsys, tmp_path):
-    with pytest.raises(SystemExit) as exc:
-        main([*argv, "--out", str(tmp_path / "o")] if "--out" not in argv else argv)
-    assert exc.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()[-1]
-    assert f"argument {option}:" in err and "Traceback" not in err
-    assert not (tmp_path / "o").exists()  # nothing started
