@@ -69,8 +69,13 @@ def run_task(task: dict) -> list[dict]:
 
 
 def failed_rows(task: dict, reason: str) -> list[dict]:
-    """The rows of a task that raised or whose worker died: one per value, with the reason."""
-    return [{"kind": task["kind"], "value": v, "localizer_arg": task["localizer"], "split": task["split"],
+    """The rows of a task that raised or whose worker died: one per value, with the reason (and the split's
+    own name, as its metrics would carry it)."""
+    try:
+        split = load_split(task["split"])["split"]
+    except CvloopError:
+        split = task["split"]
+    return [{"kind": task["kind"], "value": v, "localizer_arg": task["localizer"], "split": split,
              "n": task["n"], "error": reason} for v in task["values"]]
 
 

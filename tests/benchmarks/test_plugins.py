@@ -111,6 +111,15 @@ PLUGIN = textwrap.dedent('''
         return DiesOnce(flag)
 
 
+    class Raises(Snoop):
+        def localize(self, q):
+            raise RuntimeError("the model exploded")
+
+
+    def raises():
+        return Raises("/dev/null")
+
+
     def wrong_map():
         class WrongMap(Snoop):
             def localize(self, q):

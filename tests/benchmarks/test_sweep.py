@@ -11,6 +11,8 @@ from benchmarks.drift import control_table, tasks_for
 from benchmarks.replay import load_log
 from benchmarks.sweep import PAPER, prior_widths, redraw_priors
 from localizer.protocol import load_split
+from tests.benchmarks.test_plugins import plugin  # noqa: F401  (the fixture)
+from tests.localizer.test_protocol import split_file  # noqa: F401  (the fixture)
 
 
 def test_priors_are_redrawn_within_the_widths_and_deterministically():
@@ -151,3 +153,16 @@ def test_the_closed_control_table_counts_failed_routes_and_skips_failed_open_row
     cells = [c.strip() for c in lines[2].strip("|").split("|")]
     assert cells[4] == "1 (1 failed)" and cells[5] == "0 (0 %)" and cells[6] == "2" and cells[7] == "7"
     assert control_table(rows[2:]) == ""
+
+
+def test_a_sweep_task_that_fails_is_reported_and_the_others_are_kept_for_a_rerun(plugin, split_file, tmp_path):  # noqa: F811
+    out = tmp_path / "sw"
+    argv = ["sweep", "--kind", "range", "--values", "20,40", "--splits", str(split_file), "--n", "4", "--quiet",
+            "--out", str(out), "--localizers"]
+    assert main([*argv, "oracle,snoop_loc:raises"]) == 1
+    doc = json.loads((out / "table.json").read_text())
+    bad = [r for r in doc["rows"] if "error" in r]
+    assert doc["complete"] and doc["failed"] == 1 and len(bad) == 2  # both values of the failing localizer
+    assert all("RuntimeError: the model exploded" in r["error"] for r in bad)
+    assert "Failed: snoop_loc:raises" in (out / "table.md").read_text()
+    assert len([r for r in doc["rows"] if "error" not in r]) == 2 and list((out / "parts").iterdir())

@@ -1,0 +1,36 @@
+"""cvloop eval: a stopped evaluation keeps what it measured and the same command resumes it."""
+
+import json
+
+from benchmarks.cli import main
+from benchmarks.eval import QUERY_LOG
+from tests.benchmarks.test_plugins import _records, plugin  # noqa: F401  (the fixture)
+from tests.localizer.test_protocol import split_file  # noqa: F401  (the fixture)
+
+
+def _errors(m: dict) -> dict:
+    """The error statistics, to 1e-6 (the log holds 9 digits; the sums run in another order)."""
+    return json.loads(json.dumps({k: m[k] for k in ("n", "lateral_m", "longitudinal_m", "heading_deg", "position_m")}),
+                      parse_float=lambda x: round(float(x), 6))
+
+
+def test_an_evaluation_cut_short_asks_only_the_queries_its_log_lacks(plugin, split_file, tmp_path):  # noqa: F811
+    spec = f"snoop_loc:make?log={plugin}&offset_m=0.7"
+    argv = ["eval", "--localizer", spec, "--split", str(split_file), "--quiet", "--out", str(tmp_path / "e")]
+    assert main(argv) == 0
+    full = json.loads((tmp_path / "e" / "metrics.json").read_text())
+    assert full["complete"] and full["n"] == 8 and len(_records(plugin)) == 8
+    log = tmp_path / "e" / QUERY_LOG
+    lines = log.read_text().splitlines()
+    assert len(lines) == 2 + 8 and lines[0].startswith("# request: ")
+    # As a kill leaves it: five queries logged and the sixth cut off mid-line.
+    log.write_text("\n".join(lines[:7]) + "\n" + lines[7][:5])
+    plugin.unlink()
+    assert main(argv) == 0
+    assert len(_records(plugin)) == 3  # only the queries the log did not hold were asked again
+    again = json.loads((tmp_path / "e" / "metrics.json").read_text())
+    assert again["complete"] and _errors(again) == _errors(full)
+    # Another request (another offset) does not reuse the log.
+    plugin.unlink()
+    assert main([*argv[:2], spec.replace("0.7", "0.2"), *argv[3:]]) == 0
+    assert len(_records(plugin)) == 8
