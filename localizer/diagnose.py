@@ -74,9 +74,9 @@ def diagnose(model: SeedModel, batches) -> dict:
 
 def main(argv=None) -> int:
     from errors import CvloopError
+    from localizer.checkpoint import model_from_checkpoint
     from localizer.data import PairGenerator
     from localizer.protocol import SPLIT_WORLDS
-    from localizer.train import model_from_checkpoint
 
     ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")

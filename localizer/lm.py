@@ -88,7 +88,7 @@ class LMLocalizer(SeedLocalizer):
 
 
 def make_lm(checkpoint: str | None = None) -> LMLocalizer:
+    from localizer.checkpoint import model_from_checkpoint
     from localizer.seed import CHECKPOINT_DIR, SHIPPED
-    from localizer.train import model_from_checkpoint
 
     return LMLocalizer(model_from_checkpoint(checkpoint or CHECKPOINT_DIR / SHIPPED["seed"]))

@@ -94,7 +94,7 @@ class SeedLocalizer:
 
 def make_seed(name_or_path: str) -> SeedLocalizer:
     from errors import CvloopError
-    from localizer.train import model_from_checkpoint
+    from localizer.checkpoint import model_from_checkpoint
 
     if name_or_path in SHIPPED:
         path = CHECKPOINT_DIR / SHIPPED[name_or_path]

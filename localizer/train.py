@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 import frames
 from errors import CvloopError
+from localizer.checkpoint import load_checkpoint, save_checkpoint
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel
 from localizer.projection import camera_matrices
@@ -147,49 +148,6 @@ def load_config(name_or_path: str) -> Config:
     return Config(model, train)
 
 
-def save_checkpoint(path: Path, model, kendall, optim, step: int, cfg: Config, data_state: dict | None = None) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(
-        {
-            "model": model.state_dict(),
-            "kendall": kendall.state_dict(),
-            "optim": optim.state_dict(),
-            "step": step,
-            "config": cfg.to_dict(),
-            "data": data_state,
-            "format": "crossview-loop seed v1",
-        },
-        tmp,
-    )
-    tmp.replace(path)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a checkpoint with ``weights_only=True``; errors name the file."""
-    path = Path(path)
-    if not path.is_file():
-        raise CvloopError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a damaged file
-        raise CvloopError(f"checkpoint {path} is not readable ({type(exc).__name__}: {str(exc)[:120]})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != "crossview-loop seed v1":
-        raise CvloopError(f"checkpoint {path} is not a crossview-loop seed checkpoint")
-    return ckpt
-
-
-def model_from_checkpoint(path: str | Path) -> SeedModel:
-    """A SeedModel with the checkpoint's configuration and weights, loaded strictly."""
-    ckpt = load_checkpoint(path)
-    cfg = SeedConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["config"]["model"].items()})
-    model = SeedModel(cfg)
-    try:
-        model.load_state_dict(ckpt["model"], strict=True)
-    except RuntimeError as exc:
-        raise CvloopError(f"checkpoint {path} does not match the model: {str(exc).splitlines()[0]}") from None
-    return model.eval()
-
-
 def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path) -> list[str]:
     """Load ``path``'s weights into ``model`` and ``kendall`` (``TrainConfig.init_from``); returns the
     checkpoint's keys that ``model`` has no place for. Only the modules an ablation removes (the
@@ -298,7 +256,7 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
 
 
 class _StopBetweenSteps:
-    """SIGINT and SIGTERM (a scheduler's or `kill`'s stop; background jobs do not receive SIGINT) only
+    """SIGINT, SIGTERM and SIGHUP (a scheduler's or `kill`'s stop; background jobs do not receive SIGINT) only
     mark a stop, which the loop takes after the step in flight: the checkpoint then holds a whole step
     (its weights, optimiser moments, data stream and step number agree), never one cut in the middle of
     a step. A second signal stops at once (a KeyboardInterrupt from wherever the step is). Outside the
@@ -318,7 +276,7 @@ class _StopBetweenSteps:
         import threading
 
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
                 self._old[sig] = signal.signal(sig, self._handler)
         return self
 
@@ -475,56 +433,3 @@ def train_command(args) -> int:
     return 0
 
 
-def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None = None) -> Path:
-    """A checkpoint to ship: ``src`` without its optimiser state (a third of the size; it cannot be
-    ``--resume``d, only loaded), with ``init_from`` made relative to the repository root when it points
-    into the repository (no path of the training machine goes into a commit). ``model_set`` changes
-    fields of the model configuration that do not touch the weights (the serving ones, e.g.
-    ``yaw_search_deg``); the result must still load strictly."""
-    ckpt = load_checkpoint(src)
-    ckpt.pop("optim", None)
-    if model_set:
-        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level"}
-        bad = sorted(set(model_set) - serving)
-        if bad:
-            raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
-        model_cfg = {**ckpt["config"]["model"], **model_set}
-        SeedConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in model_cfg.items()})  # validates
-        ckpt["config"]["model"] = model_cfg
-    init = ckpt["config"]["train"].get("init_from")
-    if init:
-        root = Path(__file__).resolve().parent.parent
-        try:
-            ckpt["config"]["train"]["init_from"] = Path(init).resolve().relative_to(root).as_posix()
-        except ValueError:
-            ckpt["config"]["train"]["init_from"] = Path(init).name
-    dst = Path(dst)
-    torch.save(ckpt, dst)
-    return dst
-
-
-if __name__ == "__main__":
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="python -m localizer.train", description="export a checkpoint to ship")
-    ap.add_argument("src")
-    ap.add_argument("dst")
-    ap.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="a serving field of the model configuration, e.g. yaw_search_deg=5 (repeatable)",
-    )
-    a = ap.parse_args()
-    sets = {}
-    for kv in a.set:
-        k, _, v = kv.partition("=")
-        try:
-            sets[k] = int(v) if k == "yaw_search_level" else float(v)
-        except ValueError:
-            ap.error(f"--set {kv}: FIELD=NUMBER")
-    try:
-        print(f"wrote {export_checkpoint(a.src, a.dst, sets)}")
-    except CvloopError as exc:
-        raise SystemExit(f"python -m localizer.train: {exc}") from None

@@ -46,6 +46,7 @@ CASES = [
     ("osm not osm", ["render", "--world", "osm:{T}/garbage.pbf"], 2, "garbage.pbf"),
     ("osm truncated", ["render", "--world", "osm:{T}/trunc.osm"], 2, "trunc.osm"),
     ("osm.gz truncated", ["render", "--world", "osm:{T}/trunc.osm.gz"], 2, "cannot read {T}/trunc.osm.gz"),
+    ("osm.pbf truncated", ["render", "--world", "osm:{T}/cut.osm.pbf"], 2, "cannot read {T}/cut.osm.pbf"),
     ("osm missing", ["render", "--world", "osm:{T}/nope.osm"], 2, "file not found: {T}/nope.osm"),
     ("osm no road", ["render", "--world", "osm:{T}/paths.osm"], 2, "no drivable road"),
     # TOML
@@ -83,6 +84,13 @@ def T(tmp_path_factory):
     gz = gzip.compress(raw)
     (t / "trunc.osm.gz").write_bytes(gz[: len(gz) // 2])
     (t / "trunc.osm").write_bytes(raw[: len(raw) // 2])
+    import osmium
+
+    with osmium.SimpleWriter(str(t / "town.osm.pbf")) as writer:
+        for obj in osmium.FileProcessor(str(t / "town.osm")):
+            writer.add(obj)
+    pbf = (t / "town.osm.pbf").read_bytes()
+    (t / "cut.osm.pbf").write_bytes(pbf[: len(pbf) // 2])
     (t / "garbage.pbf").write_bytes(b"\x00\x01garbage" * 50)
     (t / "syntax.toml").write_text("[route\nlength_m = 3")
     (t / "key.toml").write_text("name = 'x'\nworld = 'grid:seed=1'\n[route]\nlenght_m = 300\n")

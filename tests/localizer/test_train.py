@@ -9,7 +9,7 @@ import torch
 
 from benchmarks.cli import main
 from errors import CvloopError
-from localizer.train import load_checkpoint, model_from_checkpoint
+from localizer.checkpoint import load_checkpoint, model_from_checkpoint
 
 TINY = """
 [model]
@@ -368,7 +368,7 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
     assert model_from_checkpoint(tmp_path / "gp" / "checkpoint.pt").attention is None
     assert '"init_from"' in (tmp_path / "gp" / "config.json").read_text()
     # Exported to ship: the same weights, no optimiser state, no path of this machine.
-    from localizer.train import export_checkpoint
+    from localizer.checkpoint import export_checkpoint
 
     shipped = load_checkpoint(export_checkpoint(tmp_path / "gp" / "checkpoint.pt", tmp_path / "gp-ship.pt"))
     run = load_checkpoint(tmp_path / "gp" / "checkpoint.pt")

@@ -1,0 +1,123 @@
+"""Seed checkpoints on disk: the one format (``FORMAT``), written atomically, read with ``weights_only=True``.
+
+A checkpoint is a dict: ``model`` (state dict), ``config`` ({"model": SeedConfig fields, "train": TrainConfig
+fields}), ``step``, and for resuming ``kendall``, ``optim`` and ``data`` (the pair generator's state); a shipped
+one (:func:`export_checkpoint`) has no optimiser state. Serving (``localizer.seed``, ``localizer.lm``) reads
+checkpoints through this module alone, not through training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from errors import CvloopError
+from localizer.model import SeedConfig, SeedModel
+
+FORMAT = "crossview-loop seed v1"
+
+
+def seed_config(fields: dict) -> SeedConfig:
+    """A SeedConfig from a checkpoint's stored fields (lists back to tuples); validates them."""
+    return SeedConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+
+
+def save_checkpoint(path: Path, model, kendall, optim, step: int, cfg, data_state: dict | None = None) -> None:
+    """A training checkpoint (``cfg``: a :class:`localizer.train.Config`), written to a temporary file and
+    renamed, so that a kill mid-write leaves the previous one."""
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "kendall": kendall.state_dict(),
+            "optim": optim.state_dict(),
+            "step": step,
+            "config": cfg.to_dict(),
+            "data": data_state,
+            "format": FORMAT,
+        },
+        tmp,
+    )
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Load a checkpoint with ``weights_only=True``; errors name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CvloopError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a damaged file
+        raise CvloopError(f"checkpoint {path} is not readable ({type(exc).__name__}: {str(exc)[:120]})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CvloopError(f"checkpoint {path} is not a crossview-loop seed checkpoint")
+    return ckpt
+
+
+def model_from_checkpoint(path: str | Path) -> SeedModel:
+    """A SeedModel with the checkpoint's configuration and weights, loaded strictly."""
+    ckpt = load_checkpoint(path)
+    cfg = seed_config(ckpt["config"]["model"])
+    model = SeedModel(cfg)
+    try:
+        model.load_state_dict(ckpt["model"], strict=True)
+    except RuntimeError as exc:
+        raise CvloopError(f"checkpoint {path} does not match the model: {str(exc).splitlines()[0]}") from None
+    return model.eval()
+
+
+def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None = None) -> Path:
+    """A checkpoint to ship: ``src`` without its optimiser state (a third of the size; it cannot be
+    ``--resume``d, only loaded), with ``init_from`` made relative to the repository root when it points
+    into the repository (no path of the training machine goes into a commit). ``model_set`` changes
+    fields of the model configuration that do not touch the weights (the serving ones, e.g.
+    ``yaw_search_deg``); the result must still load strictly."""
+    ckpt = load_checkpoint(src)
+    ckpt.pop("optim", None)
+    if model_set:
+        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level"}
+        bad = sorted(set(model_set) - serving)
+        if bad:
+            raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
+        model_cfg = {**ckpt["config"]["model"], **model_set}
+        seed_config(model_cfg)  # validates
+        ckpt["config"]["model"] = model_cfg
+    init = ckpt["config"]["train"].get("init_from")
+    if init:
+        root = Path(__file__).resolve().parent.parent
+        try:
+            ckpt["config"]["train"]["init_from"] = Path(init).resolve().relative_to(root).as_posix()
+        except ValueError:
+            ckpt["config"]["train"]["init_from"] = Path(init).name
+    dst = Path(dst)
+    torch.save(ckpt, dst)
+    return dst
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m localizer.train", description="export a checkpoint to ship")
+    ap.add_argument("src")
+    ap.add_argument("dst")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a serving field of the model configuration, e.g. yaw_search_deg=5 (repeatable)",
+    )
+    a = ap.parse_args()
+    sets = {}
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        try:
+            sets[k] = int(v) if k == "yaw_search_level" else float(v)
+        except ValueError:
+            ap.error(f"--set {kv}: FIELD=NUMBER")
+    try:
+        print(f"wrote {export_checkpoint(a.src, a.dst, sets)}")
+    except CvloopError as exc:
+        raise SystemExit(f"python -m localizer.train: {exc}") from None
