@@ -64,6 +64,13 @@ class SeedConfig:
     # is a displacement that turns with the side of the vehicle (forward on one, backward on the other),
     # which averages to nothing without it.
     optimizer_coords: bool = False
+    # The synthesised features themselves beside the residual: F_g2s - F_s alone cannot say which way a
+    # misalignment goes (f(x + d) - f(x) ~ f'(x) d needs f' to give the sign of d); with f beside it the
+    # optimizer can form the Gauss-Newton product of the residual and the features' gradient.
+    optimizer_features: bool = False
+    # Weight beta of three fixed image channels beside the learned features at every level, in both
+    # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
+    image_weight: float = 0.0
     # Serving: a rotation search after the pose optimizer (``SeedModel.search_yaw``) over its yaw
     # +- yaw_search_deg in yaw_search_step_deg steps, on the correlation peak at yaw_search_level;
     # 0 = off (the paper's heading: the optimizer's last rotation).
@@ -72,6 +79,8 @@ class SeedConfig:
     yaw_search_level: int = 4
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.image_weight < 1.0:
+            raise CvloopError(f"image_weight {self.image_weight}: 0 <= beta < 1")
         if self.optimizer_input not in ("g2s", "gp"):
             raise CvloopError(f"optimizer_input {self.optimizer_input!r}: 'g2s' or 'gp'")
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
@@ -115,8 +124,8 @@ class SeedModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         w = cfg.width
-        self.ground_net = VGGUNet(w)
-        self.sat_net = VGGUNet(w, with_uncertainty=True)
+        self.ground_net = VGGUNet(w, image_weight=cfg.image_weight)
+        self.sat_net = VGGUNet(w, with_uncertainty=True, image_weight=cfg.image_weight)
         self.attention = GeometryGuidedCrossAttention(4 * w, cfg.heads, cfg.radius) if cfg.use_transformer else None
         chans = {8: 4 * w, 4: 2 * w, 2: w}
         # Decoder: lift F_g2s to the finer levels, with that level's GP features beside it.
@@ -134,7 +143,7 @@ class SeedModel(nn.Module):
         self.optimizers = nn.ModuleDict(
             {
                 str(lv): NeuralPoseOptimizer(
-                    chans[lv] + (2 if cfg.optimizer_coords else 0),
+                    chans[lv] * (2 if cfg.optimizer_features else 1) + (2 if cfg.optimizer_coords else 0),
                     cfg.optimizer_dim,
                     2,
                     cfg.heads // 2 or 1,
@@ -239,6 +248,8 @@ class SeedModel(nn.Module):
                     f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=S)[lv]
                 s = fs[LEVELS.index(lv)]
                 r = (f - s) * m
+                if cfg.optimizer_features:
+                    r = torch.cat([r, f], dim=1)
                 if cfg.optimizer_coords:
                     r = torch.cat([r, self.cell_coords(lv, yaw.detach(), t.detach(), S) * m], dim=1)
                 d = self.optimizers[str(lv)](r, m)  # (dyaw deg, dx, dy)

@@ -304,3 +304,21 @@ def test_the_optimizers_cell_coordinates_are_in_the_estimates_frame():
     out = model(torch.rand(1, 3, 64, 256), torch.rand(1, 3, 256, 256), torch.eye(3)[None] * 100, torch.eye(3),
                 torch.zeros(3), torch.zeros(1))
     assert torch.isfinite(out["t"]).all()
+
+
+def test_fixed_image_channels_ignore_exposure_and_weigh_beta_in_the_cosine():
+    from localizer.backbone import image_channels
+
+    torch.manual_seed(0)
+    img = torch.rand(2, 3, 32, 64) * 0.5 + 0.2
+    a, b = image_channels(img), image_channels(0.8 * img + 0.1)  # darker, lifted: the same local contrast
+    assert a.shape == (2, 3, 32, 64) and torch.allclose(a, b, atol=0.05)
+    net = VGGUNet(8, image_weight=0.25)
+    feats = net(img)
+    assert [f.shape[1] for f in feats] == [32, 16, 8]  # the width's channels, 3 of them fixed
+    for f in feats:
+        assert torch.allclose(f.norm(dim=1), torch.ones(1), atol=1e-5)
+        # The image part holds beta of the squared length: cosines add as (1 - beta) learned + beta image.
+        assert torch.allclose(f[:, -3:].pow(2).sum(1), torch.full_like(f[:, 0], 0.25), atol=1e-5)
+    with pytest.raises(ValueError, match="image_weight"):
+        VGGUNet(8, image_weight=1.0)
