@@ -73,36 +73,67 @@ class PairGenerator:
         self._left = int(state["left"])
 
     def sample(self):
-        cfg = self.cfg
         world, (cam, sat) = self._sensors()
         (x, y, yaw), = sample_poses(world, 1, self.rng, self.lateral_m, self.junction_share, self.junction_m)
         d_lon, d_lat = self.rng.uniform(-self.shift_m, self.shift_m, 2)
         d_yaw = float(self.rng.uniform(-self.rot_deg, self.rot_deg))
-        truth = np.array([x, y])
-        prior = truth + frames.rot2(yaw) @ np.array([d_lon, d_lat])
-        ground = cam.render(truth, yaw, rng=self.rng).image
-        tile, _ = sat.tile(prior, cfg.sat_px, cfg.sat_m_per_px)
-        h, w = cfg.ground_hw
-        ground = cv2.resize(ground, (w, h), interpolation=cv2.INTER_AREA)
-        t = truth - prior  # east, north [m]
-        return (
-            ground,
-            tile,
-            cam.K,
-            float(frames.wrap_pi(yaw + math.radians(d_yaw))),
-            np.array([-d_yaw, t[0], t[1]], np.float32),
-        )
+        return render_pair(self.cfg, cam, sat, (x, y, yaw), (d_lon, d_lat, d_yaw), self.rng)
 
     def batch(self, n: int) -> Batch:
-        items = [self.sample() for _ in range(n)]
-        h, w = self.cfg.ground_hw
-        K0 = torch.as_tensor(items[0][2].K, dtype=torch.float32)
-        K = scale_intrinsics(K0, w / items[0][2].width)
-        to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
-        return Batch(
-            to([i[0] for i in items]),
-            to([i[1] for i in items]),
-            K[None].repeat(n, 1, 1),
-            torch.tensor([i[3] for i in items], dtype=torch.float32),
-            torch.as_tensor(np.stack([i[4] for i in items])),
-        )
+        return to_batch(self.cfg, [self.sample() for _ in range(n)])
+
+
+def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generator):
+    """One pair as the model takes it: the ground image at ``truth`` (x, y [m], yaw [rad]) from ``cam``, the
+    tile of ``sat`` around the prior (``offset`` = longitudinal, lateral [m] in the true vehicle frame and
+    heading [deg] from the truth), both at the model's input sizes; (ground, tile, intrinsics, prior yaw,
+    target = (-d_yaw [deg], east, north [m] of the truth from the prior))."""
+    x, y, yaw = truth
+    d_lon, d_lat, d_yaw = offset
+    t_xy = np.array([x, y])
+    prior = t_xy + frames.rot2(yaw) @ np.array([d_lon, d_lat])
+    ground = cam.render(t_xy, yaw, rng=rng).image
+    tile, _ = sat.tile(prior, cfg.sat_px, cfg.sat_m_per_px)
+    h, w = cfg.ground_hw
+    ground = cv2.resize(ground, (w, h), interpolation=cv2.INTER_AREA)
+    t = t_xy - prior  # east, north [m]
+    return ground, tile, cam.K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), np.array([-d_yaw, t[0], t[1]],
+                                                                                        np.float32)
+
+
+def to_batch(cfg: SeedConfig, items: list) -> Batch:
+    """Pairs of :func:`render_pair` stacked into a :class:`Batch`."""
+    n = len(items)
+    h, w = cfg.ground_hw
+    K0 = torch.as_tensor(items[0][2].K, dtype=torch.float32)
+    K = scale_intrinsics(K0, w / items[0][2].width)
+    to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
+    return Batch(
+        to([i[0] for i in items]),
+        to([i[1] for i in items]),
+        K[None].repeat(n, 1, 1),
+        torch.tensor([i[3] for i in items], dtype=torch.float32),
+        torch.as_tensor(np.stack([i[4] for i in items])),
+    )
+
+
+def split_pairs(cfg: SeedConfig, doc: dict, n: int) -> Batch:
+    """``n`` queries of a stored split (``localizer.protocol.load_split``), spread over its worlds, rendered
+    as training pairs (each query's own capture time and rendering seed): a fixed set to select on."""
+    from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
+    from sim.world import build_world
+
+    qs = doc["queries"]
+    qs = qs[:: max(1, len(qs) // n)][:n]
+    items, built = [], {}
+    for q in sorted(qs, key=lambda q: (q.world, q.time)):
+        if built.get("key") != (q.world, q.time):
+            world = built["world"] if built.get("spec") == q.world else build_world(q.world)
+            (ga, ge, gs), (sa, se, ss) = doc["times"][q.time]
+            built = {"key": (q.world, q.time), "spec": q.world, "world": world,
+                     "cams": (GroundCamera(world, conditions=GroundConditions(ga, ge, gs)),
+                              SatelliteCamera(world, SatelliteCapture(sa, se, ss)))}
+        cam, sat = built["cams"]
+        items.append(render_pair(cfg, cam, sat, (q.x_m, q.y_m, q.yaw_rad), (q.d_lon_m, q.d_lat_m, q.d_yaw_deg),
+                                 np.random.default_rng(q.seed)))
+    return to_batch(cfg, items)

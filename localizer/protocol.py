@@ -9,6 +9,8 @@ localizer is measured on the same offsets.
 * ``train``: worlds of several kinds (the training worlds);
 * ``test1``: the training worlds, other places (another sampling seed) and other capture times;
 * ``test2``: worlds of seeds and kinds never seen in training (and other capture times);
+* ``val``: worlds of seeds of their own (neither training's nor test2's) and capture times of their own,
+  for choosing checkpoints and recipes (``TrainConfig.val_every``); the test splits are for reporting only;
 * ``test2-junction`` (a file of split test2): test2's worlds and times, every truth near a junction (on its
   interior lanes or within 30 m of a lane's end or start, which the others never draw).
 
@@ -35,6 +37,7 @@ SPLIT_WORLDS = {
     "test1": ["grid:seed=11", "grid:seed=12,style=suburban", "spider:seed=13", "random:seed=14,style=urban"],
     "test2": ["grid:seed=21,blocks=5,block_m=140", "spider:seed=22,arms=6,style=urban",
               "random:seed=23,style=suburban", "highway:layout=merge,seed=24,length_m=1200"],
+    "val": ["grid:seed=31,blocks=4,block_m=130,style=suburban", "spider:seed=32,arms=5", "random:seed=33,style=urban"],
 }
 # Capture conditions: (ground: sun azimuth, elevation, season), (satellite: azimuth, elevation, season).
 SPLIT_TIMES = {
@@ -42,8 +45,9 @@ SPLIT_TIMES = {
               ((250.0, 25.0, "autumn"), (160.0, 60.0, "summer"))],
     "test1": [((140.0, 45.0, "summer"), (230.0, 40.0, "autumn")), ((200.0, 50.0, "spring"), (120.0, 35.0, "summer"))],
     "test2": [((140.0, 45.0, "summer"), (230.0, 40.0, "autumn")), ((200.0, 50.0, "spring"), (120.0, 35.0, "summer"))],
+    "val": [((170.0, 42.0, "summer"), (210.0, 48.0, "autumn")), ((230.0, 35.0, "spring"), (140.0, 50.0, "summer"))],
 }
-SPLIT_SEEDS = {"train": 1000, "test1": 2000, "test2": 3000}
+SPLIT_SEEDS = {"train": 1000, "test1": 2000, "test2": 3000, "val": 4000}
 
 
 @dataclass(frozen=True)

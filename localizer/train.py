@@ -80,8 +80,17 @@ class TrainConfig:
     # control's turns turn a longitudinal error into a lateral one, are never trained.
     near_junction_share: float = 0.0
     near_junction_m: float = 30.0
+    # Model selection (0 = off): every ``val_every`` steps the model localises ``val_n`` queries of the split
+    # ``val_split`` (a stored split's name or file; the val split's worlds and times are neither training's
+    # nor the test splits') with the paper's pipeline; val_log.csv holds each evaluation, and best.pt the
+    # weights with the highest score so far, the share of heading < 1 deg plus that of lateral < 1 m.
+    val_every: int = 0
+    val_n: int = 48
+    val_split: str = "val"
 
     def __post_init__(self) -> None:
+        if self.val_every < 0 or self.val_n < 1:
+            raise CvloopError(f"val_every {self.val_every} / val_n {self.val_n}: steps >= 0 (0: off), queries >= 1")
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
         lo, hi = self.rotation_negative_deg
         if self.rotation_negatives < 0 or not 0 < lo <= hi:
@@ -216,6 +225,7 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     log = out / "train_log.csv"
     if rank == 0:
         _open_log(log, _log_columns(tc))
+    val = Validation(cfg, out) if tc.val_every and rank == 0 else None
     bar = tqdm(total=tc.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step")
     row = {}
     t0 = time.perf_counter()
@@ -243,6 +253,8 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
                     row,
                 )
                 bar.update(1)
+                if val is not None and step % tc.val_every == 0:
+                    val.run(model, step, R_cv, t_vc, kendall, optim, gen)
                 if stop.requested:
                     raise KeyboardInterrupt
         except KeyboardInterrupt:
@@ -296,6 +308,41 @@ def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) ->
     sign = torch.randint(0, 2, (B, n), generator=gen) * 2 - 1
     wrong = yaw_true[:, None] + torch.deg2rad(mag * sign)
     return torch.cat([yaw_true[:, None], wrong], dim=1), b.target[:, 1:]
+
+
+class Validation:
+    """Model selection on a stored split (``TrainConfig.val_every``): the split's pairs rendered once, each
+    evaluation appended to ``val_log.csv``, the best weights so far in ``best.pt`` (``best.json``: its step,
+    score and figures; read back on ``--resume``)."""
+
+    COLUMNS = ("step", "score", "heading_within_1deg", "lateral_within_1m", "longitudinal_within_1m",
+               "heading_median_deg", "lateral_median_m", "longitudinal_median_m")
+
+    def __init__(self, cfg: Config, out: Path) -> None:
+        from localizer.data import split_pairs
+        from localizer.protocol import load_split
+
+        self.cfg, self.out = cfg, out
+        self.pairs = split_pairs(cfg.model, load_split(cfg.train.val_split), cfg.train.val_n)
+        self.log = out / "val_log.csv"
+        if not self.log.exists():
+            self.log.write_text(",".join(self.COLUMNS) + "\n")
+        best = out / "best.json"
+        self.best = json.loads(best.read_text())["score"] if best.exists() else float("-inf")
+
+    def run(self, model, step: int, R_cv, t_vc, kendall, optim, gen) -> dict:
+        from localizer.overfit import evaluate
+
+        r = {"step": step, **evaluate(model, self.pairs, R_cv, t_vc)}
+        r["score"] = r["heading_within_1deg"] + r["lateral_within_1m"]
+        with self.log.open("a") as fh:
+            fh.write(",".join(f"{r[k]:.6g}" for k in self.COLUMNS) + "\n")
+        if r["score"] > self.best:
+            self.best = r["score"]
+            save_checkpoint(self.out / "best.pt", model, kendall, optim, step, self.cfg, gen.state())
+            (self.out / "best.json").write_text(json.dumps({**r, "n": len(self.pairs.yaw0),
+                                                            "split": self.cfg.train.val_split}, indent=2))
+        return r
 
 
 def optimise(

@@ -73,6 +73,7 @@ CASES = [
     ("export split", ["export", "--split", "{T}/nope.json"], 2, "split file not found"),
     ("compare nothing", ["compare", "{T}/empty"], 2, "no summary.json under {T}/empty"),
     ("output unwritable", ["render", "--world", SMALL], 2, "cannot write to output folder"),
+    ("export unwritable", ["export", "--split", "test2", "--n", "2"], 2, "cannot write to output folder"),
 ]
 
 
@@ -111,7 +112,7 @@ def T(tmp_path_factory):
 @pytest.mark.parametrize("case, argv, code, culprit", CASES, ids=[c[0] for c in CASES])
 def test_bad_input(case, argv, code, culprit, T, capsys):
     argv = [a.replace("{T}", str(T)) for a in argv]
-    out = T / "blocker" / "sub" if case == "output unwritable" else T / "out" / case.replace(" ", "_")
+    out = T / "blocker" / "sub" if case.endswith("unwritable") else T / "out" / case.replace(" ", "_")
     if argv[0] not in ("replay", "compare") or case == "compare nothing":
         argv += ["--out", str(out)]
     try:

@@ -254,3 +254,18 @@ def test_an_export_reads_back_as_the_queries_eval_renders(split_file, tmp_path, 
     assert len(err) == 1 and "cannot write to output folder" in err[0]
     with pytest.raises(CvloopError, match="not an exported dataset"):
         read_export(tmp_path)
+
+
+def test_the_val_split_shares_no_world_seed_or_capture_time_with_training_or_the_tests():
+    from localizer.protocol import SPLIT_TIMES
+
+    def seeds(split):
+        return {parse_world_spec(w).seed for w in SPLIT_WORLDS[split]}
+
+    others = seeds("train") | seeds("test1") | seeds("test2")
+    assert seeds("val") and not seeds("val") & others
+    for split in ("train", "test1", "test2"):
+        assert not set(map(str, SPLIT_TIMES["val"])) & set(map(str, SPLIT_TIMES[split]))
+    doc = load_split("val")
+    assert doc["split"] == "val" and doc["n"] == 300
+    assert {q.world for q in doc["queries"]} == {str(parse_world_spec(w)) for w in SPLIT_WORLDS["val"]}

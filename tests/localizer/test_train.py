@@ -502,3 +502,26 @@ def test_training_samples_its_truths_as_wide_as_its_config_says(tmp_path, monkey
     # every training truth drawn up to 1.25 m off its lane centre, a quarter within 12 m of a junction
     assert asked and set(asked) == {(1.25, 0.25, 12.0)}
     assert load_checkpoint(tmp_path / "w" / "checkpoint.pt")["config"]["train"]["truth_lateral_m"] == 1.25
+
+
+def test_validation_keeps_the_best_weights_by_their_val_score(tmp_path):
+    """val_every evaluates a stored split's pairs with the paper's pipeline and keeps the best step's weights."""
+    from localizer.protocol import make_split, save_split
+
+    queries = make_split("val", 4, seed=9, worlds=["grid:seed=5,blocks=2,block_m=100"])
+    split = save_split(tmp_path / "val.json", "val", queries, "make_split(val, 4)", 9, 20.0, 10.0)
+    cfg = tmp_path / "val.toml"
+    cfg.write_text(TINY.replace("STEPS", "4") + f'val_every = 2\nval_n = 3\nval_split = "{split.as_posix()}"\n')
+    out = tmp_path / "v"
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
+    rows = (out / "val_log.csv").read_text().splitlines()
+    assert rows[0].startswith("step,score,heading_within_1deg") and [r.split(",")[0] for r in rows[1:]] == ["2", "4"]
+    best = __import__("json").loads((out / "best.json").read_text())
+    scores = {int(r.split(",")[0]): float(r.split(",")[1]) for r in rows[1:]}
+    assert best["n"] == 3 and best["score"] == pytest.approx(max(scores.values()), abs=1e-4)
+    assert best["step"] == min(s for s, v in scores.items() if v == max(scores.values()))  # the first best
+    assert load_checkpoint(out / "best.pt")["step"] == best["step"]
+    with pytest.raises(CvloopError, match="val_every"):
+        from localizer.train import TrainConfig
+
+        TrainConfig(val_every=-1)
