@@ -8,8 +8,10 @@ heading, or metres east) and compared with the satellite features (the mean cosi
 cells); ``*_peak_at_truth`` is the share of pairs whose best offset is the true one (0). With 11
 offsets, features that carry nothing score ~1/11. The pose optimizer: the correlation of its final
 (d_yaw, d_east, d_north) with the truth's, and the share of headings within 1 deg against the prior's.
-This is the measurement that showed the 1/8 and 1/4 features of the read-out-only training to be
-random (see ``TrainConfig.triplet_levels``).
+The same landscape of fixed image features (``image_yaw_peak_at_truth``: local-contrast-normalised grey and its
+gradients, :func:`localizer.backbone.image_channels`, average-pooled to the level, compared by masked normalised
+cross-correlation) says how much heading the data and the geometry projection carry before anything is
+learned: learned features below it have lost signal that the pixels hold.
 """
 
 from __future__ import annotations
@@ -20,12 +22,23 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 import frames
+from localizer.backbone import image_channels
 from localizer.model import LEVELS, SeedModel, mean_cosine
-from localizer.projection import camera_matrices
+from localizer.projection import camera_matrices, project_cells, sample_cells, scale_intrinsics
 
 OFFSETS = np.arange(-10.0, 10.5, 2.0)
+
+
+def masked_ncc_cells(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """Normalised cross-correlation of maps ``a`` and ``b`` [B, C, H, W] over the cells of mask ``m``
+    [B, 1, H, W] and all channels: [B]."""
+    w = m.sum((1, 2, 3)).clamp(min=1.0) * a.shape[1]
+    da = (a - ((a * m).sum((1, 2, 3)) / w)[:, None, None, None]) * m
+    db = (b - ((b * m).sum((1, 2, 3)) / w)[:, None, None, None]) * m
+    return (da * db).sum((1, 2, 3)) / (da.pow(2).sum((1, 2, 3)).sqrt() * db.pow(2).sum((1, 2, 3)).sqrt() + 1e-9)
 
 
 def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) -> dict:
@@ -34,9 +47,18 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
     fs, _ = model.sat_net(sat)
     yaw_true = yaw0 + torch.deg2rad(target[:, 0])
     t_true = target[:, 1:]
+    img_g, img_s = image_channels(ground), image_channels(sat)
     out = {}
     for lv in LEVELS:
         s = fs[LEVELS.index(lv)]
+        g_lv, s_lv = F.avg_pool2d(img_g, lv), F.avg_pool2d(img_s, lv)
+        ncc = []
+        for o in OFFSETS:
+            u, v, z = project_cells(scale_intrinsics(K, 1.0 / lv), R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t_true,
+                                    model._grid(lv, ground.device, sat.shape[-1]))
+            g, m = sample_cells(g_lv, u, v, z)
+            ncc.append(masked_ncc_cells(g, s_lv, m))
+        out[(lv, "image_yaw")] = OFFSETS[torch.stack(ncc, 1).argmax(1).numpy()]
         for kind in ("yaw", "east"):
             cos = []
             for o in OFFSETS:
@@ -66,7 +88,7 @@ def diagnose(model: SeedModel, batches) -> dict:
     corr = [float(np.corrcoef(p[:, i], t[:, i])[0, 1]) if p[:, i].std() > 0 else 0.0 for i in range(3)]
     return {"n": int(len(t)),
             "levels": {str(lv): {f"{kind}_peak_at_truth": float(np.mean(np.concatenate(peaks[(lv, kind)]) == 0.0))
-                                 for kind in ("yaw", "east")} for lv in LEVELS},
+                                 for kind in ("yaw", "east", "image_yaw")} for lv in LEVELS},
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
                           "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),
                           "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0))}}

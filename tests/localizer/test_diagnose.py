@@ -67,11 +67,14 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     # Raw colour at 1.6 / 0.8 m cells pins the east offset, and at 0.8 m the heading too (3.2 m cells
     # and 1.6 m headings are too coarse for raw colour: learned features exist for that).
     assert good["levels"]["4"]["east_peak_at_truth"] == 1.0, good["levels"]
-    assert good["levels"]["2"] == {"yaw_peak_at_truth": 1.0, "east_peak_at_truth": 1.0}, good["levels"]
+    assert good["levels"]["2"]["yaw_peak_at_truth"] == good["levels"]["2"]["east_peak_at_truth"] == 1.0
+    # The fixed image features find the heading at the fine level whatever the model (they are not learned).
+    assert good["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
     # An untrained optimizer outputs zero: its heading is the prior's.
     assert good["optimizer"]["heading_within_1deg"] == good["optimizer"]["prior_heading_within_1deg"]
     random = diagnose(SeedModel(CPU).eval(), [b])
     assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
+    assert random["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
 
 
 def test_a_bad_checkpoint_is_a_one_line_error(tmp_path, capsys):
