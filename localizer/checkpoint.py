@@ -1,4 +1,5 @@
-"""Seed checkpoints on disk: the one format (``FORMAT``), written atomically, read with ``weights_only=True``.
+"""Seed checkpoints on disk: the one format (``FORMAT``), written atomically, read with ``weights_only=True``;
+``python -m localizer.checkpoint SRC DST [--set FIELD=VALUE]`` exports one to ship.
 
 A checkpoint is a dict: ``model`` (state dict), ``config`` ({"model": SeedConfig fields, "train": TrainConfig
 fields}), ``step``, and for resuming ``kendall``, ``optim`` and ``data`` (the pair generator's state); a shipped
@@ -99,7 +100,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
 if __name__ == "__main__":
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m localizer.train", description="export a checkpoint to ship")
+    ap = argparse.ArgumentParser(prog="python -m localizer.checkpoint", description="export a checkpoint to ship")
     ap.add_argument("src")
     ap.add_argument("dst")
     ap.add_argument(
@@ -120,4 +121,4 @@ if __name__ == "__main__":
     try:
         print(f"wrote {export_checkpoint(a.src, a.dst, sets)}")
     except CvloopError as exc:
-        raise SystemExit(f"python -m localizer.train: {exc}") from None
+        raise SystemExit(f"python -m localizer.checkpoint: {exc}") from None

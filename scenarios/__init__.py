@@ -102,12 +102,8 @@ class PriorConfig:
     rotation_noise_deg: float = 20.0  # the heading lies within prior +- rotation_noise_deg / 2
     search_range_m: float = 40.0  # the position lies within prior +- search_range_m / 2 (east and north)
     # Under fusion "filter" the prior is the filter's estimate, whose heading is far better known than
-    # a bare prior's (or a replaced fix's): what each fix is told then (0: rotation_noise_deg). +-1 deg,
-    # within which the seed does not search its heading (its search steps 2 deg) and correlates at the
-    # filter's: on 80 test2 queries with the prior heading 0.3 deg off, its lateral error < 1 m for 81 %
-    # (p90 1.17 m) against 69 % (p90 2.69 m) with the +-6 deg search, whose headings are 2.2 deg off
-    # (median). The earlier +-6 (from +-10) took suburb / highway / osm position p95 from 3.28 / 3.66 /
-    # 2.24 m to 1.52 / 3.60 / 2.01.
+    # a bare prior's (or a replaced fix's): the heading range (full width, deg) each fix is told then
+    # (0: rotation_noise_deg). The figures behind 2.0: docs/findings.md ("The prior a filtered fix is told").
     filter_rotation_noise_deg: float = 2.0
 
     def __post_init__(self):
