@@ -62,9 +62,8 @@ MINUTES = _number(float, 0.0, "a time > 0 [min]", strict=True)
 WIDTH = _number(float, 0.0, "a width >= 0")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
+def _run_parser(sub) -> None:
+    """``cvloop run``'s options."""
     r = sub.add_parser("run", help="the main job: one closed-loop episode per scenario route")
     r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
     r.add_argument("--world", default=None, help="world spec overriding the scenario's")
@@ -89,12 +88,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="also record the fusion's inputs (odometry, fixes with their maps, truth) for cvloop replay",
     )
     r.set_defaults(func=_run)
+
+
+def _regress_parser(sub) -> None:
+    """``cvloop regress``'s options."""
     g = sub.add_parser("regress", help="small fixed benchmark vs the committed baseline (exit 1 on a regression)")
     g.add_argument("--baseline", default=None, help="baseline JSON (default: benchmarks/baselines/regress.json)")
     g.add_argument("--update", action="store_true", help="rewrite the baseline's values from this run")
     g.add_argument("--workers", type=COUNT, default=1, help="worker processes for its episodes (one libsumo each)")
     g.add_argument("--quiet", action="store_true")
     g.set_defaults(func=_regress)
+
+
+def _train_parser(sub) -> None:
+    """``cvloop train``'s options."""
     t = sub.add_parser("train", help="train the seed model on simulator data (torchrun for DDP)")
     t.add_argument("--config", default="cpu", help="cpu | paper | a TOML file with [model] and [train]")
     t.add_argument("--out", required=True)
@@ -115,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --overfit: the pairs' priors within +-D deg (default 10, the paper's)")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
+
+
+def _eval_parser(sub) -> None:
+    """``cvloop eval``'s options."""
     e = sub.add_parser("eval", help="the paper's single-query protocol on a stored split -> metrics.json")
     e.add_argument(
         "--localizer",
@@ -154,6 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--out", default="runs/eval")
     e.set_defaults(func=_eval)
+
+
+def _sweep_parser(sub) -> None:
+    """``cvloop sweep``'s options."""
     w = sub.add_parser("sweep", help="prior stress tests (the paper's rotation-noise and search-range tables)")
     w.add_argument("--kind", required=True, choices=["rotation", "range"])
     w.add_argument(
@@ -169,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--quiet", action="store_true")
     w.add_argument("--out", default="runs/sweep")
     w.set_defaults(func=_sweep)
+
+
+def _drift_parser(sub) -> None:
+    """``cvloop drift``'s options."""
     d = sub.add_parser("drift", help="drift benchmark: scenarios x odometry presets x localizers x fusion modes")
     d.add_argument("--scenarios", default="default,suburb,highway,osm", help="comma-separated scenario names")
     d.add_argument("--odometry", default="good,consumer,poor", help="comma-separated odometry presets")
@@ -193,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--out", default="runs/drift")
     d.set_defaults(func=_drift)
+
+
+def _replay_parser(sub) -> None:
+    """``cvloop replay``'s options."""
     y = sub.add_parser("replay", help="replay recorded fusion logs (cvloop run --fusion-log) through filter variants")
     y.add_argument("logs", nargs="+", help="fusion logs (.npz)")
     y.add_argument(
@@ -205,10 +228,18 @@ def build_parser() -> argparse.ArgumentParser:
     y.add_argument("--seeds", type=COUNT, default=5, help="filter seeds per log and variant (default: 5)")
     y.add_argument("--out", default=None, help="also write the rows as JSON here")
     y.set_defaults(func=_replay)
+
+
+def _compare_parser(sub) -> None:
+    """``cvloop compare``'s options."""
     c = sub.add_parser("compare", help="localizers against each other over run and drift folders (a leaderboard)")
     c.add_argument("dirs", nargs="+", metavar="DIR", help="cvloop run or cvloop drift output folders")
     c.add_argument("--out", default="runs/compare")
     c.set_defaults(func=_compare)
+
+
+def _export_parser(sub) -> None:
+    """``cvloop export``'s options."""
     x = sub.add_parser("export", help="a split's queries as an on-disk dataset (images + index.csv)")
     x.add_argument("--split", default="test2", help="test1 | test2 | a split file (default test2)")
     x.add_argument("--world", default=None, help="as cvloop eval --world (a world of one's own draws its queries)")
@@ -217,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--quiet", action="store_true")
     x.add_argument("--out", required=True)
     x.set_defaults(func=_export)
+
+
+def _bench_parser(sub) -> None:
+    """``cvloop bench``'s options."""
     b = sub.add_parser("bench", help="speed of renderer, env step and localizers -> speed.json")
     b.add_argument("--out", default="runs/bench")
     b.add_argument("--scenario", default="default")
@@ -224,6 +259,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=COUNT, default=1, help="numba, OpenCV and torch threads (default 1: one core)")
     b.add_argument("--n", type=COUNT, default=100, help="repetitions per timing")
     b.set_defaults(func=_bench)
+
+
+def _render_parser(sub) -> None:
+    """``cvloop render``'s options."""
     r = sub.add_parser("render", help="one ground image and one satellite tile (or the whole map with --map)")
     r.add_argument("--scenario", default=None, help="scenario name or .toml path (default: default)")
     r.add_argument("--world", default=None, help="world spec overriding the scenario's, e.g. grid:seed=3")
@@ -235,6 +274,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--map", action="store_true", help="also write map.png: the whole world overhead, route drawn")
     r.add_argument("--out", required=True, help="output folder")
     r.set_defaults(func=_render)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cvloop", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    for add in (_run_parser, _regress_parser, _train_parser, _eval_parser, _sweep_parser, _drift_parser,
+                _replay_parser, _compare_parser, _export_parser, _bench_parser, _render_parser):
+        add(sub)
     return p
 
 
