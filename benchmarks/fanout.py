@@ -22,6 +22,7 @@ import json
 import multiprocessing as mp
 import os
 import signal
+import sys
 from collections import deque
 from multiprocessing.connection import wait
 from pathlib import Path
@@ -75,6 +76,7 @@ def _init_worker(threads: int) -> None:
     # The parent decides what an interrupt does (it stops the workers); a terminal's Ctrl-C reaches the
     # whole process group, and a worker that took it would die mid-task and look like a crash.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     os.environ["NUMBA_NUM_THREADS"] = str(threads)
     os.environ["OMP_NUM_THREADS"] = str(threads)
     import torch
@@ -83,6 +85,18 @@ def _init_worker(threads: int) -> None:
 
     torch.set_num_threads(threads)
     pin_allocator()
+
+
+def _die_with_parent() -> None:
+    """On Linux, have the kernel kill this worker when its parent dies (a SIGKILL leaves the parent no time
+    to stop its workers, which would otherwise run their task to the end for nobody)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
 
 
 def _serve(fn: Callable[[dict], object], threads: int, conn) -> None:

@@ -103,3 +103,40 @@ def test_fan_out_on_a_local_ray_instance():
     assert [r["x"] for r in res] == [0, 1, 4, 9, None]
     assert "no square for 4" in res[4]["error"]
     assert all(r["pid"] != os.getpid() for r in res[:4])  # ran in Ray's worker processes
+
+
+def test_workers_die_with_their_parent(tmp_path):
+    """A parent killed by SIGKILL cannot stop its workers; the kernel does (no orphan runs on for nobody)."""
+    import subprocess
+    import sys
+    import time
+
+    pids = tmp_path / "pids"
+    code = ("import sys; sys.path.insert(0, '.')\n"
+            "from benchmarks.fanout import fan_out\n"
+            "from tests.benchmarks.test_fanout import sleepy_pid\n"
+            f"fan_out(sleepy_pid, [{{'s': 60, 'log': {str(pids)!r}}}] * 2, workers=2, progress=False)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code])
+    deadline = time.monotonic() + 120
+    while (not pids.exists() or len(pids.read_text().split()) < 2) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    workers = [int(p) for p in pids.read_text().split()]
+    parent.kill()
+    parent.wait()
+    time.sleep(1.0)
+    for pid in workers:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            continue
+        state = open(f"/proc/{pid}/stat").read().split()[2] if os.path.exists(f"/proc/{pid}/stat") else "X"
+        assert state == "Z", f"worker {pid} outlived its parent"
+
+
+def sleepy_pid(t: dict) -> dict:
+    import time
+
+    with open(t["log"], "a") as fh:
+        fh.write(f"{os.getpid()}\n")
+    time.sleep(t["s"])
+    return t
