@@ -76,6 +76,9 @@ def _init_worker(threads: int) -> None:
     # The parent decides what an interrupt does (it stops the workers); a terminal's Ctrl-C reaches the
     # whole process group, and a worker that took it would die mid-task and look like a crash.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The parent stops a worker with SIGTERM: exit through Python, so that the worker's finalizers run (its
+    # semaphores are released, not reported leaked by the resource tracker).
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     _die_with_parent()
     os.environ["NUMBA_NUM_THREADS"] = str(threads)
     os.environ["OMP_NUM_THREADS"] = str(threads)

@@ -34,3 +34,17 @@ def test_an_evaluation_cut_short_asks_only_the_queries_its_log_lacks(plugin, spl
     plugin.unlink()
     assert main([*argv[:2], spec.replace("0.7", "0.2"), *argv[3:]]) == 0
     assert len(_records(plugin)) == 8
+
+
+def test_a_stopped_eval_writes_what_it_measured_and_the_same_command_ends_it(plugin, split_file, tmp_path, capsys):  # noqa: F811
+    out = tmp_path / "e"
+    spec = f"snoop_loc:stops_once?log={plugin}&flag={tmp_path / 'stopped'}"
+    argv = ["eval", "--localizer", spec, "--split", str(split_file), "--quiet", "--out", str(out)]
+    assert main(argv) == 128 + 15
+    assert "stopped by SIGTERM" in capsys.readouterr().err
+    part = json.loads((out / "metrics.json").read_text())
+    assert part["complete"] is False and part["n"] == 3
+    plugin.unlink()
+    assert main(argv) == 0  # the same command: the 3 logged queries are kept, the other 5 asked
+    done = json.loads((out / "metrics.json").read_text())
+    assert done["complete"] and done["n"] == 8 and len(_records(plugin)) == 5

@@ -98,10 +98,11 @@ def sleepy(t: dict) -> dict:
 
 def test_fan_out_on_a_local_ray_instance():
     pytest.importorskip("ray")
-    tasks = [{"x": x} for x in range(4)] + [{"x": 4, "fail": True}]
+    tasks = [{"x": x} for x in range(4)] + [{"x": 4, "fail": True}, {"x": 5, "die": True}]
     res = fan_out(square, tasks, ray_address="local", progress=False, failed=failed)
-    assert [r["x"] for r in res] == [0, 1, 4, 9, None]
+    assert [r["x"] for r in res] == [0, 1, 4, 9, None, None]
     assert "no square for 4" in res[4]["error"]
+    assert res[5]["error"].startswith("on Ray: ") and "Crashed" in res[5]["error"]  # its worker died
     assert all(r["pid"] != os.getpid() for r in res[:4])  # ran in Ray's worker processes
 
 

@@ -111,6 +111,27 @@ PLUGIN = textwrap.dedent('''
         return DiesOnce(flag)
 
 
+    class StopsOnce(Snoop):
+        """A SIGTERM-like stop (errors.Stopped) on its fourth query, the first time (the flag file says)."""
+
+        asked = 0
+
+        def localize(self, q):
+            self.asked += 1
+            if self.asked == 4 and not os.path.exists(self.flag):
+                open(self.flag, "w").close()
+                from errors import Stopped
+
+                raise Stopped(15)
+            return super().localize(q)
+
+
+    def stops_once(log, flag):
+        loc = StopsOnce(log)
+        loc.flag = flag
+        return loc
+
+
     class Raises(Snoop):
         def localize(self, q):
             raise RuntimeError("the model exploded")
