@@ -79,6 +79,18 @@ class SeedConfig:
     yaw_search_level: int = 4
 
     def __post_init__(self) -> None:
+        h, w = self.ground_hw
+        if min(h, w, self.sat_px) < 32 or h % 8 or w % 8 or self.sat_px % 8:
+            raise CvloopError(f"ground_hw {list(self.ground_hw)} / sat_px {self.sat_px}: multiples of 8, >= 32 px")
+        for name in ("width", "heads", "radius", "optimizer_dim", "window", "iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < (0 if name == "radius" else 1):
+                raise CvloopError(f"{name} {v!r}: an integer >= {0 if name == 'radius' else 1}")
+        if (4 * self.width) % self.heads or self.optimizer_dim % max(1, self.heads // 2):
+            raise CvloopError(f"heads {self.heads}: must divide 4 x width ({4 * self.width}) and half of them "
+                              f"optimizer_dim ({self.optimizer_dim})")
+        if not (self.sat_m_per_px > 0.0 and self.search_m > 0.0):
+            raise CvloopError(f"sat_m_per_px {self.sat_m_per_px} / search_m {self.search_m}: both > 0")
         if not 0.0 <= self.image_weight < 1.0:
             raise CvloopError(f"image_weight {self.image_weight}: 0 <= beta < 1")
         if self.optimizer_input not in ("g2s", "gp"):

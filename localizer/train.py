@@ -89,6 +89,13 @@ class TrainConfig:
     val_split: str = "val"
 
     def __post_init__(self) -> None:
+        for name, lo in (("steps", 1), ("batch", 1), ("checkpoint_every", 1), ("log_every", 1), ("seed", 0),
+                         ("threads", 1), ("run", 1)):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < lo:
+                raise CvloopError(f"{name} {v!r}: an integer >= {lo}")
+        if not (self.lr > 0.0 and self.lr_end >= 0.0):  # also false for NaN
+            raise CvloopError(f"lr {self.lr} / lr_end {self.lr_end}: a rate > 0 and an end rate >= 0")
         if self.val_every < 0 or self.val_n < 1:
             raise CvloopError(f"val_every {self.val_every} / val_n {self.val_n}: steps >= 0 (0: off), queries >= 1")
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]

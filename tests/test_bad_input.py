@@ -54,6 +54,9 @@ CASES = [
     ("toml key", ["run", "--scenario", "{T}/key.toml"], 2, "unknown field 'route.lenght_m'"),
     ("toml range", ["run", "--scenario", "{T}/range.toml"], 2, "route.length_m=-300.0 is outside"),
     ("train config", ["train", "--config", "{T}/syntax.toml"], 2, "{T}/syntax.toml: not valid TOML"),
+    ("train batch zero", ["train", "--config", "{T}/batch0.toml"], 2, "batch 0: an integer >= 1"),
+    ("train lr nan", ["train", "--config", "{T}/lrnan.toml"], 2, "lr nan / lr_end"),
+    ("model size", ["train", "--config", "{T}/size.toml"], 2, "ground_hw [30, 128] / sat_px 256: multiples of 8"),
     # checkpoints
     ("checkpoint garbage", ["eval", "--checkpoint", "{T}/garbage.pt", "--n", "2"], 2, "{T}/garbage.pt is not readable"),
     ("checkpoint truncated", ["eval", "--checkpoint", "{T}/trunc.pt", "--n", "2"], 2, "{T}/trunc.pt is not readable"),
@@ -96,6 +99,9 @@ def T(tmp_path_factory):
     (t / "syntax.toml").write_text("[route\nlength_m = 3")
     (t / "key.toml").write_text("name = 'x'\nworld = 'grid:seed=1'\n[route]\nlenght_m = 300\n")
     (t / "range.toml").write_text("name = 'x'\nworld = 'grid:seed=1'\n[route]\nlength_m = -300\n")
+    (t / "batch0.toml").write_text("[train]\nbatch = 0\n")
+    (t / "lrnan.toml").write_text("[train]\nlr = nan\n")
+    (t / "size.toml").write_text("[model]\nground_hw = [30, 128]\n")
     (t / "garbage.pt").write_bytes(b"not a checkpoint" * 10)
     torch.save({"foo": 1}, t / "foreign.pt")
     ck = open(CKPT, "rb").read()
