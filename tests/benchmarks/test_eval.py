@@ -36,7 +36,9 @@ def test_an_evaluation_cut_short_asks_only_the_queries_its_log_lacks(plugin, spl
     assert len(_records(plugin)) == 8
 
 
-def test_a_stopped_eval_writes_what_it_measured_and_the_same_command_ends_it(plugin, split_file, tmp_path, capsys):  # noqa: F811
+def test_a_stopped_eval_writes_what_it_measured_and_the_same_command_ends_it(
+    plugin, split_file, tmp_path, capsys  # noqa: F811
+):
     out = tmp_path / "e"
     spec = f"snoop_loc:stops_once?log={plugin}&flag={tmp_path / 'stopped'}"
     argv = ["eval", "--localizer", spec, "--split", str(split_file), "--quiet", "--out", str(out)]

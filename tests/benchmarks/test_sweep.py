@@ -155,7 +155,9 @@ def test_the_closed_control_table_counts_failed_routes_and_skips_failed_open_row
     assert control_table(rows[2:]) == ""
 
 
-def test_a_sweep_task_that_fails_is_reported_and_the_others_are_kept_for_a_rerun(plugin, split_file, tmp_path):  # noqa: F811
+def test_a_sweep_task_that_fails_is_reported_and_the_others_are_kept_for_a_rerun(
+    plugin, split_file, tmp_path  # noqa: F811
+):
     out = tmp_path / "sw"
     argv = ["sweep", "--kind", "range", "--values", "20,40", "--splits", str(split_file), "--n", "4", "--quiet",
             "--out", str(out), "--localizers"]
