@@ -46,7 +46,6 @@ class PairGenerator:
         self._built: dict = {}
 
     def _sensors(self):
-        from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
         from sim.world import build_world
 
         if self._left <= 0:
@@ -56,10 +55,7 @@ class PairGenerator:
             w_i, t_i = self._key
             spec = self.worlds[w_i]
             world = self._built["world"] if self._built.get("spec") == spec else build_world(spec)
-            (ga, ge, gs), (sa, se, ss) = self.times[t_i]
-            self._built = {"spec": spec, "key": self._key, "world": world,
-                           "cams": (GroundCamera(world, conditions=GroundConditions(ga, ge, gs)),
-                                    SatelliteCamera(world, SatelliteCapture(sa, se, ss)))}
+            self._built = {"spec": spec, "key": self._key, "world": world, "cams": cameras(world, self.times[t_i])}
         self._left -= 1
         return self._built["world"], self._built["cams"]
 
@@ -81,6 +77,16 @@ class PairGenerator:
 
     def batch(self, n: int) -> Batch:
         return to_batch(self.cfg, [self.sample() for _ in range(n)])
+
+
+def cameras(world, time):
+    """The ground camera and satellite capture of one capture time ((ground: sun azimuth, elevation, season),
+    (satellite: the same)) on ``world``."""
+    from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
+
+    (ga, ge, gs), (sa, se, ss) = time
+    return (GroundCamera(world, conditions=GroundConditions(ga, ge, gs)),
+            SatelliteCamera(world, SatelliteCapture(sa, se, ss)))
 
 
 def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generator):
@@ -120,7 +126,6 @@ def to_batch(cfg: SeedConfig, items: list) -> Batch:
 def split_pairs(cfg: SeedConfig, doc: dict, n: int) -> Batch:
     """``n`` queries of a stored split (``localizer.protocol.load_split``), spread over its worlds, rendered
     as training pairs (each query's own capture time and rendering seed): a fixed set to select on."""
-    from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
     from sim.world import build_world
 
     qs = doc["queries"]
@@ -129,10 +134,8 @@ def split_pairs(cfg: SeedConfig, doc: dict, n: int) -> Batch:
     for q in sorted(qs, key=lambda q: (q.world, q.time)):
         if built.get("key") != (q.world, q.time):
             world = built["world"] if built.get("spec") == q.world else build_world(q.world)
-            (ga, ge, gs), (sa, se, ss) = doc["times"][q.time]
             built = {"key": (q.world, q.time), "spec": q.world, "world": world,
-                     "cams": (GroundCamera(world, conditions=GroundConditions(ga, ge, gs)),
-                              SatelliteCamera(world, SatelliteCapture(sa, se, ss)))}
+                     "cams": cameras(world, doc["times"][q.time])}
         cam, sat = built["cams"]
         items.append(render_pair(cfg, cam, sat, (q.x_m, q.y_m, q.yaw_rad), (q.d_lon_m, q.d_lat_m, q.d_yaw_deg),
                                  np.random.default_rng(q.seed)))
