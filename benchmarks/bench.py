@@ -27,9 +27,10 @@ def _set_threads(n: int) -> None:
 
 
 def env_steps_per_s(scenario: str, world: str | None, steps: int) -> float:
+    from scenarios import load_scenario
     from sim.env import CrossViewLoopEnv
 
-    env = CrossViewLoopEnv(scenario, world=world, images="always")
+    env = CrossViewLoopEnv(load_scenario(scenario).with_world(world), images="always")
     env.reset(seed=0)
     action = env.make_action(np.zeros(4, np.float32))
     env.step(action)
@@ -54,12 +55,12 @@ def _model_localizers() -> list[str]:
 
 def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, float]:
     """Median ms per fix of each localizer, on queries of a driven episode."""
-    from benchmarks.run import resolve_scenario
     from localizer.base import ask
     from localizer.registry import make_localizer
+    from scenarios import load_scenario
     from sim.loop import LoopCore
 
-    core = LoopCore(resolve_scenario(scenario, world), images="on_fix")
+    core = LoopCore(load_scenario(scenario).with_world(world), images="on_fix")
     obs, info = core.reset(np.random.default_rng(0))
     queries = []  # (query, the truth when it was asked: for the oracle)
     while len(queries) < n:

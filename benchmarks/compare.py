@@ -22,6 +22,7 @@ import numpy as np
 from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 from benchmarks.render import out_dir
 from errors import CvloopError
+from sim.scenario import ControlMode
 
 PENALTY = {"collisions": 0.60, "lane_departures": 0.80, "off_road": 0.50}
 
@@ -105,7 +106,7 @@ def compare(summaries: list[tuple[Path, dict]]) -> list[dict]:
         groups.setdefault(key, []).append(s)
     rows = []
     for (sc, loc, fusion, control), ss in sorted(groups.items()):
-        metrics = {**METRICS, **(CLOSED if control == "closed" else {})}
+        metrics = {**METRICS, **(CLOSED if control == ControlMode.CLOSED else {})}
         row = {"scenario": sc, "localizer": loc, "fusion": fusion, "control": control, "episodes": len(ss),
                "complete": sum(bool(s.get("complete")) for s in ss), "metrics": {}}
         for key, (_, read) in metrics.items():
@@ -116,7 +117,7 @@ def compare(summaries: list[tuple[Path, dict]]) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    keys = list(METRICS) + ([k for k in CLOSED] if any(r["control"] == "closed" for r in rows) else [])
+    keys = list(METRICS) + ([k for k in CLOSED] if any(r["control"] == ControlMode.CLOSED for r in rows) else [])
     labels = {**METRICS, **CLOSED}
     lines = ["| scenario | localizer | fusion | control | episodes | " + " | ".join(labels[k][0] for k in keys) + " |",
              "|---|---|---|---|---|" + "---|" * len(keys)]

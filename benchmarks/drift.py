@@ -20,6 +20,7 @@ import numpy as np
 
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
+from sim.scenario import ControlMode
 
 SLUG = str.maketrans({c: "_" for c in "/\\:?&=,"})
 
@@ -49,7 +50,7 @@ def run_task(t: dict) -> dict:
     d = Path(t["dir"])
     d.mkdir(parents=True, exist_ok=True)
     try:
-        s = run_episode(sc, t["localizer"], seed=t["seed"], out=d, progress=False, overrides=ov, record=t["record"],
+        s = run_episode(sc.replace(**ov), t["localizer"], seed=t["seed"], out=d, progress=False, record=t["record"],
                         fusion_log=d / FUSION_LOG if t.get("fusion_log") else None)
     except Exception as exc:  # recorded as an incomplete row; the folder holds what was written
         return failed_row(t, f"{type(exc).__name__}: {exc}")
@@ -119,7 +120,7 @@ def control_table(rows: list[dict]) -> str:
     where the departures began (after a junction or not; the estimate's error there)."""
     groups: dict = {}
     for r in rows:  # a row that failed holds only its mode's name, not the events
-        if isinstance(r.get("control"), dict) or r.get("control") == "closed":
+        if isinstance(r.get("control"), dict) or r.get("control") == ControlMode.CLOSED:
             groups.setdefault((r["scenario"], r["odometry"], r["localizer"], r["fusion"]), []).append(r)
     if not groups:
         return ""

@@ -30,7 +30,7 @@ from benchmarks.provenance import SCHEMA_VERSION, localizer_id, provenance, writ
 from benchmarks.render import out_dir
 from errors import CvloopError
 from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
-from localizer.protocol import load_split
+from localizer.query_splits import load_split
 from localizer.registry import make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
@@ -122,7 +122,7 @@ def select_queries(split: str, n: int | None = None, world: str | None = None, q
     doc = load_split(split)
     drawn = world is not None and not _has_world(doc, world)
     if drawn:
-        from localizer.protocol import make_split
+        from localizer.query_splits import make_split
         from sim.spec import parse_world_spec
 
         queries = make_split(doc["split"], n or DRAWN_N, seed=query_seed, shift_m=doc["shift_m"],

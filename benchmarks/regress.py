@@ -54,20 +54,21 @@ def split_name(name: str) -> tuple[str, str]:
     from sim.fusion import FusionMode
 
     loc, _, fusion = name.rpartition("+")
-    return (loc, fusion) if loc and fusion in {m.value for m in FusionMode} else (name, "")
+    return (loc, fusion) if loc and fusion in set(FusionMode) else (name, "")
 
 
 def _measure_one(task: dict) -> dict[str, float]:
     """One baseline row's episode (a fan-out task): its metrics keyed ``<name>.<metric>``."""
     from benchmarks.run import run_episode
+    from scenarios import load_scenario
 
     config, name = task["config"], task["name"]
     loc, fusion = split_name(name)
     overrides = {"route": {"length_m": float(config["route_m"])}}
     if fusion:
         overrides["localization"] = {"fusion": fusion}
-    s = run_episode(config["scenario"], loc, seed=int(config["seed"]), out=None, progress=task["progress"],
-                    world=config["world"], overrides=overrides)
+    sc = load_scenario(config["scenario"]).with_world(config["world"]).replace(**overrides)
+    s = run_episode(sc, loc, seed=int(config["seed"]), out=None, progress=task["progress"])
     return {f"{name}.{key}": _get(s, path) for key, (path, _direction) in METRICS.items()}
 
 

@@ -10,7 +10,6 @@ An interrupted or failed run still writes what it has, with ``"complete": false`
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -18,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks.metrics import drift_reduction, error_block, trajectory_block
-from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
+from benchmarks.outputs import FLUSH_EVERY_S, flush_partial, fmt_number, summarise, table, write_outputs
+from benchmarks.provenance import provenance
 from benchmarks.render import out_dir
 from errors import CvloopError, SimulationError, Stopped
 from interfaces import Query
@@ -27,22 +26,14 @@ from localizer.base import ask, is_privileged
 from localizer.base import reset as reset_localizer
 from localizer.registry import make_localizer
 from sim.loop import StepInfo
+from sim.scenario import ControlMode, Scenario
 
 
-def resolve_scenario(scenario, world: str | None = None, overrides: dict | None = None):
-    """The Scenario an episode runs: ``scenario`` (name, path or Scenario) with ``world`` and ``overrides``
-    (sections of fields, e.g. ``{"route": {"length_m": 300.0}}``) applied."""
-    from scenarios import Scenario, load_scenario
-
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    sc = sc.with_world(world)
-    return sc.replace(**overrides) if overrides else sc
-
-
-def run_episode(scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
-                progress: bool = True, world: str | None = None, overrides: dict | None = None,
-                record: bool = True, fusion_log: Path | None = None, route_edges=None) -> dict:
-    """Run one episode and write its outputs into ``out`` (if given); returns the summary.
+def run_episode(scenario: Scenario, localizer="classical", seed: int | None = None, out: Path | None = None,
+                progress: bool = True, record: bool = True, fusion_log: Path | None = None,
+                route_edges=None) -> dict:
+    """Run one episode of ``scenario`` (its changes made before: ``load_scenario(name).replace(...)``) and
+    write its outputs into ``out`` (if given); returns the summary.
 
     ``localizer`` is a name (see :mod:`localizer.registry`) or an object with the Localizer protocol;
     ``record=False`` leaves out the rerun recording; ``fusion_log`` (a ``.npz`` path) records the fusion's
@@ -51,100 +42,125 @@ def run_episode(scenario, localizer="classical", seed: int | None = None, out: P
     (:class:`sim.loop.LoopCore`) asks for a fix with a :class:`~interfaces.Query`; the truth stays here
     and reaches a privileged localizer (the oracle) only, through :func:`localizer.base.ask`.
     """
-    from sim.loop import LoopCore
-
-    sc = resolve_scenario(scenario, world, overrides)
-    seed = sc.seed if seed is None else seed
-    spec = localizer if isinstance(localizer, str) else localizer.name
-    loc = make_localizer(localizer, seed=seed) if isinstance(localizer, str) else localizer
-    localizer = loc.name
-    fusion_rec = None
-    if fusion_log is not None:
-        from benchmarks.replay import FusionRecorder
-
-        fusion_rec = FusionRecorder()
-    core = LoopCore(sc, images="on_fix", observers=[fusion_rec] if fusion_rec else [],
-                    route_edges=tuple(route_edges) if route_edges is not None else None)
-    recorder = None
-    steps: list[StepInfo] = []
-    loc_ms: list[float] = []
-    step_ms: list[float] = []
-    status = {"complete": False, "error": None}
-    bar = None
+    ep = Episode(scenario, localizer, seed, out, fusion_log, route_edges)
     stop = None  # the interrupt that ended the run, raised again once its outputs are written
-
-    def build_summary() -> dict:
-        summary = summarise(sc, localizer, seed, steps, core.counts, loc_ms, step_ms, status)
-        summary["control_mode"] = sc.control.mode
-        summary["privileged"] = is_privileged(loc)
-        summary["world_summary"] = core.world.summary()
-        # Wall-clock figures live in "timing" only: the rest of the summary is a function of the command.
-        summary["timing"]["world_build_s"] = summary["world_summary"].pop("build_s", None)
-        summary["timing"]["peak_rss_mb"] = peak_rss_mb()
-        route = {"edges": list(core.route.edges), "length_m": core.route.length_m} if core.route else None
-        summary["provenance"] = provenance([spec], sc, localizer=spec, seeds={"episode": seed}, route=route)
-        if core.events is not None:
-            summary["control"] = core.events.as_dict()
-        return summary
-
-    flushed = time.monotonic()
     try:
-        obs, info = core.reset(np.random.default_rng(seed))
-        reset_localizer(loc)
-        steps.append(info)
+        ep.drive(progress, record)
+        ep.status["complete"] = True
+    except KeyboardInterrupt as exc:
+        ep.status["error"] = "interrupted" if not isinstance(exc, Stopped) else f"stopped by signal {exc.signum}"
+        stop = exc
+    except SimulationError as exc:
+        ep.status["error"] = str(exc)
+    except CvloopError as exc:  # e.g. a route the network cannot provide: recorded, then raised as it is
+        ep.status["error"] = str(exc)
+        raise
+    finally:
+        summary = ep.finish()
+    if stop is not None:
+        raise stop
+    if ep.status["error"]:
+        raise SimulationError(f"{ep.status['error']} (partial results written, marked incomplete)")
+    return summary
+
+
+class Episode:
+    """One episode being run: the loop core, the localizer, the step records and timings so far, and where
+    they go (``out``, the rerun recording, the fusion log)."""
+
+    def __init__(self, sc: Scenario, localizer, seed: int | None, out: Path | None, fusion_log: Path | None,
+                 route_edges) -> None:
+        from sim.loop import LoopCore
+
+        self.sc, self.out, self.fusion_log = sc, out, fusion_log
+        self.seed = sc.seed if seed is None else seed
+        self.spec = localizer if isinstance(localizer, str) else localizer.name
+        self.loc = make_localizer(localizer, seed=self.seed) if isinstance(localizer, str) else localizer
+        self.fusion_rec = None
+        if fusion_log is not None:
+            from benchmarks.replay import FusionRecorder
+
+            self.fusion_rec = FusionRecorder()
+        self.core = LoopCore(sc, images="on_fix", observers=[self.fusion_rec] if self.fusion_rec else [],
+                             route_edges=tuple(route_edges) if route_edges is not None else None)
+        self.recorder = None
+        self.bar = None
+        self.steps: list[StepInfo] = []
+        self.loc_ms: list[float] = []
+        self.step_ms: list[float] = []
+        self.status = {"complete": False, "error": None}
+
+    def drive(self, progress: bool, record: bool) -> None:
+        """The loop until the route ends: each due fix asked of the localizer and handed to the core; the
+        summary and series flushed every ``FLUSH_EVERY_S``."""
+        core, out = self.core, self.out
+        obs, info = core.reset(np.random.default_rng(self.seed))
+        reset_localizer(self.loc)
+        self.steps.append(info)
         if out is not None and record:
             from benchmarks.rrlog import RunRecorder
 
             sat = core.satellite
-            recorder = RunRecorder(out / "run.rrd", sat.map, sat.map_georef, closed=sc.control.mode == "closed")
-        bar = tqdm(total=round(core.route.length_m), unit="m", disable=not progress, desc=f"{sc.name}/{localizer}")
+            self.recorder = RunRecorder(out / "run.rrd", sat.map, sat.map_georef,
+                                        closed=self.sc.control.mode is ControlMode.CLOSED)
+        self.bar = tqdm(total=round(core.route.length_m), unit="m", disable=not progress,
+                        desc=f"{self.sc.name}/{self.loc.name}")
+        flushed = time.monotonic()
         i = 0
         while True:
             fix = q = None
             if obs.fix_due:
                 q = core.query(obs)
                 t0 = time.perf_counter()
-                fix = ask(loc, q, info.truth)
-                loc_ms.append((time.perf_counter() - t0) * 1000.0)
+                fix = ask(self.loc, q, info.truth)
+                self.loc_ms.append((time.perf_counter() - t0) * 1000.0)
             truth_asked = info.truth
             t0 = time.perf_counter()
             obs, info, done = core.step(fix)
-            step_ms.append((time.perf_counter() - t0) * 1000.0)
+            self.step_ms.append((time.perf_counter() - t0) * 1000.0)
             i += 1
-            steps.append(info)
-            if recorder is not None:
-                _record(recorder, core, i, info, q, fix, truth_asked)
-            bar.update(max(0, round(info.distance_m) - bar.n))
+            self.steps.append(info)
+            if self.recorder is not None:
+                _record(self.recorder, core, i, info, q, fix, truth_asked)
+            self.bar.update(max(0, round(info.distance_m) - self.bar.n))
             if done:
-                break
+                return
             if out is not None and time.monotonic() - flushed > FLUSH_EVERY_S:
-                flush_partial(out, build_summary(), steps)
+                flush_partial(out, self.summary(), self.steps)
                 flushed = time.monotonic()
-        status["complete"] = True
-    except KeyboardInterrupt as exc:
-        status["error"] = "interrupted" if not isinstance(exc, Stopped) else f"stopped by signal {exc.signum}"
-        stop = exc
-    except SimulationError as exc:
-        status["error"] = str(exc)
-    except CvloopError as exc:  # e.g. a route the network cannot provide: recorded, then raised as it is
-        status["error"] = str(exc)
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-        summary = build_summary()
-        core.close()
-        if out is not None:
-            write_outputs(out, summary, steps, recorder)
-        if fusion_rec is not None and steps:
-            meta = {"scenario": sc.name, "localizer": localizer, "seed": seed, "fusion": sc.localization.fusion,
-                    "control": sc.control.mode, "complete": status["complete"]}
-            fusion_rec.save(Path(fusion_log), steps, core.odometry.params, meta)
-    if stop is not None:
-        raise stop
-    if status["error"]:
-        raise SimulationError(f"{status['error']} (partial results written, marked incomplete)")
-    return summary
+
+    def summary(self) -> dict:
+        """The summary of the steps so far (``summary.json``'s content)."""
+        sc, core = self.sc, self.core
+        summary = summarise(sc, self.loc.name, self.seed, self.steps, core.counts, self.loc_ms, self.step_ms,
+                            self.status)
+        summary["control_mode"] = sc.control.mode
+        summary["privileged"] = is_privileged(self.loc)
+        summary["world_summary"] = core.world.summary()
+        # Wall-clock figures live in "timing" only: the rest of the summary is a function of the command.
+        summary["timing"]["world_build_s"] = summary["world_summary"].pop("build_s", None)
+        summary["timing"]["peak_rss_mb"] = peak_rss_mb()
+        route = {"edges": list(core.route.edges), "length_m": core.route.length_m} if core.route else None
+        summary["provenance"] = provenance([self.spec], sc, localizer=self.spec, seeds={"episode": self.seed},
+                                           route=route)
+        if core.events is not None:
+            summary["control"] = core.events.as_dict()
+        return summary
+
+    def finish(self) -> dict:
+        """Close the progress bar and the core; write the outputs and the fusion log; the summary."""
+        if self.bar is not None:
+            self.bar.close()
+        summary = self.summary()
+        self.core.close()
+        if self.out is not None:
+            write_outputs(self.out, summary, self.steps, self.recorder)
+        if self.fusion_rec is not None and self.steps:
+            sc = self.sc
+            meta = {"scenario": sc.name, "localizer": self.loc.name, "seed": self.seed,
+                    "fusion": sc.localization.fusion, "control": sc.control.mode, "complete": self.status["complete"]}
+            self.fusion_rec.save(Path(self.fusion_log), self.steps, self.core.odometry.params, meta)
+        return summary
 
 
 def peak_rss_mb() -> float | None:
@@ -157,16 +173,6 @@ def peak_rss_mb() -> float | None:
     return round(kb / (1024.0 * 1024.0) if sys.platform == "darwin" else kb / 1024.0, 1)  # bytes on macOS
 
 
-FLUSH_EVERY_S = 30.0  # a running episode's summary and series are rewritten this often (wall-clock seconds)
-
-
-def flush_partial(out: Path, summary: dict, rows: list[StepInfo]) -> None:
-    """The summary (marked incomplete: the run is still going) and series of a running episode, so that a
-    kill that leaves no time to write (SIGKILL, a power cut) loses at most the last ``FLUSH_EVERY_S``."""
-    write_json(out / "summary.json", {**summary, "complete": False, "error": "running (a periodic flush)"})
-    _series(out / "series.csv", rows)
-
-
 def _record(recorder, core, i: int, info: StepInfo, q: Query | None, fix, truth_asked) -> None:
     """One step into the rerun recording: the fix (its query's images and map, the truth when it was asked)
     where there was one, the errors and tracks, and the particles after a fix."""
@@ -176,281 +182,6 @@ def _record(recorder, core, i: int, info: StepInfo, q: Query | None, fix, truth_
                   info.estimate.xy, info.control)
     if fix is not None and core.particles_xy() is not None:
         recorder.particles(core.particles_xy())
-
-
-def summarise(sc, localizer, seed, rows: list[StepInfo], counts, loc_ms, step_ms, status) -> dict:
-    est = np.array([r.errors for r in rows], float).reshape(-1, 3)
-    odo = np.array([r.odometry_errors for r in rows], float).reshape(-1, 3)
-    errors = error_block(est[:, 0], est[:, 1], est[:, 2])
-    fe = np.array([r.fix_error for r in rows if r.fix_error is not None], float).reshape(-1, 3)
-    base = error_block(odo[:, 0], odo[:, 1], odo[:, 2])
-    final_loc = errors["position_m"]["final"]
-    final_odo = base["position_m"]["final"]
-    track = lambda key: np.array([(*getattr(r, key).xy, getattr(r, key).yaw_rad) for r in rows], float)  # noqa: E731
-    trajectory = {
-        "estimate": trajectory_block(track("truth"), track("estimate")),
-        "odometry": trajectory_block(track("truth"), track("odometry_only")),
-    }
-    return {
-        "schema_version": SCHEMA_VERSION,
-        "scenario": sc.name,
-        "localizer": localizer,
-        "seed": seed,
-        "world": sc.world,
-        "distance_m": float(rows[-1].distance_m) if rows else 0.0,
-        "duration_s": float(rows[-1].time_s - rows[0].time_s) if rows else 0.0,
-        "fixes": {"attempted": counts.attempted, "accepted": counts.accepted, "rejected": counts.rejected},
-        "errors": errors,
-        "baseline_odometry": base,
-        # What the fixes alone were worth (each against the truth at its query; "final" = the last fix).
-        **({"single_fix": error_block(fe[:, 0], fe[:, 1], fe[:, 2])} if len(fe) else {}),
-        # Over the whole route: APE RMSE of odometry alone / APE RMSE with the localizer; the ratio of the two
-        # final-sample errors beside it (it says where the last step happened to land).
-        "drift_reduction": drift_reduction(
-            trajectory["odometry"]["ape_m"]["rmse"], trajectory["estimate"]["ape_m"]["rmse"]
-        )
-        if rows
-        else None,
-        "drift_reduction_final": drift_reduction(final_odo, final_loc) if rows else None,
-        "trajectory": trajectory,
-        "timing": {
-            "localizer_ms_median": float(np.median(loc_ms)) if loc_ms else None,
-            "step_ms_median": float(np.median(step_ms)) if step_ms else None,
-        },
-        "odometry": sc.odometry.preset,
-        "fix_every_m": sc.localization.every_m,
-        "fusion": sc.localization.fusion,
-        "complete": bool(status["complete"]),
-        **({"error": status["error"]} if status["error"] else {}),
-    }
-
-
-def _tum(path: Path, rows: list[StepInfo], key: str) -> None:
-    """The track ``key`` (truth, estimate or odometry_only) as a TUM trajectory (time x y z qx qy qz qw)."""
-    lines = []
-    for r in rows:
-        pose = getattr(r, key)
-        x, y, yaw = float(pose.xy[0]), float(pose.xy[1]), float(pose.yaw_rad)
-        lines.append(f"{r.time_s:.3f} {x:.4f} {y:.4f} 0.0 0.0 0.0 {math.sin(yaw / 2):.8f} {math.cos(yaw / 2):.8f}")
-    path.write_text("\n".join(lines) + ("\n" if lines else ""))
-
-
-SERIES = (
-    "time_s",
-    "distance_m",
-    "longitudinal_m",
-    "lateral_m",
-    "heading_deg",
-    "position_m",
-    "odometry_longitudinal_m",
-    "odometry_lateral_m",
-    "odometry_heading_deg",
-)
-
-
-def _series_values(r: StepInfo) -> tuple[float, ...]:
-    """One step's values in the order of SERIES."""
-    return (r.time_s, r.distance_m, *r.errors, r.position_error_m, *r.odometry_errors)
-
-
-FIX_SERIES = ("fix_longitudinal_m", "fix_lateral_m", "fix_heading_deg")
-
-
-def _series(path: Path, rows) -> None:
-    """Per-step errors as CSV (signed; metres, degrees), plus the fix outcome, the single fix's own
-    errors (on the steps that had a fix) and the lane offset."""
-    lines = [",".join(SERIES + ("fix_applied",) + FIX_SERIES + ("lane_offset_m",))]
-    for r in rows:
-        fix = "" if r.fix_applied is None else str(int(r.fix_applied))
-        fe = ",".join(f"{e:.4f}" for e in r.fix_error) if r.fix_error is not None else ",,"
-        lane = f"{r.control['lane_offset_m']:.4f}" if r.control else ""
-        lines.append(",".join(f"{v:.4f}" for v in _series_values(r)) + f",{fix},{fe},{lane}")
-    tmp = path.with_name(path.name + ".tmp")  # renamed into place: a kill mid-write leaves the last whole file
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-
-
-def write_outputs(out: Path, summary: dict, rows: list[StepInfo], recorder) -> None:
-    """summary.json first (small, always), then trajectories, plot, report and the recording."""
-    write_json(out / "summary.json", summary)
-    _series(out / "series.csv", rows)
-    _tum(out / "groundtruth.tum", rows, "truth")
-    _tum(out / "estimate.tum", rows, "estimate")
-    _tum(out / "odometry.tum", rows, "odometry_only")
-    plot_errors(out / "errors.png", rows, summary)
-    (out / "report.md").write_text(report(summary))
-    if recorder is not None:
-        if rows:
-            recorder.trajectories(
-                np.array([r.truth.xy for r in rows]),
-                np.array([r.odometry_only.xy for r in rows]),
-                np.array([r.estimate.xy for r in rows]),
-            )
-        recorder.close()
-
-
-def plot_errors(path: Path, rows: list[StepInfo], summary: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    d = np.array([r.distance_m for r in rows]) / 1000.0
-    est_all = np.array([(*r.errors, r.position_error_m) for r in rows], float).reshape(-1, 4)
-    odo_all = np.array([(*r.odometry_errors, math.hypot(*r.odometry_errors[:2])) for r in rows], float).reshape(-1, 4)
-    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
-    panels = [
-        ("lateral_m", "lateral [m]"),
-        ("longitudinal_m", "longitudinal [m]"),
-        ("heading_deg", "heading [deg]"),
-        ("position_m", "position [m]"),
-    ]
-    col = {"longitudinal_m": 0, "lateral_m": 1, "heading_deg": 2, "position_m": 3}
-    for ax, (key, label) in zip(axes, panels):
-        odo = odo_all[:, col[key]]
-        est = est_all[:, col[key]]
-        ax.plot(d, odo, color="tab:orange", lw=1.0, label="odometry only")
-        fixes = [(dd, r.fix_error) for dd, r in zip(d, rows) if r.fix_error is not None]
-        fe = np.zeros(0)
-        if fixes:
-            fe = np.array([math.hypot(e[0], e[1]) if key == "position_m" else e[col[key]] for _, e in fixes])
-            ax.plot([dd for dd, _ in fixes], fe, ".", ms=2, color="tab:gray", label="single fixes (before fusion)")
-        ax.plot(d, est, color="tab:purple", lw=1.0, label=summary["localizer"])
-        # Scaled to the localizer (the estimate and most single fixes); odometry alone runs off the scale.
-        lim = (
-            max(
-                float(np.abs(est).max()) if len(est) else 0.0,
-                float(np.percentile(np.abs(fe), 98)) if len(fe) else 0.0,
-                0.5,
-            )
-            * 1.15
-        )
-        odo_max = float(np.nanmax(np.abs(odo))) if len(odo) else 0.0
-        ax.set_ylim(-0.05 * lim if key == "position_m" else -lim, lim)
-        if odo_max > lim:
-            ax.text(
-                0.99,
-                0.9,
-                f"odometry only reaches {odo_max:.0f}",
-                transform=ax.transAxes,
-                ha="right",
-                fontsize=7,
-                color="tab:orange",
-            )
-        for k, dep in enumerate((summary.get("control") or {}).get("departures", [])):  # closed control
-            ax.axvspan(
-                dep["distance_m"] / 1000.0,
-                dep.get("until_m", dep["distance_m"]) / 1000.0 + 1e-3,
-                color="tab:red",
-                alpha=0.2,
-                lw=0,
-                label="lane departure" if k == 0 else None,
-            )
-        ax.set_ylabel(label)
-        ax.axhline(0.0, color="k", lw=0.5)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper left", fontsize=8, ncol=3)
-    axes[-1].set_xlabel("distance travelled [km]")
-    fig.suptitle(
-        f"{summary['scenario']} - {summary['localizer']} (seed {summary['seed']}, "
-        f"{summary['odometry']} odometry, fix every {summary['fix_every_m']:g} m)"
-    )
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def table(summary: dict) -> str:
-    """A Markdown table of the run: rows = error kinds x tracks (the estimate; the single fixes before fusion,
-    when there were any; odometry only), columns = mean / median / p95 / max / final."""
-    lines = ["| error | track | mean | median | p95 | max | final |", "|---|---|---|---|---|---|---|"]
-    tracks = [(summary["localizer"], summary["errors"]), ("odometry only", summary["baseline_odometry"])]
-    if "single_fix" in summary:
-        tracks.insert(1, (f"{summary['localizer']}, single fixes", summary["single_fix"]))
-    for key in ("lateral_m", "longitudinal_m", "heading_deg", "position_m"):
-        for track, block in tracks:
-            s = block[key]
-            lines.append(
-                f"| {key} | {track} | {s['mean']:.2f} | {s['median']:.2f} | {s['p95']:.2f} | {s['max']:.2f} | "
-                f"{s['final']:.2f} |"
-            )
-    return "\n".join(lines)
-
-
-def _num(v, fmt: str = ".2f") -> str:
-    return "-" if v is None or not math.isfinite(v) else format(v, fmt)
-
-
-def trajectory_table(summary: dict) -> str:
-    """APE and RPE of the estimate and of odometry alone, one row each."""
-    lines = [
-        "| track | APE RMSE | mean | median | max | RPE trans. RMSE | RPE rot. RMSE | t_rel | r_rel |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, key in ((summary["localizer"], "estimate"), ("odometry only", "odometry")):
-        a, r = summary["trajectory"][key]["ape_m"], summary["trajectory"][key]["rpe"]
-        lines.append(
-            f"| {name} | {_num(a['rmse'])} m | {_num(a['mean'])} m | {_num(a['median'])} m | {_num(a['max'])} m "
-            f"| {_num(r['translation_rmse_m'])} m | {_num(r['rotation_rmse_deg'])} deg | "
-            f"{_num(r['t_rel_pct'])} % | {_num(r['r_rel_deg_per_100m'])} deg/100 m |"
-        )
-    return "\n".join(lines)
-
-
-def _control_line(summary: dict) -> str:
-    c = summary.get("control")
-    if not c:
-        return ""
-    off = "left the road (episode ended)" if c["off_road"] else "stayed on the road"
-    return (
-        f"Closed control: {c['lane_departures']} lane departures ({c['departed_steps']} steps), "
-        f"{c['collisions']} collisions, {off}; offset from the lane centre median "
-        f"{c['lane_offset_m']['median']:.2f} m, p95 {c['lane_offset_m']['p95']:.2f} m, max "
-        f"{c['lane_offset_m']['max']:.2f} m.\n\n" + _departures_md(c.get("departures", []))
-    )
-
-
-def _departures_md(deps: list[dict]) -> str:
-    """One row per lane departure: where it began, the estimate's error there, the junction before it."""
-    if not deps:
-        return ""
-    num = lambda v, f, unit: "-" if v is None else format(v, f) + unit  # noqa: E731
-    lines = [
-        "| began at (driven) | steps | worst offset | estimate lon / lat / heading error at its start | "
-        "after a junction's exit | that junction's turn |",
-        "|---|---|---|---|---|---|",
-    ]
-    for d in deps:
-        lines.append(
-            f"| {d['distance_m']:.1f} m | {d['steps']} | {d['max_offset_m']:+.2f} m | "
-            f"{d['longitudinal_m']:+.2f} m / {d['lateral_m']:+.2f} m / {d['heading_deg']:+.2f} deg | "
-            f"{num(d['after_junction_m'], '.1f', ' m')} | {num(d['junction_turn_deg'], '+.0f', ' deg')} |"
-        )
-    return "\n".join(lines) + "\n\n"
-
-
-def report(summary: dict) -> str:
-    f = summary["fixes"]
-    t = summary["timing"]
-    status = "complete" if summary["complete"] else f"INCOMPLETE ({summary.get('error')})"
-    loc_ms = f"{t['localizer_ms_median']:.1f}" if t["localizer_ms_median"] is not None else "-"
-    step_ms = f"{t['step_ms_median']:.2f}" if t["step_ms_median"] is not None else "-"
-    return (
-        f"# Run: {summary['scenario']} with `{summary['localizer']}`\n\n"
-        f"World `{summary['world']}`, seed {summary['seed']}, {summary['odometry']} odometry, a fix every "
-        f"{summary['fix_every_m']:g} m, fusion `{summary.get('fusion', 'replace')}`. Status: {status}.\n\n"
-        f"Distance {summary['distance_m']:.0f} m in {summary['duration_s']:.0f} s of simulated time; fixes: "
-        f"{f['attempted']} attempted, {f['accepted']} accepted, {f['rejected']} rejected.\n\n"
-        f"**Drift reduction** (APE RMSE over the route, odometry only / with the localizer): "
-        f"{_num(summary['drift_reduction'])} (final sample alone: {_num(summary['drift_reduction_final'])})\n\n"
-        f"Absolute errors (metres, degrees):\n\n{table(summary)}\n\n"
-        f"Trajectory errors (APE: position error over the route; RPE over consecutive "
-        f"{summary['trajectory']['estimate']['rpe']['segment_m']:g} m segments of the true path, evo's definitions; "
-        f"t_rel / r_rel: KITTI-style, per segment length):\n\n{trajectory_table(summary)}\n\n"
-        f"{_control_line(summary)}"
-        f"Localizer {loc_ms} ms per fix (median); env step {step_ms} ms (median).\n\n"
-        f"![errors over distance](errors.png)\n\nOpen the recording with `rerun run.rrd`.\n"
-    )
 
 
 def read_route(path: str | Path) -> list[str]:
@@ -486,17 +217,17 @@ def run_command(args) -> int:
         overrides["localization"] = {"fusion": args.fusion}
     if args.control:
         overrides["control"] = {"mode": args.control}
-    overrides = overrides or None
+    sc = sc.replace(**overrides)
     print(f"building world {sc.world} ...", flush=True)
     try:
-        summary = run_episode(sc, loc, seed=seed, out=out, progress=not args.quiet, overrides=overrides,
+        summary = run_episode(sc, loc, seed=seed, out=out, progress=not args.quiet,
                               fusion_log=Path(args.fusion_log) if args.fusion_log else None,
                               route_edges=read_route(args.route) if args.route else None)
     except KeyboardInterrupt:
         print(f"interrupted: partial results in {out} (summary.json marked incomplete)")
         raise
     print(table(summary))
-    print(f"drift reduction {_num(summary['drift_reduction'])} (APE RMSE ratio); fixes {summary['fixes']}; "
+    print(f"drift reduction {fmt_number(summary['drift_reduction'])} (APE RMSE ratio); fixes {summary['fixes']}; "
           f"outputs in {out}")
     if not summary["complete"]:
         raise CvloopError("the run did not complete")

@@ -26,7 +26,7 @@ from benchmarks.eval import THRESHOLDS, evaluate_query_sets, paper_cells, querie
 from benchmarks.fanout import fan_out
 from benchmarks.render import out_dir
 from errors import CvloopError
-from localizer.protocol import load_split
+from localizer.query_splits import load_split
 
 DEFAULT_VALUES = {"rotation": [20, 40, 60, 80, 100, 120, 140, 160, 180], "range": [10, 20, 40, 60, 80, 100]}
 BASE = {"rotation": 40.0, "range": 20.0}  # the other prior's full width, held fixed (paper)

@@ -1,7 +1,7 @@
 """Training pairs generated on the fly from simulator worlds, deterministic in a seed.
 
 Each sample: a true pose on a lane of one of the worlds (up to ``lateral_m`` off its centreline; a share
-``junction_share`` of them near a junction, see :func:`localizer.protocol.sample_poses`), a
+``junction_share`` of them near a junction, see :func:`localizer.query_splits.sample_poses`), a
 prior offset uniform within +-``shift_m`` (lateral and longitudinal, true vehicle frame) and
 +-``rot_deg``, the ground image at the truth (that sample's capture time), the satellite tile around
 the prior (the same time's satellite capture), both resized to the model's input sizes. Samples come
@@ -20,7 +20,7 @@ import torch
 import frames
 from localizer.model import SeedConfig
 from localizer.projection import scale_intrinsics
-from localizer.protocol import SPLIT_TIMES, sample_poses
+from localizer.query_splits import SPLIT_TIMES, sample_poses
 
 
 @dataclass
@@ -124,7 +124,7 @@ def to_batch(cfg: SeedConfig, items: list) -> Batch:
 
 
 def split_pairs(cfg: SeedConfig, doc: dict, n: int) -> Batch:
-    """``n`` queries of a stored split (``localizer.protocol.load_split``), spread over its worlds, rendered
+    """``n`` queries of a stored split (``localizer.query_splits.load_split``), spread over its worlds, rendered
     as training pairs (each query's own capture time and rendering seed): a fixed set to select on."""
     from sim.world import build_world
 

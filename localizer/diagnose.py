@@ -12,6 +12,11 @@ The same landscape of fixed image features (``image_yaw_peak_at_truth``: local-c
 gradients, :func:`localizer.backbone.image_channels`, average-pooled to the level, compared by masked normalised
 cross-correlation) says how much heading the data and the geometry projection carry before anything is
 learned: learned features below it have lost signal that the pixels hold.
+``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
+translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
+steps on the residual energy of the unit-length image channels (the derivative by central difference over
++-1 deg), per level: the share of headings within 1 deg after them, against the priors' own share. A pose
+optimizer that reads the residual locally can do no better than its basin without features of a wider one.
 """
 
 from __future__ import annotations
@@ -30,6 +35,9 @@ from localizer.model import LEVELS, SeedModel, mean_cosine
 from localizer.projection import camera_matrices, project_cells, sample_cells, scale_intrinsics
 
 OFFSETS = np.arange(-10.0, 10.5, 2.0)
+BASIN_RANGES_DEG = (2.0, 5.0, 10.0)
+GN_STEPS = 8
+GN_MAX_STEP_DEG = 3.0  # each Gauss-Newton step bounded, as a trust region
 
 
 def masked_ncc_cells(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
@@ -73,20 +81,59 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
     return out
 
 
+def image_gauss_newton(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc, rng) -> dict:
+    """Heading errors [deg] after Gauss-Newton on the fixed image channels (see the module doc):
+    {(level, range_deg): [B] |error|, (0, range_deg): [B] |prior error|}."""
+    yaw_true = yaw0 + torch.deg2rad(target[:, 0])
+    t_true = target[:, 1:]
+    img_g, img_s = image_channels(ground), image_channels(sat)
+    d = float(np.deg2rad(1.0))
+    out = {}
+    for r in BASIN_RANGES_DEG:
+        off = torch.as_tensor(rng.uniform(-r, r, len(yaw0)), dtype=yaw0.dtype)
+        out[(0, r)] = off.abs().numpy()
+        for lv in LEVELS:
+            g_lv, s_lv = F.avg_pool2d(img_g, lv), F.normalize(F.avg_pool2d(img_s, lv), dim=1)
+            grid = model._grid(lv, ground.device, sat.shape[-1])
+            Kl = scale_intrinsics(K, 1.0 / lv)
+
+            def view(yaw):
+                g, m = sample_cells(g_lv, *project_cells(Kl, R_cv, t_vc, yaw, t_true, grid))
+                return F.normalize(g, dim=1) * m, m
+
+            yaw = yaw_true + torch.deg2rad(off)
+            for _ in range(GN_STEPS):
+                (f, m), (fp, mp), (fm, mm) = view(yaw), view(yaw + d), view(yaw - d)
+                seen = m * mp * mm
+                J = (fp - fm) / 2.0 * seen  # per degree
+                g = ((f - s_lv) * J).sum((1, 2, 3))
+                h = (J * J).sum((1, 2, 3)).clamp(min=1e-9)
+                yaw = yaw + torch.deg2rad((-g / h).clamp(-GN_MAX_STEP_DEG, GN_MAX_STEP_DEG))
+            out[(lv, r)] = torch.rad2deg(yaw - yaw_true).abs().numpy()
+    return out
+
+
 @torch.inference_mode()
-def diagnose(model: SeedModel, batches) -> dict:
+def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     """``batches``: iterable of (ground, sat, K, yaw0, target) as :class:`localizer.data.Batch` holds them."""
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     peaks: dict = {}
+    basin: dict = {}
     pred, tgt = [], []
+    rng = np.random.default_rng(seed)
     for ground, sat, K, yaw0, target in batches:
         for k, v in landscape_peaks(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
             peaks.setdefault(k, []).append(v)
+        for k, v in image_gauss_newton(model, ground, sat, K, yaw0, target, R_cv, t_vc, rng).items():
+            basin.setdefault(k, []).append(v)
         pred.append(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"][-1])
         tgt.append(target)
     p, t = torch.cat(pred).numpy(), torch.cat(tgt).numpy()
     corr = [float(np.corrcoef(p[:, i], t[:, i])[0, 1]) if p[:, i].std() > 0 else 0.0 for i in range(3)]
-    return {"n": int(len(t)),
+    within = lambda key: float(np.mean(np.concatenate(basin[key]) < 1.0))  # noqa: E731
+    gn = {f"+-{r:g}deg": {"prior_within_1deg": within((0, r)), **{f"level_{lv}_within_1deg": within((lv, r))
+                                                                   for lv in LEVELS}} for r in BASIN_RANGES_DEG}
+    return {"n": int(len(t)), "image_gauss_newton": gn,
             "levels": {str(lv): {f"{kind}_peak_at_truth": float(np.mean(np.concatenate(peaks[(lv, kind)]) == 0.0))
                                  for kind in ("yaw", "east", "image_yaw")} for lv in LEVELS},
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
@@ -98,7 +145,7 @@ def main(argv=None) -> int:
     from errors import CvloopError
     from localizer.checkpoint import model_from_checkpoint
     from localizer.data import PairGenerator
-    from localizer.protocol import SPLIT_WORLDS
+    from localizer.query_splits import SPLIT_WORLDS
 
     ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")
@@ -114,7 +161,7 @@ def main(argv=None) -> int:
         return 2
     gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["train"]), seed=args.seed, run=8)
     batches = [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in (gen.batch(8) for _ in range(max(1, args.n // 8)))]
-    res = diagnose(model, batches)
+    res = diagnose(model, batches, args.seed)
     text = json.dumps(res, indent=2)
     print(text)
     if args.out:

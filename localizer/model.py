@@ -31,6 +31,8 @@ from localizer.pose_optimizer import NeuralPoseOptimizer
 from localizer.projection import overhead_grid, project_cells, sample_cells, scale_intrinsics
 
 LEVELS = (8, 4, 2)  # feature strides, coarse to fine
+GRADIENT_STEP_DEG = 1.0  # central-difference step of ``optimizer_gradient`` [deg]
+GRADIENT_SCALE = 10.0  # scales g and h to about unit size for unit-length features at a few degrees off
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,12 @@ class SeedConfig:
     # misalignment goes (f(x + d) - f(x) ~ f'(x) d needs f' to give the sign of d); with f beside it the
     # optimizer can form the Gauss-Newton product of the residual and the features' gradient.
     optimizer_features: bool = False
+    # Two more input channels for the optimizer: per seen cell, the Gauss-Newton terms of the heading,
+    # g = sum_c r_c df_c/dyaw and h = sum_c (df_c/dyaw)^2 (the derivative by central difference over
+    # +-``GRADIENT_STEP_DEG``; per degree), so that the mean over cells is the gradient and curvature of the
+    # residual's energy along the heading. A network whose layers are linear in r and f until their
+    # nonlinearities cannot form that product itself.
+    optimizer_gradient: bool = False
     # Weight beta of three fixed image channels beside the learned features at every level, in both
     # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
     image_weight: float = 0.0
@@ -155,7 +163,8 @@ class SeedModel(nn.Module):
         self.optimizers = nn.ModuleDict(
             {
                 str(lv): NeuralPoseOptimizer(
-                    chans[lv] * (2 if cfg.optimizer_features else 1) + (2 if cfg.optimizer_coords else 0),
+                    chans[lv] * (2 if cfg.optimizer_features else 1) + (2 if cfg.optimizer_coords else 0)
+                    + (2 if cfg.optimizer_gradient else 0),
                     cfg.optimizer_dim,
                     2,
                     cfg.heads // 2 or 1,
@@ -217,6 +226,48 @@ class SeedModel(nn.Module):
                 break
         return out
 
+    def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int):
+        """The pose optimizer's updates from the prior (yaw0 [B], t = 0), coarse to fine over the levels for
+        ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after
+        each update)."""
+        cfg = self.cfg
+        yaw = yaw0.clone()
+        t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device)
+        poses = []
+        for _ in range(cfg.iterations):
+            for lv in LEVELS:
+                f, m = self.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv, sat_px)
+                r = (f - fs[LEVELS.index(lv)]) * m
+                extra = [f] if cfg.optimizer_features else []
+                if cfg.optimizer_gradient:
+                    extra.append(self.heading_terms(fg, K, R_cv, t_vc, yaw, t, lv, sat_px, r, m))
+                if cfg.optimizer_coords:
+                    extra.append(self.cell_coords(lv, yaw.detach(), t.detach(), sat_px) * m)
+                d = self.optimizers[str(lv)](torch.cat([r, *extra], dim=1), m)  # (dyaw deg, dx, dy)
+                yaw = yaw + torch.deg2rad(d[:, 0])
+                t = t + d[:, 1:]
+                poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
+        return yaw, poses
+
+    def optimizer_view(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None = None):
+        """What the pose optimizer compares with the satellite features at pose (yaw, t) and ``level``
+        (``cfg.optimizer_input``): (features [B, C, n, n], mask [B, 1, n, n])."""
+        if self.cfg.optimizer_input == "gp":
+            return self.project(fg, K, R_cv, t_vc, yaw, t, level, sat_px)
+        return self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=level, sat_px=sat_px)[level]
+
+    def heading_terms(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None, r, m) -> torch.Tensor:
+        """The per-cell Gauss-Newton terms of the heading for residual ``r`` [B, C, n, n] (see
+        ``SeedConfig.optimizer_gradient``): [B, 2, n, n] = (g, h) x ``GRADIENT_SCALE``, zero where unseen."""
+        d = math.radians(GRADIENT_STEP_DEG)
+        fp, mp = self.optimizer_view(fg, K, R_cv, t_vc, yaw + d, t, level, sat_px)
+        fm, mm = self.optimizer_view(fg, K, R_cv, t_vc, yaw - d, t, level, sat_px)
+        m = m * mp * mm
+        J = (fp - fm) / (2.0 * GRADIENT_STEP_DEG) * m
+        g = (r * J).sum(1, keepdim=True)
+        h = (J * J).sum(1, keepdim=True)
+        return torch.cat([g, h], dim=1) * GRADIENT_SCALE
+
     # -- forward -----------------------------------------------------------------------------------
     def forward(
         self,
@@ -231,6 +282,7 @@ class SeedModel(nn.Module):
         score_yaw: torch.Tensor | None = None,
         probe: tuple | None = None,
         yaw_search: tuple | None = None,
+        basin: tuple | None = None,
     ):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
@@ -242,32 +294,15 @@ class SeedModel(nn.Module):
         ``score_yaw`` [B] (training only, ``TrainConfig.triplet_at = "truth"``): correlate at this yaw
         instead of the optimizer's estimate. ``probe`` (training only, ``TrainConfig.rotation_negatives``):
         (yaws [B, P], t [B, 2]); adds ``probe`` (level -> [B, P]), the mean cosine of the features
-        synthesised at each (yaw, t) with the satellite features (see ``aligned_cosine``). ``yaw_search``
+        synthesised at each (yaw, t) with the satellite features (see ``aligned_cosine``); ``basin`` (training
+        only, ``TrainConfig.heading_basin``): (yaws [B, P], t [B, 2]); adds ``basin`` (level -> [B, P]), the same
+        of what the pose optimizer compares (see ``basin_cosine``). ``yaw_search``
         (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`."""
         cfg = self.cfg
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
         S = sat.shape[-1]
-        B = ground.shape[0]
-        yaw = yaw0.clone()
-        t = torch.zeros(B, 2, dtype=ground.dtype, device=ground.device)
-        poses = []
-        for _ in range(cfg.iterations):
-            for lv in LEVELS:
-                if cfg.optimizer_input == "gp":
-                    f, m = self.project(fg, K, R_cv, t_vc, yaw, t, lv, S)
-                else:
-                    f, m = self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=S)[lv]
-                s = fs[LEVELS.index(lv)]
-                r = (f - s) * m
-                if cfg.optimizer_features:
-                    r = torch.cat([r, f], dim=1)
-                if cfg.optimizer_coords:
-                    r = torch.cat([r, self.cell_coords(lv, yaw.detach(), t.detach(), S) * m], dim=1)
-                d = self.optimizers[str(lv)](r, m)  # (dyaw deg, dx, dy)
-                yaw = yaw + torch.deg2rad(d[:, 0])
-                t = t + d[:, 1:]
-                poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
+        yaw, poses = self.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S)
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         level_scores = self.level_scores(
@@ -288,6 +323,8 @@ class SeedModel(nn.Module):
         }
         if probe is not None:
             out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
+        if basin is not None:
+            out["basin"] = self.basin_cosine(fg, fs, K, R_cv, t_vc, basin[0], basin[1], S)
         return out
 
     def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,
@@ -332,6 +369,22 @@ class SeedModel(nn.Module):
         out = {}
         for lv in LEVELS:
             f, m = syn[lv]
+            out[lv] = mean_cosine(f, rep(fs[LEVELS.index(lv)]), m).reshape(B, P)
+        return out
+
+    def basin_cosine(self, fg, fs, K, R_cv, t_vc, yaws, t, sat_px: int | None = None) -> dict:
+        """Mean cosine over the seen cells between what the pose optimizer compares at each pose (``yaws``
+        [B, P] with ``t`` [B, 2]; :meth:`optimizer_view`) and the satellite features, per level: level ->
+        [B, P]."""
+        B, P = yaws.shape
+
+        def rep(x):
+            return x.repeat_interleave(P, 0)
+
+        fgr, Kr, tr = [rep(f) for f in fg], rep(K), rep(t)
+        out = {}
+        for lv in LEVELS:
+            f, m = self.optimizer_view(fgr, Kr, R_cv, t_vc, yaws.reshape(-1), tr, lv, sat_px)
             out[lv] = mean_cosine(f, rep(fs[LEVELS.index(lv)]), m).reshape(B, P)
         return out
 

@@ -77,7 +77,7 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
     """Train ``cfg`` on ``n`` fixed pairs (priors within +-``shift_m``, +-``rot_deg``: the paper's by default;
     ``shift_m = 0`` isolates the heading) for at most ``minutes``; returns the last evaluation (with ``step``,
     ``wall_s`` and ``reached``: heading < 1 deg and lateral < 1 m on ``target_share`` % or more)."""
-    from localizer.train import init_weights, learning_rate, optimise, rotation_probe
+    from localizer.train import basin_probe, init_weights, learning_rate, optimise, rotation_probe
 
     tc = cfg.train
     torch.manual_seed(tc.seed)
@@ -119,7 +119,8 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
             pg["lr"] = learning_rate(tc, min(step, steps_planned - 1))
         b = subset(pairs, idx)
         probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g) if tc.rotation_negatives else None
-        lt = optimise(model, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe)[0]
+        basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g) if tc.heading_basin else None
+        lt = optimise(model, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin)[0]
         loss = float(lt.detach())
         if not math.isfinite(loss):
             break

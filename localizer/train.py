@@ -29,7 +29,7 @@ from localizer.checkpoint import load_checkpoint, save_checkpoint
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel
 from localizer.projection import camera_matrices
-from localizer.protocol import SPLIT_WORLDS
+from localizer.query_splits import SPLIT_WORLDS
 
 
 @dataclass(frozen=True)
@@ -69,12 +69,18 @@ class TrainConfig:
     # else asks the features to tell headings apart.
     rotation_negatives: int = 0
     rotation_negative_deg: tuple[float, float] = (1.0, 10.0)
+    # A heading basin (not in the paper; 0 = off): per sample, this many headings off the true one (magnitude
+    # uniform in ``rotation_negative_deg``, random sign) at the true translation, each against the heading half
+    # as far off; a term per level, softplus(gamma (cos_far - cos_near)) on the mean cosine of what the pose
+    # optimizer compares (``SeedModel.basin_cosine``). It asks for features whose match improves all the way in
+    # to the true heading, so that the residual's local slope points at it from anywhere in the prior's range.
+    heading_basin: int = 0
     # How far off its lane's centreline a training truth may lie (uniform, +-m). The test splits keep 0.5 m
     # (the paper's vehicles keep their lane); a model trained on that alone pulls an off-centre truth back
     # towards the centre, a lateral error in closed control, where the truth lies wherever the estimate's
     # error put it. 1.6 m covers a whole lane.
     truth_lateral_m: float = 0.5
-    # The share of training truths drawn near a junction (``localizer.protocol.sample_poses``: on its interior
+    # The share of training truths drawn near a junction (``localizer.query_splits.sample_poses``: on its interior
     # lanes or within ``near_junction_m`` of a lane's end or start). The uniform draw keeps 10 % of each lane's
     # length off either end, so without it the metres just before and after a junction, where closed
     # control's turns turn a longitudinal error into a lateral one, are never trained.
@@ -100,10 +106,10 @@ class TrainConfig:
             raise CvloopError(f"val_every {self.val_every} / val_n {self.val_n}: steps >= 0 (0: off), queries >= 1")
         bad = [lv for lv in self.triplet_levels if lv not in LEVELS]
         lo, hi = self.rotation_negative_deg
-        if self.rotation_negatives < 0 or not 0 < lo <= hi:
+        if self.rotation_negatives < 0 or self.heading_basin < 0 or not 0 < lo <= hi:
             raise CvloopError(
-                f"rotation_negatives {self.rotation_negatives} / rotation_negative_deg "
-                f"{list(self.rotation_negative_deg)}: a count >= 0 and 0 < min <= max [deg]"
+                f"rotation_negatives {self.rotation_negatives} / heading_basin {self.heading_basin} / "
+                f"rotation_negative_deg {list(self.rotation_negative_deg)}: counts >= 0 and 0 < min <= max [deg]"
             )
         if not 0.0 <= self.truth_lateral_m <= 5.0:
             raise CvloopError(f"truth_lateral_m {self.truth_lateral_m}: 0..5 m off the lane centreline")
@@ -307,6 +313,16 @@ class _StopBetweenSteps:
         return False
 
 
+def basin_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:
+    """(yaws [B, 2 n]: ``n`` wrong headings, then each one's half-way to the true heading, t [B, 2] the true
+    translation); see ``TrainConfig.heading_basin``."""
+    yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
+    B = yaw_true.shape[0]
+    off = torch.deg2rad((deg[0] + (deg[1] - deg[0]) * torch.rand(B, n, generator=gen))
+                        * (torch.randint(0, 2, (B, n), generator=gen) * 2 - 1))
+    return torch.cat([yaw_true[:, None] + off, yaw_true[:, None] + 0.5 * off], dim=1), b.target[:, 1:]
+
+
 def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:
     """(yaws [B, 1 + n] (the true yaw first, then ``n`` wrong ones), t [B, 2] the true translation)."""
     yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
@@ -327,7 +343,7 @@ class Validation:
 
     def __init__(self, cfg: Config, out: Path) -> None:
         from localizer.data import split_pairs
-        from localizer.protocol import load_split
+        from localizer.query_splits import load_split
 
         self.cfg, self.out = cfg, out
         self.pairs = split_pairs(cfg.model, load_split(cfg.train.val_split), cfg.train.val_n)
@@ -362,15 +378,18 @@ def optimise(
     triplet_levels: tuple[int, ...] = TrainConfig.triplet_levels,
     triplet_at: str = "estimate",
     probe: tuple | None = None,
+    basin: tuple | None = None,
 ):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
-    returns (loss, pose L1, correlation loss, {level: triplet, and "rot": the rotation term}). The
-    triplet's correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at the
-    true one; ``probe`` (from :func:`rotation_probe`) adds the rotation-negative term (``TrainConfig``)."""
+    returns (loss, pose L1, correlation loss, {level: triplet, "rot": the rotation term, "basin": the basin
+    term}). The triplet's correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at
+    the true one; ``probe`` (from :func:`rotation_probe`) adds the rotation-negative term and ``basin`` (from
+    :func:`basin_probe`) the heading-basin term (``TrainConfig``)."""
     model = getattr(net, "module", net)  # DDP wraps the model
     aux = tuple(lv for lv in triplet_levels if lv != LEVELS[-1])
     score_yaw = b.yaw0 + torch.deg2rad(b.target[:, 0]) if triplet_at == "truth" else None
-    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw, probe=probe)
+    outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw, probe=probe,
+               basin=basin)
     scores = {**outp["level_scores"], LEVELS[-1]: outp["scores"]}
     per_level = {
         lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))
@@ -383,6 +402,12 @@ def optimise(
         rot = torch.stack([F.softplus(10.0 * (cos[lv][:, 1:] - cos[lv][:, :1])).mean() for lv in triplet_levels]).mean()
         lt = lt + rot
         per_level = {**per_level, "rot": rot}
+    if basin is not None:
+        n = basin[0].shape[1] // 2
+        cos = outp["basin"]
+        term = torch.stack([F.softplus(10.0 * (c[:, :n] - c[:, n:])).mean() for c in cos.values()]).mean()
+        lt = lt + term
+        per_level = {**per_level, "basin": term}
     loss = kendall(lp, lt)
     optim.zero_grad()
     loss.backward()
@@ -398,7 +423,7 @@ def learning_rate(tc: TrainConfig, step: int) -> float:
 
 
 def _log_columns(tc: TrainConfig) -> list[str]:
-    rot = ["triplet_rot"] if tc.rotation_negatives else []
+    rot = (["triplet_rot"] if tc.rotation_negatives else []) + (["triplet_basin"] if tc.heading_basin else [])
     return [
         "step",
         "loss",
@@ -439,7 +464,12 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
         # Drawn from (seed, step, rank) alone: a resumed run draws what an uninterrupted one would.
         g = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + rank)
         probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g)
-    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe)
+    basin = None
+    if tc.heading_basin:
+        g = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + 32 + rank)
+        basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g)
+    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe,
+                                       basin)
     step += 1
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):

@@ -10,7 +10,9 @@ from gymnasium import spaces
 
 import frames
 from interfaces import Fix, Query
+from sim.fusion import FusionMode
 from sim.loop import LoopCore, Observation, StepInfo
+from sim.scenario import Scenario
 
 BIG = 1e6
 
@@ -75,21 +77,19 @@ class CrossViewLoopEnv(gym.Env):
     ``lane_departure``, ``off_road``, ``collision`` (this step) and ``route_progress_m``.
 
     ## Arguments
-    ``scenario`` (name, path or Scenario), ``world`` (spec overriding the scenario's), ``images``
-    ("always" or "on_fix": render only when a fix is due, for speed), ``max_steps``,
-    ``overrides`` (dict of scenario sections, e.g. ``{"route": {"length_m": 300.0}}``).
+    ``scenario``, a :class:`sim.scenario.Scenario` (``scenarios.load_scenario("default")``, with any changes
+    made before: ``.with_world(spec)``, ``.replace(route={"length_m": 300.0})``); ``images`` ("always" or
+    "on_fix": render only when a fix is due, for speed); ``max_steps``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario="default", world: str | None = None, images: str = "always",
-                 max_steps: int | None = None, overrides: dict | None = None, render_mode: str | None = None):
-        from scenarios import Scenario, load_scenario
-
-        sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        sc = sc.with_world(world)
-        if overrides:
-            sc = sc.replace(**overrides)
+    def __init__(self, scenario: Scenario, images: str = "always", max_steps: int | None = None,
+                 render_mode: str | None = None):
+        if not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario must be a sim.scenario.Scenario (scenarios.load_scenario(name) reads "
+                            f"one), not {type(scenario).__name__}")
+        sc = scenario
         if images not in ("always", "on_fix"):
             raise ValueError(f"images={images!r} must be 'always' or 'on_fix'")
         self.scenario = sc
@@ -107,7 +107,7 @@ class CrossViewLoopEnv(gym.Env):
             "intrinsics": box(6), "mount": box(5), "prior_range": box(2), "time_s": box(1)})
         fix_box = spaces.Box(np.array([-1000, -1000, -math.pi, 0], np.float32),
                              np.array([1000, 1000, math.pi, 1], np.float32))
-        self.with_map = sc.localization.fusion == "filter"
+        self.with_map = sc.localization.fusion is FusionMode.FILTER
         # With a map, also the localizer's smoothing for it (Fix.map_sigma_m; 0: the filter's own).
         self.action_space = spaces.Dict({"fix": fix_box, "prob": spaces.Box(0.0, 1.0, (S, S), np.float32),
                                          "map_sigma_m": spaces.Box(0.0, 10.0, (1,), np.float32)}) \

@@ -39,7 +39,10 @@ from interfaces import Fix, Pose
 from sim.odometry import OdometryParams, OdometryStep, apply_increment
 
 
-class FusionMode(str, enum.Enum):
+class FusionMode(enum.StrEnum):
+    """How fixes reach the estimate: each accepted fix replaces it (:class:`Replace`), or a particle filter
+    weighs every fix (:class:`ParticleFilter`)."""
+
     REPLACE = "replace"
     FILTER = "filter"
 
@@ -219,15 +222,17 @@ class ParticleFilter:
         return float(math.sqrt(self.w @ d2))
 
 
-def make_fusion(mode: str, odometry: OdometryParams, n_particles: int = 1000, stated_rotation_deg: float | None = None):
+def make_fusion(mode: FusionMode, odometry: OdometryParams, n_particles: int = 1000,
+                stated_rotation_deg: float | None = None):
     """The fusion of ``mode``. ``stated_rotation_deg``: the heading range (full width) each fix is told
     around the filter's estimate; at +-(FilterParams.yaw_sigma_deg) or narrower the filter does not
-    weigh the fixes' headings (``FilterParams.weigh_heading``). The seed, for one, does not search its
-    heading inside +-1 deg and its pose optimizer keeps the prior's (on test2 queries its heading error
-    was the prior's: 0.3 / 1.0 / 2.0 / 3.0 deg for priors that far off)."""
-    if mode == FusionMode.REPLACE.value:
+    weigh the fixes' headings (``FilterParams.weigh_heading``): a localizer told the heading that narrowly
+    hands the filter's own back (docs/findings.md, "The prior a filtered fix is told")."""
+    try:
+        mode = FusionMode(mode)
+    except ValueError:
+        raise ValueError(f"unknown fusion mode {mode!r}; known: {[m.value for m in FusionMode]}") from None
+    if mode is FusionMode.REPLACE:
         return Replace()
-    if mode == FusionMode.FILTER.value:
-        weigh = stated_rotation_deg is None or 0.5 * stated_rotation_deg > FilterParams.yaw_sigma_deg
-        return ParticleFilter(odometry, FilterParams(n_particles=n_particles, weigh_heading=weigh))
-    raise ValueError(f"unknown fusion mode {mode!r}; known: {[m.value for m in FusionMode]}")
+    weigh = stated_rotation_deg is None or 0.5 * stated_rotation_deg > FilterParams.yaw_sigma_deg
+    return ParticleFilter(odometry, FilterParams(n_particles=n_particles, weigh_heading=weigh))

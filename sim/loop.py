@@ -33,8 +33,9 @@ import numpy as np
 import frames
 from errors import RouteError
 from interfaces import Fix, Pose, Query
-from sim.fusion import ParticleFilter, make_fusion
+from sim.fusion import FusionMode, ParticleFilter, make_fusion
 from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion, true_sideslip_mps
+from sim.scenario import ControlMode, Scenario
 from sim.sensors import GroundCamera, GroundConditions, GroundFrame, SatelliteCamera, SatelliteCapture
 from sim.spec import parse_world_spec
 from sim.traffic import EgoState, Route, TrafficSim, plan_route, route_from_edges
@@ -139,7 +140,7 @@ def scene(world_spec, camera: str, ground: GroundConditions, satellite: Satellit
 class LoopCore:
     """One scenario's world, sensors and an episode at a time. ``images``: "always" or "on_fix"."""
 
-    scenario: object  # scenarios.Scenario (typed loosely: sim does not import scenarios)
+    scenario: Scenario
     world: World | None = None
     images: str = "always"
     counts: FixCounts = field(default_factory=FixCounts)
@@ -183,7 +184,7 @@ class LoopCore:
         self.odometry.reset()
         ego = self.sim.ego()
         self._ego = ego
-        self.closed = sc.control.mode == "closed"
+        self.closed = sc.control.mode is ControlMode.CLOSED
         self.follower, self.events, self._departed, self._colliding = None, None, False, False
         loc = sc.localization
         if self.closed or loc.turn_every_m > 0:
@@ -203,7 +204,8 @@ class LoopCore:
         self.fusion = make_fusion(sc.localization.fusion, params, sc.localization.particles,
                                   sc.prior.rotation_noise_for(sc.localization.fusion))
         # Only the filter draws from the episode's stream (replace-mode episodes stay as they were).
-        frng = np.random.default_rng(rng.integers(2**63)) if sc.localization.fusion == "filter" else None
+        frng = np.random.default_rng(rng.integers(2**63)) if sc.localization.fusion is FusionMode.FILTER \
+            else None
         self.fusion.reset(Pose(ego.xy.copy(), ego.yaw_rad), frng)
         for o in self.observers:
             o.on_reset(self.fusion)
@@ -244,7 +246,7 @@ class LoopCore:
             self.counts.attempted += 1
             # Replace gates on the confidence; the filter weighs every fix by its map (a map that is long
             # along the road carries the lateral position even when its peak is weak; see sim.fusion).
-            if self.scenario.localization.fusion == "filter" or \
+            if self.scenario.localization.fusion is FusionMode.FILTER or \
                     fix.confidence >= self.scenario.localization.confidence_threshold:
                 if fix.prob is not None and fix.tile_geo is None:
                     fix = dataclasses.replace(fix, tile_geo=self._tile_geo)

@@ -86,23 +86,193 @@ def _ellipse_slopes(tc, A, zc, B, h):
     return min(m1, m2), max(m1, m2), True
 
 
-@njit(cache=True, parallel=True)
-def render_columns(img, depth, ids, ox, oy, yaw, h, fx, fy, cx, cy,
-                   verts, start, count, z0, z1, colour, roof, kind, pid, prange_u,
-                   cyl, cyl_col, cid, crange_u, ell, ell_col, eid, erange_u, sun, haze, haze_m):
-    """Paint solids into ``img`` [H, W, 3] float32 (pre-filled with sky and ground).
+@njit(cache=True, inline="always")
+def _prism_hit(verts, st, cnt, ox, oy, dx, dy):
+    """The ray (ox, oy) + t (dx, dy) against the outline ``verts[st:st + cnt]``: (t_in, t_out, edge, s),
+    the nearest and farthest crossings in front (t > 0.05), the edge index of the nearest and the position
+    along it (0..1); edge -1 when the ray misses."""
+    t_min, t_max, k_min, s_min = 1e30, -1e30, -1, 0.0
+    for k in range(cnt):
+        x1, y1 = verts[st + k, 0], verts[st + k, 1]
+        k2 = st + (k + 1) % cnt
+        ex, ey = verts[k2, 0] - x1, verts[k2, 1] - y1
+        det = -dx * ey + dy * ex
+        if abs(det) < 1e-12:
+            continue
+        wx, wy = x1 - ox, y1 - oy
+        t = (-wx * ey + wy * ex) / det
+        sp = (dx * wy - dy * wx) / det
+        if sp < 0.0 or sp > 1.0 or t <= 0.05:
+            continue
+        if t < t_min:
+            t_min, k_min, s_min = t, st + k, sp
+        if t > t_max:
+            t_max = t
+    return t_min, t_max, k_min, s_min
 
-    ``depth`` [H, W] (forward depth, m) and ``ids`` [H, W] (object id, -1 for none) are updated
-    where a solid is drawn. Prism i is ``verts[start[i]:start[i]+count[i]]`` (counter-clockwise);
-    ``pid``, ``cid``, ``eid`` give the ids written for prisms, cylinders and canopies; ``*range_u``
-    [N, 2] the (conservative) column range each solid can cover, so columns skip the others.
-    Columns are independent and run in parallel (numba threads).
-    ``sun`` = (x, y, z) unit vector towards the sun; ``haze`` RGB and ``haze_m`` its distance scale.
-    """
-    H, W = img.shape[0], img.shape[1]
-    c, s = math.cos(yaw), math.sin(yaw)
+
+@njit(cache=True, inline="always")
+def _circle_hit(ox, oy, dx, dy, x, y, r):
+    """The ray (ox, oy) + t (dx, dy) against the circle of centre (x, y) and radius ``r``: (t1, t2, hit),
+    hit when it crosses it and its entry lies in front (t1 > 0.05)."""
+    fxo, fyo = ox - x, oy - y
+    qa = dx * dx + dy * dy
+    qb = 2.0 * (dx * fxo + dy * fyo)
+    qc = fxo * fxo + fyo * fyo - r ** 2
+    disc = qb * qb - 4 * qa * qc
+    if disc <= 0.0:
+        return 0.0, 0.0, False
+    sq = math.sqrt(disc)
+    t1, t2 = (-qb - sq) / (2 * qa), (-qb + sq) / (2 * qa)
+    return t1, t2, t1 > 0.05
+
+
+@njit(cache=True, inline="always")
+def _far_to_near(tin, order, n):
+    """``order[:n]``: the hits by entry depth, farthest first (insertion sort)."""
+    for i in range(n):
+        order[i] = i
+    for i in range(1, n):
+        key = order[i]
+        j = i - 1
+        while j >= 0 and tin[order[j]] < tin[key]:
+            order[j + 1] = order[j]
+            j -= 1
+        order[j + 1] = key
+
+
+@njit(cache=True, inline="always")
+def _rows(a, b, H):
+    """The image rows from ``ceil(a)`` to ``floor(b)`` inside 0 .. H - 1."""
+    return range(max(0, int(math.ceil(a))), min(H - 1, int(math.floor(b))) + 1)
+
+
+@njit(cache=True, inline="always")
+def _paint_prism(img, depth, ids, u, cam, prisms, light, p, t_in, t_out, k, s_along, dx, dy, mix):
+    """Prism ``p`` hit at forward depths t_in .. t_out through edge ``k`` (at ``s_along`` of it): its roof
+    (seen from above when it is lower than the camera) and its wall, into column ``u``."""
+    ox, oy, _yaw, h, _fx, fy, _cx, cy = cam
+    verts, start, count, z0, z1, colour, roof, kind, pid, _ranges = prisms
+    sun, haze, _haze_m = light
+    H = img.shape[0]
     sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
     sxh, syh = sun[0] / sun_h, sun[1] / sun_h
+    za, zb = z0[p], z1[p]
+    pk = kind[p]
+    if zb < h and t_out > t_in:
+        for row in _rows(cy + fy * (h - zb) / t_out, cy + fy * (h - zb) / t_in, H):
+            tr = fy * (h - zb) / max(row - cy, 1e-6)
+            wx, wy = ox + tr * dx, oy + tr * dy
+            nz = 0.9 + 0.2 * _hash01(int(wx * 8.0), int(wy * 8.0), p)
+            sh = 0.75 + 0.25 * sun[2]
+            rr, gg, bb = roof[p, 0] * nz * sh, roof[p, 1] * nz * sh, roof[p, 2] * nz * sh
+            if pk == KIND_CAR_CABIN:
+                rr, gg, bb = 50.0, 55.0, 65.0
+            _put(img, depth, ids, row, u, rr, gg, bb, tr, pid[p], mix, haze[0], haze[1], haze[2])
+    st, cnt = start[p], count[p]
+    k2 = st + (k - st + 1) % cnt
+    ex, ey = verts[k2, 0] - verts[k, 0], verts[k2, 1] - verts[k, 1]
+    el = math.sqrt(ex * ex + ey * ey) + 1e-9
+    lam = 0.55 + 0.45 * max(0.0, (ey * sxh - ex * syh) / el) * sun_h
+    sw = s_along * el
+    for row in _rows(cy - fy * (zb - h) / t_in, cy - fy * (za - h) / t_in, H):
+        z = h - (row - cy) * t_in / fy
+        rr, gg, bb = _facade(pk, colour[p], sw, z, zb, p)
+        _put(img, depth, ids, row, u, rr * lam, gg * lam, bb * lam, t_in, pid[p], mix, haze[0], haze[1], haze[2])
+
+
+@njit(cache=True, inline="always")
+def _paint_cylinder(img, depth, ids, u, cam, cylinders, light, q, t_in, dx, dy, mix):
+    """Cylinder ``q`` (a trunk or a pole) entered at forward depth ``t_in``, into column ``u``."""
+    ox, oy, _yaw, h, _fx, fy, _cx, cy = cam
+    cyl, cyl_col, cid, _ranges = cylinders
+    sun, haze, _haze_m = light
+    sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
+    sxh, syh = sun[0] / sun_h, sun[1] / sun_h
+    px_, py_ = ox + t_in * dx - cyl[q, 0], oy + t_in * dy - cyl[q, 1]
+    lam = 0.5 + 0.5 * max(0.0, (px_ * sxh + py_ * syh) / cyl[q, 2]) * sun_h
+    for row in _rows(cy - fy * (cyl[q, 4] - h) / t_in, cy - fy * (cyl[q, 3] - h) / t_in, img.shape[0]):
+        z = h - (row - cy) * t_in / fy
+        nz = 0.85 + 0.3 * _hash01(int(z * 10.0), q, 3)
+        _put(img, depth, ids, row, u, cyl_col[q, 0] * lam * nz, cyl_col[q, 1] * lam * nz,
+             cyl_col[q, 2] * lam * nz, t_in, cid[q], mix, haze[0], haze[1], haze[2])
+
+
+@njit(cache=True, inline="always")
+def _paint_canopy(img, depth, ids, u, cam, canopies, light, q, t_in, t_out, dnorm, mix):
+    """Canopy ``q`` (an ellipsoid) crossed between forward depths t_in .. t_out, into column ``u``: its
+    silhouette in the column's plane between the two lines from the camera tangent to it."""
+    _ox, _oy, _yaw, h, _fx, fy, _cx, cy = cam
+    ell, ell_col, eid, _ranges = canopies
+    _sun, haze, _haze_m = light
+    tc = 0.5 * (t_in + t_out)
+    half = 0.5 * (t_out - t_in)
+    rxy, rz = ell[q, 3], ell[q, 4]
+    # Chord half-length in t units is `half`; the cross-section's vertical semi-axis follows
+    # from the circle: b/r = sqrt(1 - (half * dnorm / r)^2).
+    frac = min(1.0, half * dnorm / rxy)
+    m_lo, m_hi, ok = _ellipse_slopes(tc, half, ell[q, 2], rz * frac, h)
+    if not ok:
+        return
+    for row in _rows(cy - fy * m_hi, cy - fy * m_lo, img.shape[0]):
+        m = (cy - row) / fy
+        sh = 0.55 + 0.45 * (m - m_lo) / max(m_hi - m_lo, 1e-9)
+        nz = 0.7 + 0.6 * _hash01(u + 7 * row, row * 3 + q, q)
+        f = sh * nz
+        _put(img, depth, ids, row, u, ell_col[q, 0] * f, ell_col[q, 1] * f, ell_col[q, 2] * f,
+             t_in, eid[q], mix, haze[0], haze[1], haze[2])
+
+
+@njit(cache=True, inline="always")
+def _collect_hits(u, ox, oy, dx, dy, prisms, cylinders, canopies, tin, tout, htype, hidx, hk, hs):
+    """The solids the ray of column ``u`` ((ox, oy) + t (dx, dy)) crosses, those whose column range holds
+    ``u``, into the hit arrays (entry and exit depth, type, index, edge, position along it); their count
+    (at most ``MAX_HITS``)."""
+    verts, start, count, prange_u = prisms[0], prisms[1], prisms[2], prisms[9]
+    n = 0
+    for p in range(start.shape[0]):
+        if u < prange_u[p, 0] or u > prange_u[p, 1]:
+            continue
+        t_min, t_max, k_min, s_min = _prism_hit(verts, start[p], count[p], ox, oy, dx, dy)
+        if k_min >= 0 and n < MAX_HITS:
+            tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t_min, t_max, HIT_PRISM, p, k_min, s_min
+            n += 1
+    n = _circle_hits(u, ox, oy, dx, dy, cylinders[0], 2, cylinders[3], HIT_CYL, n, tin, tout, htype, hidx, hk, hs)
+    return _circle_hits(u, ox, oy, dx, dy, canopies[0], 3, canopies[3], HIT_ELL, n, tin, tout, htype, hidx, hk, hs)
+
+
+@njit(cache=True, inline="always")
+def _circle_hits(u, ox, oy, dx, dy, circles, r_col, ranges, kind, n, tin, tout, htype, hidx, hk, hs):
+    """:func:`_collect_hits` for solids whose outline is a circle (centre in columns 0, 1 of ``circles``,
+    radius in column ``r_col``), recorded as hits of type ``kind`` after the first ``n``; the new count."""
+    for q in range(circles.shape[0]):
+        if u < ranges[q, 0] or u > ranges[q, 1]:
+            continue
+        t1, t2, hit = _circle_hit(ox, oy, dx, dy, circles[q, 0], circles[q, 1], circles[q, r_col])
+        if hit and n < MAX_HITS:
+            tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t1, t2, kind, q, 0, 0.0
+            n += 1
+    return n
+
+
+@njit(cache=True, parallel=True)
+def render_columns(img, depth, ids, cam, prisms, cylinders, canopies, light):
+    """Paint solids into ``img`` [H, W, 3] float32 (pre-filled with sky and ground).
+
+    ``depth`` [H, W] (forward depth, m) and ``ids`` [H, W] (object id, -1 for none) are updated where a
+    solid is drawn. ``cam`` = (x, y [m], yaw [rad], height [m], fx, fy, cx, cy [px]) of the level camera.
+    ``prisms`` = (verts [V, 2], start [P], count [P], z0 [P], z1 [P], colour [P, 3], roof colour [P, 3],
+    kind [P], id [P], column range [P, 2]): prism i is ``verts[start[i]:start[i]+count[i]]``
+    (counter-clockwise) from z0 to z1 [m]. ``cylinders`` = (cyl [C, 5] = x, y, r, z0, z1; colour [C, 3],
+    id [C], column range [C, 2]); ``canopies`` = (ell [E, 5] = x, y, z centre, r across, r up; colour
+    [E, 3], id [E], column range [E, 2]). A column range is the (conservative) columns a solid can cover,
+    so columns skip the others. ``light`` = (sun [3], the unit vector towards the sun; haze RGB [3]; haze
+    distance scale [m]). Columns are independent and run in parallel (numba threads).
+    """
+    ox, oy, yaw, _h, fx, _fy, cx, _cy = cam
+    haze_m = light[2]
+    W = img.shape[1]
+    c, s = math.cos(yaw), math.sin(yaw)
     TIN = np.empty((W, MAX_HITS))
     TOUT = np.empty((W, MAX_HITS))
     HTYPE = np.empty((W, MAX_HITS), np.int64)
@@ -116,138 +286,17 @@ def render_columns(img, depth, ids, ox, oy, yaw, h, fx, fy, cx, cy,
         dx = c - a * s
         dy = s + a * c
         dnorm = math.sqrt(dx * dx + dy * dy)
-        n = 0
-        for p in range(start.shape[0]):
-            if u < prange_u[p, 0] or u > prange_u[p, 1]:
-                continue
-            t_min, t_max, k_min, s_min = 1e30, -1e30, -1, 0.0
-            st, cnt = start[p], count[p]
-            for k in range(cnt):
-                x1, y1 = verts[st + k, 0], verts[st + k, 1]
-                k2 = st + (k + 1) % cnt
-                ex, ey = verts[k2, 0] - x1, verts[k2, 1] - y1
-                det = -dx * ey + dy * ex
-                if abs(det) < 1e-12:
-                    continue
-                wx, wy = x1 - ox, y1 - oy
-                t = (-wx * ey + wy * ex) / det
-                sp = (dx * wy - dy * wx) / det
-                if sp < 0.0 or sp > 1.0 or t <= 0.05:
-                    continue
-                if t < t_min:
-                    t_min, k_min, s_min = t, st + k, sp
-                if t > t_max:
-                    t_max = t
-            if k_min >= 0 and n < MAX_HITS:
-                tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t_min, t_max, HIT_PRISM, p, k_min, s_min
-                n += 1
-        for q in range(cyl.shape[0]):
-            if u < crange_u[q, 0] or u > crange_u[q, 1]:
-                continue
-            fxo, fyo = ox - cyl[q, 0], oy - cyl[q, 1]
-            qa = dx * dx + dy * dy
-            qb = 2.0 * (dx * fxo + dy * fyo)
-            qc = fxo * fxo + fyo * fyo - cyl[q, 2] ** 2
-            disc = qb * qb - 4 * qa * qc
-            if disc <= 0.0:
-                continue
-            sq = math.sqrt(disc)
-            t1, t2 = (-qb - sq) / (2 * qa), (-qb + sq) / (2 * qa)
-            if t1 > 0.05 and n < MAX_HITS:
-                tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t1, t2, HIT_CYL, q, 0, 0.0
-                n += 1
-        for q in range(ell.shape[0]):
-            if u < erange_u[q, 0] or u > erange_u[q, 1]:
-                continue
-            fxo, fyo = ox - ell[q, 0], oy - ell[q, 1]
-            qa = dx * dx + dy * dy
-            qb = 2.0 * (dx * fxo + dy * fyo)
-            qc = fxo * fxo + fyo * fyo - ell[q, 3] ** 2
-            disc = qb * qb - 4 * qa * qc
-            if disc <= 0.0:
-                continue
-            sq = math.sqrt(disc)
-            t1, t2 = (-qb - sq) / (2 * qa), (-qb + sq) / (2 * qa)
-            if t1 > 0.05 and n < MAX_HITS:
-                tin[n], tout[n], htype[n], hidx[n], hk[n], hs[n] = t1, t2, HIT_ELL, q, 0, 0.0
-                n += 1
+        n = _collect_hits(u, ox, oy, dx, dy, prisms, cylinders, canopies, tin, tout, htype, hidx, hk, hs)
         if n == 0:
             continue
-        # Far to near (insertion sort on entry depth, descending).
-        for i in range(n):
-            order[i] = i
-        for i in range(1, n):
-            key = order[i]
-            j = i - 1
-            while j >= 0 and tin[order[j]] < tin[key]:
-                order[j + 1] = order[j]
-                j -= 1
-            order[j + 1] = key
+        _far_to_near(tin, order, n)
         for oi in range(n):
             i = order[oi]
-            t_in, t_out = tin[i], tout[i]
-            mix = 1.0 - math.exp(-t_in * dnorm / haze_m)
+            mix = 1.0 - math.exp(-tin[i] * dnorm / haze_m)
             if htype[i] == HIT_PRISM:
-                p = hidx[i]
-                za, zb = z0[p], z1[p]
-                pk = kind[p]
-                # Roof (seen from above when the prism is lower than the camera).
-                if zb < h and t_out > t_in:
-                    ra = cy + fy * (h - zb) / t_out
-                    rb = cy + fy * (h - zb) / t_in
-                    for row in range(max(0, int(math.ceil(ra))), min(H - 1, int(math.floor(rb))) + 1):
-                        tr = fy * (h - zb) / max(row - cy, 1e-6)
-                        wx, wy = ox + tr * dx, oy + tr * dy
-                        nz = 0.9 + 0.2 * _hash01(int(wx * 8.0), int(wy * 8.0), p)
-                        sh = 0.75 + 0.25 * sun[2]
-                        rr, gg, bb = roof[p, 0] * nz * sh, roof[p, 1] * nz * sh, roof[p, 2] * nz * sh
-                        if pk == KIND_CAR_CABIN:
-                            rr, gg, bb = 50.0, 55.0, 65.0
-                        _put(img, depth, ids, row, u, rr, gg, bb, tr, pid[p], mix, haze[0], haze[1], haze[2])
-                # Wall.
-                k = hk[i]
-                st, cnt = start[p], count[p]
-                k2 = st + (k - st + 1) % cnt
-                ex, ey = verts[k2, 0] - verts[k, 0], verts[k2, 1] - verts[k, 1]
-                el = math.sqrt(ex * ex + ey * ey) + 1e-9
-                lam = 0.55 + 0.45 * max(0.0, (ey * sxh - ex * syh) / el) * sun_h
-                sw = hs[i] * el
-                va = cy - fy * (zb - h) / t_in
-                vb = cy - fy * (za - h) / t_in
-                for row in range(max(0, int(math.ceil(va))), min(H - 1, int(math.floor(vb))) + 1):
-                    z = h - (row - cy) * t_in / fy
-                    rr, gg, bb = _facade(pk, colour[p], sw, z, zb, p)
-                    _put(img, depth, ids, row, u, rr * lam, gg * lam, bb * lam, t_in, pid[p], mix,
-                         haze[0], haze[1], haze[2])
+                _paint_prism(img, depth, ids, u, cam, prisms, light, hidx[i], tin[i], tout[i], hk[i], hs[i], dx, dy,
+                             mix)
             elif htype[i] == HIT_CYL:
-                q = hidx[i]
-                px_, py_ = ox + t_in * dx - cyl[q, 0], oy + t_in * dy - cyl[q, 1]
-                lam = 0.5 + 0.5 * max(0.0, (px_ * sxh + py_ * syh) / cyl[q, 2]) * sun_h
-                va = cy - fy * (cyl[q, 4] - h) / t_in
-                vb = cy - fy * (cyl[q, 3] - h) / t_in
-                for row in range(max(0, int(math.ceil(va))), min(H - 1, int(math.floor(vb))) + 1):
-                    z = h - (row - cy) * t_in / fy
-                    nz = 0.85 + 0.3 * _hash01(int(z * 10.0), q, 3)
-                    _put(img, depth, ids, row, u, cyl_col[q, 0] * lam * nz, cyl_col[q, 1] * lam * nz,
-                         cyl_col[q, 2] * lam * nz, t_in, cid[q], mix, haze[0], haze[1], haze[2])
+                _paint_cylinder(img, depth, ids, u, cam, cylinders, light, hidx[i], tin[i], dx, dy, mix)
             else:
-                q = hidx[i]
-                tc = 0.5 * (t_in + t_out)
-                half = 0.5 * (t_out - t_in)
-                rxy, rz = ell[q, 3], ell[q, 4]
-                # Chord half-length in t units is `half`; the cross-section's vertical semi-axis follows
-                # from the circle: b/r = sqrt(1 - (half * dnorm / r)^2).
-                frac = min(1.0, half * dnorm / rxy)
-                B = rz * frac
-                m_lo, m_hi, ok = _ellipse_slopes(tc, half, ell[q, 2], B, h)
-                if not ok:
-                    continue
-                va = cy - fy * m_hi
-                vb = cy - fy * m_lo
-                for row in range(max(0, int(math.ceil(va))), min(H - 1, int(math.floor(vb))) + 1):
-                    m = (cy - row) / fy
-                    sh = 0.55 + 0.45 * (m - m_lo) / max(m_hi - m_lo, 1e-9)
-                    nz = 0.7 + 0.6 * _hash01(u + 7 * row, row * 3 + q, q)
-                    f = sh * nz
-                    _put(img, depth, ids, row, u, ell_col[q, 0] * f, ell_col[q, 1] * f, ell_col[q, 2] * f,
-                         t_in, eid[q], mix, haze[0], haze[1], haze[2])
+                _paint_canopy(img, depth, ids, u, cam, canopies, light, hidx[i], tin[i], tout[i], dnorm, mix)

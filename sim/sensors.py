@@ -505,40 +505,17 @@ class GroundCamera:
         cx, cy = self._level_c
         cam = xy + frames.rot2(yaw) @ np.array([self.mount.forward_m, self.mount.left_m])
         cyl, ell = s.cyl[ck], s.ell[ek]
-        raycast.render_columns(
-            img,
-            depth,
-            ids,
-            float(cam[0]),
-            float(cam[1]),
-            float(yaw),
-            self.mount.height_m,
-            self.K.fx,
-            self.K.fy,
-            cx,
-            cy,
-            np.ascontiguousarray(verts, np.float64),
-            new_start.astype(np.int64),
-            counts.astype(np.int64),
-            z0.astype(np.float64),
-            z1.astype(np.float64),
-            colour.astype(np.float64),
-            roof.astype(np.float64),
-            kind.astype(np.int64),
-            pid,
-            self._column_ranges(verts, new_start, counts, cam, yaw),
-            np.ascontiguousarray(cyl, np.float64),
-            s.cyl_colour[ck].astype(np.float64),
-            (1_000_000 + ck).astype(np.int64),
-            self._circle_ranges(cyl[:, :2], cyl[:, 2], cam, yaw),
-            np.ascontiguousarray(ell, np.float64),
-            self._canopy[ek].astype(np.float64),
-            (2_000_000 + ek).astype(np.int64),
-            self._circle_ranges(ell[:, :2], ell[:, 3], cam, yaw),
-            self.sun,
-            self._haze,
-            self.cond.haze_m,
-        )
+        camera = (float(cam[0]), float(cam[1]), float(yaw), float(self.mount.height_m), float(self.K.fx),
+                  float(self.K.fy), float(cx), float(cy))
+        prisms = (np.ascontiguousarray(verts, np.float64), new_start.astype(np.int64), counts.astype(np.int64),
+                  z0.astype(np.float64), z1.astype(np.float64), colour.astype(np.float64), roof.astype(np.float64),
+                  kind.astype(np.int64), pid.astype(np.int64), self._column_ranges(verts, new_start, counts, cam, yaw))
+        cylinders = (np.ascontiguousarray(cyl, np.float64), s.cyl_colour[ck].astype(np.float64),
+                     (1_000_000 + ck).astype(np.int64), self._circle_ranges(cyl[:, :2], cyl[:, 2], cam, yaw))
+        canopies = (np.ascontiguousarray(ell, np.float64), self._canopy[ek].astype(np.float64),
+                    (2_000_000 + ek).astype(np.int64), self._circle_ranges(ell[:, :2], ell[:, 3], cam, yaw))
+        light = (np.asarray(self.sun, np.float64), np.asarray(self._haze, np.float64), float(self.cond.haze_m))
+        raycast.render_columns(img, depth, ids, camera, prisms, cylinders, canopies, light)
 
     def _columns_of(self, pts, cam, yaw) -> np.ndarray:
         """Level-image column of world points [N, 2]; points behind (or beside) the camera get +-inf."""

@@ -5,6 +5,8 @@ import os
 import numpy as np
 import pytest
 
+from tests.worlds import SMALL, small_scenario_file
+
 os.environ.setdefault("CVLOOP_CACHE", os.path.join(os.path.dirname(__file__), "..", "cache", "tests"))
 
 
@@ -13,7 +15,13 @@ def small_world():
     """A 2 x 2 block urban grid (about 320 m across) built once per pytest process."""
     from sim.world import build_world
 
-    return build_world("grid:seed=5,blocks=2,block_m=100")
+    return build_world(SMALL)
+
+
+@pytest.fixture(scope="session")
+def small_scenario(tmp_path_factory):
+    """The default scenario on the small world: a scenario file's path."""
+    return small_scenario_file(tmp_path_factory.mktemp("scenario"))
 
 
 @pytest.fixture()

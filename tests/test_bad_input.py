@@ -15,8 +15,8 @@ import torch
 
 from benchmarks.cli import main
 from tests.osm_fixtures import write_small_town
+from tests.worlds import SMALL
 
-SMALL = "grid:seed=5,blocks=2,block_m=100"
 CKPT = "localizer/checkpoints/seed-cpu.pt"
 
 CASES = [

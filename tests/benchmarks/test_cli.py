@@ -9,8 +9,7 @@ import pytest
 
 from benchmarks.cli import main
 from tests.osm_fixtures import write_small_town
-
-SMALL = "grid:seed=5,blocks=2,block_m=100"
+from tests.worlds import SMALL
 
 
 def test_render_writes_ground_tile_frame_and_map(tmp_path):

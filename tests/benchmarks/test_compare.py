@@ -23,9 +23,9 @@ def test_the_driving_score_is_completion_times_the_penalties():
     assert driving_score(s) == pytest.approx(0.5 * 0.60 * 0.80 ** 2 * 0.50)
 
 
-def test_compare_reads_drift_and_run_folders_into_one_table(tmp_path, capsys):
+def test_compare_reads_drift_and_run_folders_into_one_table(tmp_path, capsys, small_scenario):
     drift = tmp_path / "drift"
-    assert main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", "odometry,oracle",
+    assert main(["drift", "--scenarios", small_scenario, "--odometry", "consumer", "--localizers", "odometry,oracle",
                  "--fusion", "filter", "--route-m", "120", "--seeds", "2", "--control", "closed", "--no-rrd",
                  "--quiet", "--out", str(drift)]) == 0
     out = tmp_path / "cmp"

@@ -10,8 +10,10 @@ from pathlib import Path
 
 from benchmarks.cli import main
 
-ARGS = ["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", "classical", "--fusion", "filter",
-        "--route-m", "120", "--seeds", "2", "--no-rrd", "--quiet"]
+
+def _args(scenario: str) -> list[str]:
+    return ["drift", "--scenarios", scenario, "--odometry", "consumer", "--localizers", "classical", "--fusion",
+            "filter", "--route-m", "120", "--seeds", "2", "--no-rrd", "--quiet"]
 
 
 def _without_timing(path: Path) -> dict:
@@ -20,11 +22,12 @@ def _without_timing(path: Path) -> dict:
     return doc
 
 
-def test_the_same_command_gives_the_same_results_in_two_processes_and_with_one_or_two_workers(tmp_path):
+def test_the_same_command_gives_the_same_results_in_two_processes_and_with_one_or_two_workers(tmp_path, small_scenario):
     """summary.json of every episode, less its ``timing`` block (wall-clock), is byte-identical."""
     a, b = tmp_path / "a", tmp_path / "b"
-    assert main([*ARGS, "--workers", "1", "--out", str(a)]) == 0
-    subprocess.run([sys.executable, "-m", "benchmarks.cli", *ARGS, "--workers", "2", "--out", str(b)], check=True,
+    args = _args(small_scenario)
+    assert main([*args, "--workers", "1", "--out", str(a)]) == 0
+    subprocess.run([sys.executable, "-m", "benchmarks.cli", *args, "--workers", "2", "--out", str(b)], check=True,
                    capture_output=True, timeout=600)
     rows = [json.loads((d / "drift.json").read_text())["rows"] for d in (a, b)]
     for r in rows[0] + rows[1]:
@@ -36,10 +39,10 @@ def test_the_same_command_gives_the_same_results_in_two_processes_and_with_one_o
         assert json.dumps(_without_timing(a / rel)) == json.dumps(_without_timing(b / rel))
 
 
-def test_sigterm_on_a_drift_writes_what_was_done_and_a_rerun_completes_it(tmp_path):
+def test_sigterm_on_a_drift_writes_what_was_done_and_a_rerun_completes_it(tmp_path, small_scenario):
     out = tmp_path / "d"
-    cmd = [sys.executable, "-m", "benchmarks.cli", *ARGS[:-4], "--seeds", "3", "--route-m", "200", "--no-rrd",
-           "--quiet", "--workers", "1", "--out", str(out)]
+    cmd = [sys.executable, "-m", "benchmarks.cli", *_args(small_scenario)[:-4], "--seeds", "3", "--route-m", "200",
+           "--no-rrd", "--quiet", "--workers", "1", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 600
     while not list(out.rglob("row.json")) and time.monotonic() < deadline:  # the first episode is done

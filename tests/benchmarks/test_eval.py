@@ -5,7 +5,7 @@ import json
 from benchmarks.cli import main
 from benchmarks.eval import QUERY_LOG
 from tests.benchmarks.test_plugins import _records, plugin  # noqa: F401  (the fixture)
-from tests.localizer.test_protocol import split_file  # noqa: F401  (the fixture)
+from tests.localizer.test_query_splits import split_file  # noqa: F401  (the fixture)
 
 
 def _errors(m: dict) -> dict:

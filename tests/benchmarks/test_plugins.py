@@ -10,8 +10,8 @@ import pytest
 from benchmarks.cli import main
 from errors import CvloopError
 from localizer.registry import make_localizer, plugin_kwargs
-from tests.benchmarks.test_run import SMALL
-from tests.localizer.test_protocol import split_file  # noqa: F401  (the fixture)
+from tests.localizer.test_query_splits import split_file  # noqa: F401  (the fixture)
+from tests.worlds import SMALL
 
 # A localizer that lives outside the package: it answers its prior moved ``offset_m`` east and, on every
 # query, writes down every field name it was handed and every number in it (images aside), so that the
@@ -186,7 +186,7 @@ def test_a_plugin_localizer_runs_and_never_sees_the_truth(plugin, tmp_path):
     assert summary["fixes"]["accepted"] == summary["fixes"]["attempted"]
 
 
-def test_a_plugin_in_eval_and_in_a_two_worker_drift(plugin, tmp_path, split_file):  # noqa: F811
+def test_a_plugin_in_eval_and_in_a_two_worker_drift(plugin, tmp_path, split_file, small_scenario):  # noqa: F811
     spec = f"snoop_loc:make?log={plugin}"
     assert main(["eval", "--localizer", spec, "--split", str(split_file), "--quiet", "--out", str(tmp_path / "e")]) == 0
     m = json.loads((tmp_path / "e" / "metrics.json").read_text())
@@ -199,7 +199,7 @@ def test_a_plugin_in_eval_and_in_a_two_worker_drift(plugin, tmp_path, split_file
             [
                 "drift",
                 "--scenarios",
-                "default",
+                small_scenario,
                 "--odometry",
                 "consumer",
                 "--localizers",
@@ -291,16 +291,17 @@ def test_a_malformed_fix_ends_the_run_with_one_line_and_keeps_what_it_had(plugin
     assert summary["complete"] is False and message in summary["error"]
 
 
-def _drift(spec: str, out, *extra: str) -> int:
-    return main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", spec, "--fusion",
+def _drift(scenario: str, spec: str, out, *extra: str) -> int:
+    return main(["drift", "--scenarios", scenario, "--odometry", "consumer", "--localizers", spec, "--fusion",
                  "filter", "--route-m", "100", "--no-rrd", "--quiet", "--out", str(out), *extra])
 
 
-def test_a_worker_that_dies_fails_its_episode_alone_and_a_rerun_runs_only_what_is_missing(plugin, tmp_path, capsys):
+def test_a_worker_that_dies_fails_its_episode_alone_and_a_rerun_runs_only_what_is_missing(plugin, tmp_path, capsys,
+                                                                                           small_scenario):
     flag = tmp_path / "died"
     spec = f"snoop_loc:dies_once?flag={flag}"
     out = tmp_path / "drift"
-    assert _drift(spec, out, "--seeds", "3", "--workers", "2") == 1
+    assert _drift(small_scenario, spec, out, "--seeds", "3", "--workers", "2") == 1
     doc = json.loads((out / "drift.json").read_text())
     rows = doc["rows"]
     assert doc["complete"] and doc["tasks"] == doc["done"] == 3 and doc["failed"] == 1 and flag.exists()
@@ -311,7 +312,7 @@ def test_a_worker_that_dies_fails_its_episode_alone_and_a_rerun_runs_only_what_i
     assert "1 of 3 episodes failed" in table and "killed by SIGKILL" in table
     capsys.readouterr()
     # The same command again: the two finished episodes are read back, the failed one runs (and now passes).
-    assert main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", spec, "--fusion",
+    assert main(["drift", "--scenarios", small_scenario, "--odometry", "consumer", "--localizers", spec, "--fusion",
                  "filter", "--route-m", "100", "--no-rrd", "--out", str(out), "--seeds", "3", "--workers", "2"]) == 0
     assert "2 of 3 tasks read back from an earlier run" in capsys.readouterr().out
     again = json.loads((out / "drift.json").read_text())["rows"]
@@ -319,10 +320,10 @@ def test_a_worker_that_dies_fails_its_episode_alone_and_a_rerun_runs_only_what_i
     assert [r for r in again if r["seed"] != dead[0]["seed"]] == [r for r in rows if r["complete"]]
 
 
-def test_a_plugin_localizer_in_a_drift_on_a_local_ray_instance(plugin, tmp_path):
+def test_a_plugin_localizer_in_a_drift_on_a_local_ray_instance(plugin, tmp_path, small_scenario):
     pytest.importorskip("ray")
     out = tmp_path / "drift"
-    assert _drift(f"snoop_loc:make?log={plugin}", out, "--seeds", "2", "--ray", "local") == 0
+    assert _drift(small_scenario, f"snoop_loc:make?log={plugin}", out, "--seeds", "2", "--ray", "local") == 0
     rows = json.loads((out / "drift.json").read_text())["rows"]
     assert len(rows) == 2 and all(r["complete"] for r in rows)
     import os

@@ -1,4 +1,4 @@
-"""`cvloop run`, its files and recording, incomplete runs, bad input; `cvloop regress`."""
+"""`cvloop run`, its files and recording, incomplete runs, bad input."""
 
 import json
 import math
@@ -10,8 +10,7 @@ from benchmarks.cli import main
 from benchmarks.rrlog import read_scalars
 from benchmarks.run import run_episode
 from localizer.base import Fix, Privileged, Query
-
-SMALL = "grid:seed=5,blocks=2,block_m=100"
+from tests.worlds import SMALL, small
 
 
 class LeftOfTruth(Privileged):
@@ -25,9 +24,9 @@ class LeftOfTruth(Privileged):
 
 
 def test_a_pure_lateral_offset_is_lateral_in_the_summary(tmp_path):
-    s = run_episode("default", LeftOfTruth(), seed=2, out=tmp_path, progress=False, world=SMALL,
-                    overrides={"route": {"length_m": 300.0}, "odometry": {"preset": "perfect"},
-                               "localization": {"every_m": 3.0, "fusion": "replace"}})
+    sc = small(route={"length_m": 300.0}, odometry={"preset": "perfect"},
+               localization={"every_m": 3.0, "fusion": "replace"})
+    s = run_episode(sc, LeftOfTruth(), seed=2, out=tmp_path, progress=False)
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["errors"]["lateral_m"]["median"] == pytest.approx(2.0, abs=0.1)
     assert saved["errors"]["longitudinal_m"]["median"] < 0.2
@@ -152,58 +151,6 @@ def test_run_corrupt_scenario_and_unwritable_output(tmp_path, capsys):
     assert "cannot write to output folder" in capsys.readouterr().err
 
 
-def _baseline(tmp_path, value):
-    b = {
-        "config": {"scenario": "default", "world": SMALL, "route_m": 200.0, "seed": 0, "localizers": ["odometry"]},
-        "metrics": {"odometry.position_median_m": {"value": value, "better": "lower", "abs": 0.01, "rel": 0.0}},
-    }
-    p = tmp_path / f"baseline-{value}.json"
-    p.write_text(json.dumps(b))
-    return p
-
-
-def test_regress_fails_when_a_metric_gets_worse(tmp_path, capsys):
-    assert main(["regress", "--quiet", "--baseline", str(_baseline(tmp_path, 0.0))]) == 1
-    out = capsys.readouterr().out
-    assert "odometry.position_median_m" in out and "REGRESSED" in out
-    assert main(["regress", "--quiet", "--baseline", str(_baseline(tmp_path, 1e6))]) == 0
-    assert "0 regressed" in capsys.readouterr().out
-
-
-def test_regress_measures_the_same_over_worker_processes():
-    from benchmarks.regress import measure
-
-    config = {
-        "scenario": "default",
-        "world": SMALL,
-        "route_m": 150.0,
-        "seed": 0,
-        "localizers": ["odometry+replace", "classical+filter"],
-    }
-    serial = measure(config)
-    assert set(serial) == {
-        f"{n}.{k}"
-        for n in config["localizers"]
-        for k in (
-            "position_median_m",
-            "position_p95_m",
-            "lateral_median_m",
-            "longitudinal_median_m",
-            "heading_median_deg",
-            "accepted_fixes",
-        )
-    }
-    assert serial["classical+filter.accepted_fixes"] > 0
-    assert measure(config, workers=2) == serial
-
-
-def test_regress_bad_baseline(tmp_path, capsys):
-    p = tmp_path / "b.json"
-    p.write_text("{}")
-    assert main(["regress", "--baseline", str(p)]) == 2
-    assert "not a regress baseline" in capsys.readouterr().err
-
-
 class RecordsRanges(LeftOfTruth):
     """LeftOfTruth that keeps the heading range each query states."""
 
@@ -218,54 +165,28 @@ class RecordsRanges(LeftOfTruth):
 @pytest.mark.parametrize("fusion, stated", [("filter", 2.0), ("replace", 20.0)])
 def test_each_fix_is_told_the_heading_range_of_the_fusion_that_holds_the_prior(fusion, stated):
     loc = RecordsRanges()
-    run_episode(
-        "default",
-        loc,
-        seed=1,
-        out=None,
-        progress=False,
-        world=SMALL,
-        overrides={
-            "route": {"length_m": 60.0},
-            "localization": {"fusion": fusion},
-            "prior": {"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 2.0},
-        },
-    )
+    sc = small(route={"length_m": 60.0}, localization={"fusion": fusion},
+               prior={"rotation_noise_deg": 20.0, "filter_rotation_noise_deg": 2.0})
+    run_episode(sc, loc, seed=1, out=None, progress=False)
     assert loc.ranges and set(loc.ranges) == {stated}
-
-
-def test_regress_rows_name_a_localizer_and_a_fusion():
-    from benchmarks.regress import split_name
-
-    assert split_name("classical+filter") == ("classical", "filter")
-    assert split_name("seed+classical+filter") == ("seed+classical", "filter")
-    assert split_name("seed+classical") == ("seed+classical", "")
-    assert split_name("odometry") == ("odometry", "")
 
 
 def test_an_episode_on_the_process_s_kept_scene_equals_one_on_a_fresh_build():
     from sim import loop
 
-    ov = {"route": {"length_m": 120.0}, "localization": {"fusion": "filter"}}
+    sc = small(route={"length_m": 120.0}, localization={"fusion": "filter"})
     loop._SCENE.clear()
-    fresh = run_episode("default", "classical", seed=1, out=None, progress=False, world=SMALL, overrides=ov)
+    fresh = run_episode(sc, "classical", seed=1, out=None, progress=False)
     kept = loop._SCENE[next(iter(loop._SCENE))]
     # Another episode on the same scene renders and localizes on it first, then the first again.
-    run_episode("default", "classical", seed=4, out=None, progress=False, world=SMALL, overrides=ov)
+    run_episode(sc, "classical", seed=4, out=None, progress=False)
     assert loop._SCENE[next(iter(loop._SCENE))] is kept
-    again = run_episode("default", "classical", seed=1, out=None, progress=False, world=SMALL, overrides=ov)
+    again = run_episode(sc, "classical", seed=1, out=None, progress=False)
     assert again["fixes"]["accepted"] == fresh["fixes"]["accepted"] > 5
     assert again["errors"] == fresh["errors"]
     # A different scene replaces the kept one.
-    run_episode(
-        "default",
-        "odometry",
-        seed=1,
-        out=None,
-        progress=False,
-        world="grid:seed=6,blocks=2,block_m=100",
-        overrides={"route": {"length_m": 50.0}},
-    )
+    other = sc.with_world("grid:seed=6,blocks=2,block_m=100").replace(route={"length_m": 50.0})
+    run_episode(other, "odometry", seed=1, out=None, progress=False)
     assert len(loop._SCENE) == 1 and loop._SCENE[next(iter(loop._SCENE))] is not kept
 
 

@@ -10,9 +10,9 @@ from benchmarks.cli import main
 from benchmarks.drift import control_table, tasks_for
 from benchmarks.replay import load_log
 from benchmarks.sweep import PAPER, prior_widths, redraw_priors
-from localizer.protocol import load_split
+from localizer.query_splits import load_split
 from tests.benchmarks.test_plugins import plugin  # noqa: F401  (the fixture)
-from tests.localizer.test_protocol import split_file  # noqa: F401  (the fixture)
+from tests.localizer.test_query_splits import split_file  # noqa: F401  (the fixture)
 
 
 def test_priors_are_redrawn_within_the_widths_and_deterministically():

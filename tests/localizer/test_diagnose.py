@@ -72,6 +72,12 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert good["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
     # An untrained optimizer outputs zero: its heading is the prior's.
     assert good["optimizer"]["heading_within_1deg"] == good["optimizer"]["prior_heading_within_1deg"]
+    # Gauss-Newton on those fixed features, from priors near the truth (both over 1 deg off with this seed),
+    # reaches it at the fine level; the shares are shares.
+    gn = diagnose(_matched(), [b], seed=3)["image_gauss_newton"]
+    assert set(gn) == {"+-2deg", "+-5deg", "+-10deg"}
+    assert gn["+-2deg"]["prior_within_1deg"] == 0.0 and gn["+-2deg"]["level_2_within_1deg"] == 1.0
+    assert all(0.0 <= v <= 1.0 for r in gn.values() for v in r.values())
     random = diagnose(SeedModel(CPU).eval(), [b])
     assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
     assert random["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0

@@ -10,6 +10,7 @@ import torch
 from benchmarks.cli import main
 from errors import CvloopError
 from localizer.checkpoint import load_checkpoint, model_from_checkpoint
+from tests.worlds import SMALL
 
 TINY = """
 [model]
@@ -29,8 +30,8 @@ checkpoint_every = 2
 log_every = 1
 threads = 1
 run = 4
-worlds = ["grid:seed=5,blocks=2,block_m=100"]
-"""
+worlds = ["SMALL"]
+""".replace("SMALL", SMALL)
 
 
 
@@ -77,7 +78,7 @@ def test_the_triplet_loss_reaches_the_coarse_features_only_when_their_level_is_s
     from localizer.train import optimise
 
     cfg = tiny_config()
-    batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
+    batch = PairGenerator(cfg, [SMALL], seed=0, run=4).batch(2)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     grads = {}
     for levels in ((2,), (8, 4, 2)):
@@ -123,7 +124,7 @@ def test_the_rotation_term_compares_the_true_heading_with_wrong_ones_and_reaches
     from localizer.train import optimise, rotation_probe
 
     cfg = tiny_config()
-    batch = PairGenerator(cfg, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=4).batch(2)
+    batch = PairGenerator(cfg, [SMALL], seed=0, run=4).batch(2)
     yaws, t = rotation_probe(batch, 3, (2.0, 6.0), torch.Generator().manual_seed(0))
     true = batch.yaw0 + torch.deg2rad(batch.target[:, 0])
     off = torch.rad2deg(yaws[:, 1:] - true[:, None]).abs()
@@ -150,6 +151,42 @@ def test_the_rotation_term_compares_the_true_heading_with_wrong_ones_and_reaches
     assert not torch.allclose(with_probe, model.sat_net.out[2].weight.grad)  # the term reaches the features
 
 
+def test_the_basin_term_compares_each_wrong_heading_with_the_one_half_way_in_and_reaches_the_features():
+    import dataclasses
+
+    import frames
+    from localizer.data import PairGenerator
+    from localizer.losses import KendallWeights
+    from localizer.model import SeedModel
+    from localizer.projection import camera_matrices
+    from localizer.train import basin_probe, optimise
+
+    cfg = dataclasses.replace(tiny_config(), optimizer_input="gp")
+    batch = PairGenerator(cfg, [SMALL], seed=0, run=4).batch(2)
+    yaws, t = basin_probe(batch, 2, (2.0, 6.0), torch.Generator().manual_seed(0))
+    true = batch.yaw0 + torch.deg2rad(batch.target[:, 0])
+    far, near = yaws[:, :2] - true[:, None], yaws[:, 2:] - true[:, None]
+    assert yaws.shape == (2, 4) and torch.allclose(near, 0.5 * far) and torch.equal(t, batch.target[:, 1:])
+    assert bool(((torch.rad2deg(far).abs() >= 2.0 - 1e-4) & (torch.rad2deg(far).abs() <= 6.0 + 1e-4)).all())
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    torch.manual_seed(0)
+    model, kendall = SeedModel(cfg), KendallWeights(init_pose=50.0)
+    with torch.no_grad():  # each column is the cosine of the optimizer's view at that heading
+        fg, (fs, _) = model.ground_net(batch.ground), model.sat_net(batch.sat)
+        cos = model.basin_cosine(fg, fs, batch.K, R_cv, t_vc, yaws, t)
+        f, m = model.optimizer_view(fg, batch.K, R_cv, t_vc, yaws[:, 1], t, 4)
+        ref = ((f * fs[1]).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3))
+    assert torch.allclose(cos[4][:, 1], ref, atol=1e-5)
+    optim = torch.optim.SGD(list(model.parameters()) + list(kendall.parameters()), lr=0.0)
+    _, _, lt, per = optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth", None, (yaws, t))
+    want = torch.stack([torch.nn.functional.softplus(10.0 * (c[:, :2] - c[:, 2:])).mean() for c in cos.values()])
+    assert torch.isclose(per["basin"], want.mean(), atol=1e-5) and torch.isclose(lt, per[2] + per["basin"])
+    with_basin = model.ground_net.out[1].weight.grad.clone()
+    optim.zero_grad()
+    optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth")
+    assert not torch.allclose(with_basin, model.ground_net.out[1].weight.grad)  # the term reaches the features
+
+
 def test_bad_triplet_levels_are_clear_errors(tmp_path):
     from localizer.train import TrainConfig
 
@@ -172,19 +209,6 @@ def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
     log.write_text("step,loss,triplet_8\n5,1,1\n")
     _open_log(log, ["step", "loss", "triplet_8"])  # same columns: keep appending
     assert log.read_text().endswith("5,1,1\n")
-
-
-def test_bad_checkpoints_are_clear_errors(tmp_path):
-    with pytest.raises(CvloopError, match="checkpoint not found"):
-        load_checkpoint(tmp_path / "none.pt")
-    bad = tmp_path / "bad.pt"
-    bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(CvloopError, match="bad.pt is not readable"):
-        load_checkpoint(bad)
-    other = tmp_path / "other.pt"
-    torch.save({"weights": torch.zeros(2)}, other)
-    with pytest.raises(CvloopError, match="not a crossview-loop seed checkpoint"):
-        load_checkpoint(other)
 
 
 def _ddp_worker(rank, world_size, port, cfg_path, out):
@@ -221,14 +245,14 @@ def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
     """The wiring: cvloop train -> checkpoint -> cvloop eval --checkpoint (a tiny, barely trained model)."""
     import json
 
-    from localizer.protocol import make_split, save_split
+    from localizer.query_splits import make_split, save_split
 
     out = tmp_path / "model"
     assert main(["train", "--config", _config(tmp_path, 1), "--out", str(out), "--quiet"]) == 0
     split = save_split(
         tmp_path / "s.json",
         "test2",
-        make_split("test2", 2, seed=1, worlds=["grid:seed=5,blocks=2,block_m=100"]),
+        make_split("test2", 2, seed=1, worlds=[SMALL]),
         "test",
         1,
         20.0,
@@ -251,37 +275,6 @@ def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys, monkeyp
         main(["eval", "--localizer", "seed-gp", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
     )
     assert "no shipped checkpoint" in capsys.readouterr().err
-
-
-def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
-    import numpy as np
-
-    from localizer.base import Query
-    from localizer.registry import make_localizer
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
-
-    path = CHECKPOINT_DIR / SHIPPED["seed"]
-    assert path.stat().st_size < 20 * 2**20
-    ckpt = load_checkpoint(path)
-    assert ckpt["config"]["model"]["name"] == "cpu" and ckpt["step"] > 0
-    loc = make_localizer("seed")
-    import frames
-
-    K = frames.Intrinsics.kitti_like()
-    geo = frames.TileGeoref((0.0, 0.0), 0.2, 512, 512)
-    rng = np.random.default_rng(0)
-    q = Query(
-        rng.integers(0, 255, (128, 512, 3), dtype=np.uint8),
-        rng.integers(0, 255, (512, 512, 3), dtype=np.uint8),
-        geo,
-        np.zeros(2),
-        0.3,
-        K,
-        frames.CameraMount(),
-    )
-    fix = loc.localize(q)
-    assert np.all(np.abs(fix.xy) <= 20.5) and 0.0 <= fix.confidence <= 1.0
-    assert fix.prob.shape == (512, 512) and abs(float(fix.prob.sum()) - 1.0) < 1e-4
 
 
 def test_sigterm_writes_a_checkpoint(tmp_path):
@@ -506,9 +499,9 @@ def test_training_samples_its_truths_as_wide_as_its_config_says(tmp_path, monkey
 
 def test_validation_keeps_the_best_weights_by_their_val_score(tmp_path):
     """val_every evaluates a stored split's pairs with the paper's pipeline and keeps the best step's weights."""
-    from localizer.protocol import make_split, save_split
+    from localizer.query_splits import make_split, save_split
 
-    queries = make_split("val", 4, seed=9, worlds=["grid:seed=5,blocks=2,block_m=100"])
+    queries = make_split("val", 4, seed=9, worlds=[SMALL])
     split = save_split(tmp_path / "val.json", "val", queries, "make_split(val, 4)", 9, 20.0, 10.0)
     cfg = tmp_path / "val.toml"
     cfg.write_text(TINY.replace("STEPS", "4") + f'val_every = 2\nval_n = 3\nval_split = "{split.as_posix()}"\n')

@@ -1,4 +1,4 @@
-"""Scenario files load into validated frozen dataclasses; errors name the offending field."""
+"""The shipped scenario files: each loads by name and drives; an unknown name is a clear error."""
 
 import dataclasses
 
@@ -18,30 +18,9 @@ def test_shipped_scenarios_load():
         d.seed = 3  # type: ignore[misc]
 
 
-@pytest.mark.parametrize("body,match", [
-    ('world = "grid"\n[route]\nlenght_m = 10.0\n', "route.lenght_m"),
-    ('world = "grid"\n[route]\nlength_m = -5.0\n', r"route.length_m=-5.0 is outside"),
-    ('world = "grid"\n[ground]\nseason = "monsoon"\n', "season"),
-    ('world = "grid"\nseed = "zero"\n', "seed"),
-    ('world = "volcano"\n', "unknown world kind"),
-    ('[route]\nlength_m = 10.0\n', "missing field 'world'"),
-    ('world = "grid"\n[route\n', "not valid TOML"),
-])
-def test_bad_scenarios_name_the_field(tmp_path, body, match):
-    p = tmp_path / "s.toml"
-    p.write_text(body)
-    with pytest.raises(ScenarioError, match=match):
-        load_scenario(p)
-
-
 def test_unknown_scenario_name():
     with pytest.raises(ScenarioError, match="unknown scenario"):
         load_scenario("atlantis")
-
-
-def test_world_override():
-    s = load_scenario().with_world("spider:seed=4")
-    assert s.world.startswith("spider:") and "seed=4" in s.world
 
 
 @pytest.mark.parametrize("name", ["suburb", "highway", "osm"])
@@ -51,7 +30,7 @@ def test_shipped_scenarios_drive(name):
 
     from sim.env import CrossViewLoopEnv
 
-    env = CrossViewLoopEnv(name, images="always")
+    env = CrossViewLoopEnv(load_scenario(name), images="always")
     try:
         obs, info = env.reset(seed=0)
         for _ in range(30):

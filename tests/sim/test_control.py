@@ -8,8 +8,7 @@ from benchmarks.run import run_episode
 from scenarios import load_scenario
 from sim.control import RouteFollower, on_road, route_lane_pieces
 from sim.traffic import plan_route
-
-SMALL = "grid:seed=5,blocks=2,block_m=100"
+from tests.worlds import SMALL
 
 
 def _closed(length_m=500.0, **loc):
@@ -107,14 +106,14 @@ def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leave
         def localize_with_truth(self, q, truth):
             return Fix(np.asarray(truth.xy, float), float(truth.yaw_rad), 1.0)
 
-    good = run_episode(_closed(), Truth(), seed=1, world=SMALL, progress=False)
+    good = run_episode(_closed().with_world(SMALL), Truth(), seed=1, progress=False)
     assert good["complete"] and good["control_mode"] == "closed"
     assert not good["control"]["off_road"]
     assert good["distance_m"] > 480.0
     assert good["control"]["lane_offset_m"]["p95"] < 0.7
     poor = load_scenario("default").replace(route={"length_m": 500.0}, control={"mode": "closed"},
                                             odometry={"preset": "poor"})
-    lost = run_episode(poor, "odometry", seed=1, world=SMALL, progress=False)
+    lost = run_episode(poor.with_world(SMALL), "odometry", seed=1, progress=False)
     assert lost["control"]["off_road"]  # terminated: the episode ends where the ego left the road
     assert lost["distance_m"] < 0.8 * good["distance_m"]
     c = lost["control"]
@@ -127,7 +126,7 @@ def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leave
     assert 0.0 < first["distance_m"] <= first["until_m"] <= lost["distance_m"]
     assert np.hypot(first["longitudinal_m"], first["lateral_m"]) > 0.3  # odometry alone: the estimate was off
     assert len(good["control"]["departures"]) == good["control"]["lane_departures"]
-    from benchmarks.run import report  # report.md lists them, one row each
+    from benchmarks.outputs import report  # report.md lists them, one row each
 
     rows = [ln for ln in report(lost).splitlines() if ln.startswith("| ") and ln.split("|")[1].strip().endswith(" m")
             and "began" not in ln]
@@ -137,7 +136,7 @@ def test_closed_control_with_the_truth_drives_the_route_and_odometry_alone_leave
 def test_sumo_ego_follows_the_true_pose_in_closed_mode():
     from sim.env import CrossViewLoopEnv
 
-    env = CrossViewLoopEnv(_closed(300.0), world=SMALL, images="on_fix")
+    env = CrossViewLoopEnv(_closed(300.0).with_world(SMALL), images="on_fix")
     try:
         env.reset(seed=4)
         for _ in range(60):
@@ -152,7 +151,7 @@ def test_sumo_ego_follows_the_true_pose_in_closed_mode():
 def test_closed_control_run_records_the_lane_offset_in_rerun(tmp_path):
     from benchmarks.rrlog import read_scalars
 
-    s = run_episode(_closed(150.0, fusion="filter", particles=200), "oracle", seed=2, world=SMALL, out=tmp_path,
+    s = run_episode(_closed(150.0, fusion="filter", particles=200).with_world(SMALL), "oracle", seed=2, out=tmp_path,
                     progress=False)
     series = read_scalars(tmp_path / "run.rrd")
     assert len(series["/control/lane_offset_m"]) > 50

@@ -9,16 +9,18 @@ from gymnasium.utils.env_checker import check_env
 
 import frames
 import sim  # noqa: F401  (registers CrossViewLoop-v0)
+from scenarios import load_scenario
 from sim.env import CrossViewLoopEnv
+from tests.worlds import SMALL
 
-SMALL = "grid:seed=5,blocks=2,block_m=100"
 # The "replace" fusion (its action is the fix itself); the filter env is tested in test_fusion.py.
-SHORT = {"route": {"length_m": 250.0}, "localization": {"every_m": 5.0, "fusion": "replace"}}
+SHORT = load_scenario("default").with_world(SMALL).replace(route={"length_m": 250.0},
+                                                           localization={"every_m": 5.0, "fusion": "replace"})
 
 
 @pytest.fixture(scope="module")
 def env():
-    e = CrossViewLoopEnv("default", world=SMALL, overrides=SHORT)
+    e = CrossViewLoopEnv(SHORT)
     yield e
     e.close()
 
@@ -42,10 +44,10 @@ def _rollout(env, seed, n=40):
 
 
 def test_two_envs_with_one_seed_give_identical_rollouts():
-    a = CrossViewLoopEnv("default", world=SMALL, overrides=SHORT)
+    a = CrossViewLoopEnv(SHORT)
     ra = _rollout(a, 11)
     a.close()  # libsumo: one simulation per process, so the two envs run one after the other
-    b = CrossViewLoopEnv("default", world=SMALL, overrides=SHORT)
+    b = CrossViewLoopEnv(SHORT)
     rb = _rollout(b, 11)
     rc = _rollout(b, 12)
     b.close()
@@ -54,8 +56,7 @@ def test_two_envs_with_one_seed_give_identical_rollouts():
 
 
 def test_async_vector_env_runs_one_sumo_per_process():
-    envs = gym.make_vec("CrossViewLoop-v0", num_envs=2, vectorization_mode="async",
-                        world=SMALL, overrides=SHORT, images="on_fix")
+    envs = gym.make_vec("CrossViewLoop-v0", num_envs=2, vectorization_mode="async", scenario=SHORT, images="on_fix")
     try:
         obs, infos = envs.reset(seed=[1, 2])
         for _ in range(20):
@@ -120,7 +121,7 @@ def test_the_tile_is_centred_on_a_world_grid_near_the_prior(env):
         assert np.allclose(c / step, np.round(c / step), atol=1e-6) and np.abs(c - prior).max() <= step / 2 + 1e-6
         assert np.array_equal(tile, env.core.satellite.tile(c, tile.shape[0], geo.m_per_px)[0])
     env.close()  # one libsumo per process; the fixture's next reset starts its own again
-    e = CrossViewLoopEnv("default", world=SMALL, overrides={**SHORT, "sensors": {"tile_snap_m": 0.0}})
+    e = CrossViewLoopEnv(SHORT.replace(sensors={"tile_snap_m": 0.0}))
     try:
         assert all(np.allclose(geo.center_xy, prior) for prior, geo, _ in _fix_tiles(e, 5))
     finally:

@@ -7,9 +7,11 @@ from gymnasium.utils.env_checker import check_env
 
 import frames
 from interfaces import Fix, Pose
+from scenarios import load_scenario
 from sim.env import CrossViewLoopEnv
 from sim.fusion import FilterParams, ParticleFilter, Replace
 from sim.odometry import PRESETS, OdometrySensor, true_motion
+from tests.worlds import SMALL
 
 DT = 0.1
 
@@ -215,14 +217,8 @@ def test_a_fix_that_states_its_maps_smoothing_is_smoothed_by_it():
 
 
 def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
-    env = CrossViewLoopEnv(
-        "default",
-        world="grid:seed=5,blocks=2,block_m=100",
-        overrides={
-            "route": {"length_m": 200.0},
-            "localization": {"every_m": 5.0, "fusion": "filter", "particles": 200},
-        },
-    )
+    env = CrossViewLoopEnv(load_scenario("default").with_world(SMALL).replace(
+        route={"length_m": 200.0}, localization={"every_m": 5.0, "fusion": "filter", "particles": 200}))
     try:
         check_env(env, skip_render_check=True)
         obs, info = env.reset(seed=3)
@@ -254,15 +250,10 @@ def test_filter_env_takes_a_map_in_its_action_and_passes_the_checker():
 def test_the_filter_weighs_fixes_that_replace_would_reject():
     counts = {}
     for fusion in ("replace", "filter"):
-        env = CrossViewLoopEnv(
-            "default",
-            world="grid:seed=5,blocks=2,block_m=100",
-            images="on_fix",
-            overrides={
-                "route": {"length_m": 150.0},
-                "localization": {"every_m": 10.0, "fusion": fusion, "particles": 100, "confidence_threshold": 0.2},
-            },
-        )
+        sc = load_scenario("default").with_world(SMALL).replace(
+            route={"length_m": 150.0},
+            localization={"every_m": 10.0, "fusion": fusion, "particles": 100, "confidence_threshold": 0.2})
+        env = CrossViewLoopEnv(sc, images="on_fix")
         try:
             obs, info = env.reset(seed=1)
             for _ in range(300):

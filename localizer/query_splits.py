@@ -154,14 +154,14 @@ def load_split(split_or_path: str) -> dict:
         doc = json.loads(path.read_text())
         doc["queries"] = [QuerySpec(**q) for q in doc["queries"]]
     except FileNotFoundError:
-        raise CvloopError(f"split file not found: {path} (make it with `python -m localizer.protocol`)") from None
+        raise CvloopError(f"split file not found: {path} (make it with `python -m localizer.query_splits`)") from None
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise CvloopError(f"{path} is not a split file ({exc})") from None
     return doc
 
 
 def main(argv=None) -> int:
-    """``python -m localizer.protocol --split test1 --n 1000``: write a split file."""
+    """``python -m localizer.query_splits --split test1 --n 1000``: write a split file."""
     import argparse
     import sys
 
@@ -192,7 +192,7 @@ def main(argv=None) -> int:
     queries = make_split(args.split, args.n, seed, args.shift_m, args.rot_deg, worlds=worlds,
                          junction_share=args.junction_share)
     out = Path(args.out) if args.out else SPLIT_DIR / f"{args.split}.json"
-    command = "python -m localizer.protocol " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m localizer.query_splits " + " ".join(sys.argv[1:] if argv is None else argv)
     print(save_split(out, args.split, queries, command, seed, args.shift_m, args.rot_deg))
     return 0
 

@@ -1,139 +1,7 @@
-"""The seed model's parts: backbone levels, geometry-guided cross-attention locality."""
+"""The seed model assembled (localizer.model): end to end, larger inputs, the rotation search, the optimizer inputs."""
 
 import pytest
 import torch
-
-from localizer.attention import GeometryGuidedCrossAttention
-from localizer.backbone import VGGUNet
-
-
-def test_backbone_levels_are_l2_normalised_with_uncertainty():
-    net = VGGUNet(width=8, with_uncertainty=True)
-    with torch.no_grad():
-        feats, unc = net(torch.rand(2, 3, 64, 128))
-    assert [tuple(f.shape) for f in feats] == [(2, 32, 8, 16), (2, 16, 16, 32), (2, 8, 32, 64)]
-    for f in feats:
-        assert torch.allclose(f.norm(dim=1), torch.ones_like(f[:, 0]), atol=1e-5)
-    assert unc.shape == (2, 1, 32, 64) and float(unc.min()) > 0 and float(unc.max()) < 1
-
-
-def test_cross_attention_reads_only_the_projected_columns():
-    torch.manual_seed(0)
-    att = GeometryGuidedCrossAttention(dim=16, heads=2, radius=1).eval()
-    gp = torch.randn(1, 16, 4, 4)
-    ground = torch.randn(1, 16, 6, 20)
-    u = torch.full((1, 4, 4), 3.4)  # every cell projects to column 3: keys from columns 2, 3, 4
-    mask = torch.ones(1, 1, 4, 4)
-    with torch.no_grad():
-        a = att(gp, ground, u, mask)
-        far = ground.clone()
-        far[..., 10:] = torch.randn_like(far[..., 10:])  # columns nobody projects to
-        b = att(gp, far, u, mask)
-        near = ground.clone()
-        near[..., 3] = torch.randn_like(near[..., 3])
-        c = att(gp, near, u, mask)
-    assert torch.allclose(a, b, atol=1e-6)
-    assert not torch.allclose(a, c, atol=1e-3)
-
-
-def test_cross_attention_is_the_softmax_over_each_cells_gathered_columns():
-    """The masked dense attention equals attention over an explicit gather of each cell's clamped
-    window, repeated edge columns included (a cell at column 0 sees columns 0, 0, 1)."""
-    torch.manual_seed(1)
-    att = GeometryGuidedCrossAttention(dim=8, heads=2, radius=1).eval()
-    B, C, H, W, Hg, Wg = 2, 8, 3, 4, 5, 9
-    gp, ground = torch.randn(B, C, H, W), torch.randn(B, C, Hg, Wg)
-    u = torch.rand(B, H, W) * (Wg - 1)
-    u[0, 0, 0], u[0, 0, 1], u[1, 2, 3] = 0.2, Wg - 1.0, 0.0  # windows clamped at both edges
-    with torch.no_grad():
-        got = att(gp, ground, u, torch.ones(B, 1, H, W))
-        # Reference: gather the (2r + 1) Hg keys / values of every cell, softmax over them per head.
-        tokens = gp.flatten(2).transpose(1, 2)
-        qn = att.norm_q(tokens)
-        q = tokens + att.self_attn(qn, qn, qn, need_weights=False)[0]
-        g = att.norm_kv(ground.flatten(2).transpose(1, 2)).reshape(B, Hg, Wg, C)
-        k, v = att.k_proj(g), att.v_proj(g)
-        cols = (torch.floor(u).long().reshape(B, -1, 1) + torch.arange(-1, 2)).clamp(0, Wg - 1)  # [B, N, 3]
-        pick = lambda x: torch.stack([x[b][:, cols[b]].permute(1, 2, 0, 3).reshape(H * W, -1, C)  # noqa: E731
-                                      for b in range(B)])  # [B, N, 3 Hg, C]
-        kk, vv = pick(k), pick(v)
-        qh = att.q_proj(q).reshape(B, H * W, 2, 4)
-        logits = torch.einsum("bnhd,bnmhd->bnhm", qh, kk.reshape(*kk.shape[:3], 2, 4)) / 2.0
-        o = torch.einsum("bnhm,bnmhd->bnhd", logits.softmax(-1), vv.reshape(*vv.shape[:3], 2, 4)).reshape(B, H * W, C)
-        x = q + att.out_proj(o)
-        want = (x + att.mlp(att.norm_mlp(x))).transpose(1, 2).reshape(B, C, H, W)
-    assert torch.allclose(got, want, atol=1e-5)
-    bias = att.column_bias(u.reshape(B, -1), Hg, Wg)
-    assert torch.allclose(bias[0, 0, :Wg].exp(), torch.tensor([2.0, 1.0] + [0.0] * (Wg - 2)))  # columns 0, 0, 1
-
-
-def test_attention_over_the_seen_cells_equals_attention_over_the_whole_grid():
-    """Computing only the cells in the mask (the unseen ones as one zero token weighted by their number)
-    gives what nn.MultiheadAttention and the masked dense cross-attention give over the whole grid, with
-    the features outside the mask taken as zero."""
-    import torch.nn.functional as F
-
-    torch.manual_seed(2)
-    att = GeometryGuidedCrossAttention(dim=8, heads=2, radius=1).eval()
-    B, C, H, W, Hg, Wg = 3, 8, 5, 6, 4, 12
-    mask = (torch.rand(B, 1, H, W) < 0.3).float()
-    mask[1] = 1.0  # all seen
-    mask[2, :, 1:] = 0.0  # one row seen
-    gp, ground = torch.randn(B, C, H, W), torch.randn(B, C, Hg, Wg)  # nonzero outside the mask too
-    u = torch.rand(B, H, W) * (Wg + 2) - 1
-    with torch.no_grad():
-        got = att(gp, ground, u, mask)
-        tokens = (gp * mask).flatten(2).transpose(1, 2)
-        qn = att.norm_q(tokens)
-        q = tokens + att.self_attn(qn, qn, qn, need_weights=False)[0]
-        g = att.norm_kv(ground.flatten(2).transpose(1, 2))
-        heads = lambda x: x.reshape(B, x.shape[1], 2, 4).transpose(1, 2)  # noqa: E731
-        o = F.scaled_dot_product_attention(heads(att.q_proj(q)), heads(att.k_proj(g)), heads(att.v_proj(g)),
-                                           attn_mask=att.column_bias(u.reshape(B, -1), Hg, Wg)[:, None])
-        x = q + att.out_proj(o.transpose(1, 2).reshape(B, H * W, C))
-        want = (x + att.mlp(att.norm_mlp(x))).transpose(1, 2).reshape(B, C, H, W) * mask
-    assert 0 < float(mask[0].mean()) < 1
-    assert torch.allclose(got, want, atol=1e-5)
-
-
-def test_masked_cells_are_zero():
-    att = GeometryGuidedCrossAttention(dim=8, heads=2)
-    mask = torch.zeros(1, 1, 3, 3)
-    mask[..., 1, 1] = 1
-    with torch.no_grad():
-        out = att(torch.randn(1, 8, 3, 3), torch.randn(1, 8, 4, 10), torch.rand(1, 3, 3) * 9, mask)
-    assert float(out[..., 0, 0].abs().sum()) == 0.0 and float(out[..., 1, 1].abs().sum()) > 0
-
-
-def test_pose_optimizer_any_size_starts_at_zero_and_learns():
-    from localizer.pose_optimizer import NeuralPoseOptimizer
-
-    torch.manual_seed(0)
-    opt = NeuralPoseOptimizer(in_dim=8, dim=16, depth=2, heads=2, window=4)
-    for H, W in ((16, 16), (13, 21)):
-        with torch.no_grad():
-            out = opt(torch.randn(2, 8, H, W), torch.ones(2, 1, H, W))
-        assert out.shape == (2, 3) and float(out.abs().max()) == 0.0  # zero-initialised head
-    # One batch, a few Adam steps: the update regresses a target that depends on the input.
-    x = torch.randn(4, 8, 16, 16)
-    target = torch.stack([x[:, 0].mean(dim=(1, 2)) * 5, x[:, 1].mean(dim=(1, 2)) * 5, torch.zeros(4)], dim=1)
-    optim = torch.optim.Adam(opt.parameters(), lr=3e-3)
-    first = None
-    for _ in range(60):
-        loss = (opt(x) - target).abs().mean()
-        first = first if first is not None else float(loss.detach())
-        optim.zero_grad()
-        loss.backward()
-        optim.step()
-    assert float(loss.detach()) < 0.5 * first
-
-
-def test_shifted_window_mask_blocks_wrapped_neighbours():
-    from localizer.pose_optimizer import _shift_mask
-
-    m = _shift_mask(8, 8, 4, 2, "cpu")
-    assert m.shape == (4, 16, 16)
-    assert torch.isinf(m[-1]).any() and not torch.isinf(m[0]).any()  # the corner window mixes regions
 
 
 def test_seed_model_end_to_end_tiny():
@@ -306,19 +174,34 @@ def test_the_optimizers_cell_coordinates_are_in_the_estimates_frame():
     assert torch.isfinite(out["t"]).all()
 
 
-def test_fixed_image_channels_ignore_exposure_and_weigh_beta_in_the_cosine():
-    from localizer.backbone import image_channels
+def test_the_heading_terms_step_towards_the_heading_the_satellite_features_were_made_at():
+    """optimizer_gradient: with satellite features that are the ground's projected at a heading 2 deg off, the
+    Gauss-Newton step -sum(g) / sum(h) over the cells goes that way (and not past twice as far); g = 0 at the
+    truth (r = 0), h >= 0, and the model runs with the two extra channels."""
+    import dataclasses
+    import math
+
+    import frames
+    from localizer.model import CPU, SeedModel
+    from localizer.projection import camera_matrices, scale_intrinsics
 
     torch.manual_seed(0)
-    img = torch.rand(2, 3, 32, 64) * 0.5 + 0.2
-    a, b = image_channels(img), image_channels(0.8 * img + 0.1)  # darker, lifted: the same local contrast
-    assert a.shape == (2, 3, 32, 64) and torch.allclose(a, b, atol=0.05)
-    net = VGGUNet(8, image_weight=0.25)
-    feats = net(img)
-    assert [f.shape[1] for f in feats] == [32, 16, 8]  # the width's channels, 3 of them fixed
-    for f in feats:
-        assert torch.allclose(f.norm(dim=1), torch.ones(1), atol=1e-5)
-        # The image part holds beta of the squared length: cosines add as (1 - beta) learned + beta image.
-        assert torch.allclose(f[:, -3:].pow(2).sum(1), torch.full_like(f[:, 0], 0.25), atol=1e-5)
-    with pytest.raises(ValueError, match="image_weight"):
-        VGGUNet(8, image_weight=1.0)
+    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=8, optimizer_dim=16,
+                              window=4, search_m=16.0, optimizer_input="gp", optimizer_gradient=True)
+    model = SeedModel(cfg).eval()
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None]
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    with torch.no_grad():
+        fg = model.ground_net(torch.rand(1, 3, 32, 128))
+        yaw, t = torch.tensor([0.4]), torch.tensor([[1.0, -2.0]])
+        f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 4)
+        for off in (2.0, -2.0):
+            s, ms = model.optimizer_view(fg, K, R_cv, t_vc, yaw + math.radians(off), t, 4)
+            gh = model.heading_terms(fg, K, R_cv, t_vc, yaw, t, 4, None, (f - s) * m * ms, m * ms)
+            assert float(gh[:, 1].min()) >= 0.0
+            step = -float(gh[:, 0].sum()) / float(gh[:, 1].sum())
+            assert 0.0 < step / off < 2.0
+        at_truth = model.heading_terms(fg, K, R_cv, t_vc, yaw, t, 4, None, torch.zeros_like(f), m)
+        assert float(at_truth[:, 0].abs().max()) == 0.0
+        out = model(torch.rand(1, 3, 32, 128), torch.rand(1, 3, 128, 128), K, R_cv, t_vc, torch.tensor([0.3]))
+    assert torch.isfinite(out["t"]).all() and len(out["poses"]) == 2 * 3

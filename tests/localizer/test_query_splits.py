@@ -9,10 +9,9 @@ import frames
 from benchmarks.cli import main
 from benchmarks.eval import evaluate, paper_table
 from errors import CvloopError
-from localizer.protocol import SPLIT_WORLDS, load_split, make_split, save_split
+from localizer.query_splits import SPLIT_WORLDS, load_split, make_split, save_split
 from sim.spec import parse_world_spec
-
-SMALL = "grid:seed=5,blocks=2,block_m=100"
+from tests.worlds import SMALL
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +45,7 @@ def _off_centre_m(world, xy) -> float:
 def test_training_truths_can_spread_over_the_whole_lane_while_test_truths_keep_it():
     from localizer.data import PairGenerator
     from localizer.model import SeedConfig
-    from localizer.protocol import sample_poses
+    from localizer.query_splits import sample_poses
     from localizer.train import TrainConfig
     from sim.world import build_world
 
@@ -74,7 +73,7 @@ def _from_junction_m(world, xy) -> float:
 
 
 def test_training_truths_can_be_drawn_near_junctions_while_the_default_draw_is_unchanged():
-    from localizer.protocol import sample_poses
+    from localizer.query_splits import sample_poses
     from localizer.train import TrainConfig
     from sim.world import build_world
 
@@ -134,7 +133,7 @@ def test_stored_test_splits_name_their_command_and_seed():
     for split in ("test1", "test2"):
         doc = load_split(split)
         assert doc["n"] == len(doc["queries"]) == 1000
-        assert doc["command"].startswith("python -m localizer.protocol") and isinstance(doc["seed"], int)
+        assert doc["command"].startswith("python -m localizer.query_splits") and isinstance(doc["seed"], int)
         assert {q.world for q in doc["queries"]} <= {str(parse_world_spec(w)) for w in SPLIT_WORLDS[split]}
     # test2's worlds are never seen in training
     assert not set(SPLIT_WORLDS["test2"]) & set(SPLIT_WORLDS["train"])
@@ -212,11 +211,11 @@ def test_a_stored_split_named_by_its_name_labels_its_metrics_and_table_column(sp
     """A split file of split test2 stored under another name (test2-junction) is its own column, not test2's."""
     import shutil
 
-    import localizer.protocol
+    import localizer.query_splits
     from benchmarks.eval import evaluate
 
     shutil.copy(split_file, split_file.parent / "tiny-junction.json")
-    monkeypatch.setattr(localizer.protocol, "SPLIT_DIR", split_file.parent)
+    monkeypatch.setattr(localizer.query_splits, "SPLIT_DIR", split_file.parent)
     named = evaluate("odometry", "tiny-junction", n=2, progress=False)
     by_path = evaluate("odometry", str(split_file), n=2, progress=False)
     assert named["split"] == "tiny-junction" and by_path["split"] == "test2"
@@ -257,7 +256,7 @@ def test_an_export_reads_back_as_the_queries_eval_renders(split_file, tmp_path, 
 
 
 def test_the_val_split_shares_no_world_seed_or_capture_time_with_training_or_the_tests():
-    from localizer.protocol import SPLIT_TIMES
+    from localizer.query_splits import SPLIT_TIMES
 
     def seeds(split):
         return {parse_world_spec(w).seed for w in SPLIT_WORLDS[split]}

@@ -1,0 +1,117 @@
+"""Road networks from the three sources (netgenerate, highway-env, OSM), their cache and their errors (sim.network)."""
+
+import gzip
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from errors import NetworkBuildError
+from sim.spec import parse_world_spec
+from sim.world import SolidKind, build_world
+from tests.osm_fixtures import write_small_town
+
+
+def build_net_in_cache(t: dict) -> dict:  # top level: fan_out's worker processes import it
+    import os
+
+    from sim.network import build_net_file
+
+    os.environ["CVLOOP_CACHE"] = t["cache"]
+    time.sleep(max(0.0, t["start_at"] - time.time()))  # both workers start building at the same moment
+    return {"net": str(build_net_file(parse_world_spec(t["spec"])))}
+
+
+def test_worker_processes_building_the_same_network_at_once_share_it(tmp_path):
+    """A fresh cache, two drift workers on one scenario: each builds under its own temporary name and
+    moves it into place. Before, both wrote one temporary file; where one's move fell between the
+    other's write and move, the other's failed (a 4-scenario drift run lost its second default row)."""
+    from benchmarks.fanout import fan_out
+    from sim.network import load_network
+
+    spec = "grid:seed=7,blocks=3,block_m=90"
+    start_at = time.time() + 6.0  # after both spawned workers have imported what they need
+    tasks = [{"cache": str(tmp_path / "cache"), "spec": spec, "start_at": start_at} for _ in range(2)]
+    nets = {r["net"] for r in fan_out(build_net_in_cache, tasks, workers=2, progress=False)}
+    assert len(nets) == 1
+    net = Path(nets.pop())
+    assert len(load_network(net).edges) > 10
+    assert [p.name for p in net.parent.iterdir()] == ["net.net.xml"]  # no temporary left behind
+
+
+@pytest.mark.parametrize("spec", ["spider:seed=2,arms=5,circles=2,radius_m=60", "random:seed=3,iterations=15"])
+def test_netgenerate_kinds_build(spec):
+    w = build_world(spec)
+    assert len(w.network.edges) > 5 and w.stats["buildings"] > 0
+
+
+def test_perturbed_grid_blocks_are_not_square():
+    w = build_world("grid:seed=1,blocks=2,block_m=100,perturb_m=8")
+    lengths = sorted(e.length_m for e in w.network.edges.values())
+    assert lengths[-1] - lengths[0] > 2.0
+
+
+@pytest.mark.parametrize("layout", ["highway", "merge", "roundabout", "intersection"])
+def test_highway_env_layouts_convert(layout):
+    w = build_world(f"highway:layout={layout},length_m=400")
+    assert len(w.network.edges) >= 1
+    assert w.network.total_length_m > 100
+
+
+def test_highway_env_lanes_keep_right_hand_traffic():
+    """highway-env's lane 1 lies below lane 0 on screen (y down) = to the right when mirrored into W."""
+    w = build_world("highway:layout=highway,length_m=300")
+    (edge,) = w.network.edges.values()
+    lanes = sorted(edge.lanes, key=lambda lane: lane.index)
+    assert len(lanes) == 4
+    # SUMO lane 0 is the rightmost; driving east (+x), right is south (-y).
+    ys = [lane.shape[:, 1].mean() for lane in lanes]
+    assert ys == sorted(ys)
+    assert edge.lanes[0].shape[-1, 0] > edge.lanes[0].shape[0, 0]
+
+
+def test_osm_import_of_a_small_file(tmp_path):
+    osm = write_small_town(tmp_path / "town.osm")
+    w = build_world(f"osm:{osm}")
+    assert len(w.network.edges) >= 8
+    heights = sorted(float(h) for h, k in zip(w.solids.z1, w.solids.kind) if k == SolidKind.FACADE)
+    assert heights == [10.0, 12.0]  # 3 levels * 3 m + 1 m; the height tag. Nothing synthesised
+    assert w.stats["trees"] == 2 and len(w.solids.ell) == 2
+    filled = build_world(f"osm:{osm},fill=1")
+    assert filled.stats["buildings"] > 2 and filled.stats["trees"] > 2
+    # The tagged tree lies where its lon/lat projects (between the first and second row of streets).
+    import sumolib
+
+    net = sumolib.net.readNet(str(w.network.net_file))
+    tx, ty = net.convertLonLat2XY(11.5750 + 0.5 * 0.00135, 48.1370 + 0.7 * 0.0009)
+    d = np.hypot(w.solids.ell[:, 0] - tx, w.solids.ell[:, 1] - ty)
+    assert d.min() < 1e-6
+
+
+def test_osm_gz_and_pbf_are_accepted(tmp_path):
+    osm = write_small_town(tmp_path / "town.osm")
+    gz = tmp_path / "town.osm.gz"
+    gz.write_bytes(gzip.compress(osm.read_bytes()))
+    w_gz = build_world(f"osm:{gz}")
+    import osmium
+
+    pbf = tmp_path / "town.osm.pbf"
+    with osmium.SimpleWriter(str(pbf)) as writer:
+        for obj in osmium.FileProcessor(str(osm)):
+            writer.add(obj)
+    w_pbf = build_world(f"osm:{pbf}")
+    assert len(w_gz.network.edges) == len(w_pbf.network.edges) >= 8
+
+
+def test_malformed_osm_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.osm"
+    bad.write_text("<osm><node id='1' lat='x'")
+    with pytest.raises(NetworkBuildError, match="bad.osm"):
+        build_world(f"osm:{bad}")
+
+
+def test_osm_without_drivable_road_is_a_clear_error(tmp_path):
+    osm = write_small_town(tmp_path / "paths.osm", highway="footway")
+    with pytest.raises(NetworkBuildError, match="no drivable road"):
+        build_world(f"osm:{osm}")
