@@ -243,16 +243,6 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
             fh.flush()
         pending.clear()
 
-    def metrics() -> list[dict]:
-        return [
-            {
-                **_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg,
-                           truth_lateral_m),
-                "privileged": is_privileged(loc),
-            }
-            for e, (_, shift_m, rot_deg) in zip(errs, sets)
-        ]
-
     size = batch_size(loc)
     try:
         bar = tqdm(total=len(jobs), initial=len(done), disable=not progress, desc=f"eval {loc.name} {doc['split']}",
@@ -270,11 +260,17 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
         bar.close()
     except KeyboardInterrupt as exc:
         pending.clear()  # asked, not answered
-        raise Interrupted(metrics(), exc) from None
+        raise Interrupted(_set_metrics(doc, loc, errs, sets, truth_lateral_m), exc) from None
     finally:
         if fh is not None:
             fh.close()
-    return metrics()
+    return _set_metrics(doc, loc, errs, sets, truth_lateral_m)
+
+
+def _set_metrics(doc: dict, loc, errs: list[list], sets, truth_lateral_m: float) -> list[dict]:
+    """The metrics of each query set of :func:`evaluate_query_sets` from its errors so far."""
+    return [{**_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m),
+             "privileged": is_privileged(loc)} for e, (_, shift_m, rot_deg) in zip(errs, sets)]
 
 
 QUERY_LOG = "queries.csv"  # each query's errors as measured (see evaluate_query_sets)
@@ -395,14 +391,7 @@ def eval_many(
             if truth_lateral_m:
                 request["truth_lateral_m"] = truth_lateral_m
             path = sub / "metrics.json"
-            m = None
-            if path.is_file():
-                try:
-                    m = json.loads(path.read_text())
-                except json.JSONDecodeError:
-                    m = None
-                if m is not None and (m.get("request") != request or m.get("complete") is False):
-                    m = None
+            m = _kept_metrics(path, request)
             if m is None:
                 try:
                     m = evaluate(name, split, n, world, progress=progress, truth_lateral_m=truth_lateral_m,
@@ -436,6 +425,18 @@ def eval_many(
         f"queries per split: {', '.join(map(str, ns))}.{moved}\n\n{table}\n"
     )
     return results
+
+
+def _kept_metrics(path: Path, request: dict) -> dict | None:
+    """The complete ``metrics.json`` at ``path`` of the same ``request``, or None (absent, damaged, another
+    request's, or marked incomplete)."""
+    if not path.is_file():
+        return None
+    try:
+        m = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return m if isinstance(m, dict) and m.get("request") == request and m.get("complete") is not False else None
 
 
 def _names(arg: str) -> list[str]:

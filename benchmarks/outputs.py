@@ -137,7 +137,14 @@ def write_outputs(out: Path, summary: dict, rows: list[StepInfo], recorder) -> N
         recorder.close()
 
 
+ERROR_PANELS = (("lateral_m", "lateral [m]"), ("longitudinal_m", "longitudinal [m]"),
+                ("heading_deg", "heading [deg]"), ("position_m", "position [m]"))
+ERROR_COLUMN = {"longitudinal_m": 0, "lateral_m": 1, "heading_deg": 2, "position_m": 3}
+
+
 def plot_errors(path: Path, rows: list[StepInfo], summary: dict) -> None:
+    """``errors.png``: one panel per error kind over the distance travelled: odometry alone, the single
+    fixes before fusion and the estimate, scaled to the localizer; closed control's lane departures shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -146,57 +153,11 @@ def plot_errors(path: Path, rows: list[StepInfo], summary: dict) -> None:
     d = np.array([r.distance_m for r in rows]) / 1000.0
     est_all = np.array([(*r.errors, r.position_error_m) for r in rows], float).reshape(-1, 4)
     odo_all = np.array([(*r.odometry_errors, math.hypot(*r.odometry_errors[:2])) for r in rows], float).reshape(-1, 4)
+    fixes = [(dd, r.fix_error) for dd, r in zip(d, rows) if r.fix_error is not None]
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
-    panels = [
-        ("lateral_m", "lateral [m]"),
-        ("longitudinal_m", "longitudinal [m]"),
-        ("heading_deg", "heading [deg]"),
-        ("position_m", "position [m]"),
-    ]
-    col = {"longitudinal_m": 0, "lateral_m": 1, "heading_deg": 2, "position_m": 3}
-    for ax, (key, label) in zip(axes, panels):
-        odo = odo_all[:, col[key]]
-        est = est_all[:, col[key]]
-        ax.plot(d, odo, color="tab:orange", lw=1.0, label="odometry only")
-        fixes = [(dd, r.fix_error) for dd, r in zip(d, rows) if r.fix_error is not None]
-        fe = np.zeros(0)
-        if fixes:
-            fe = np.array([math.hypot(e[0], e[1]) if key == "position_m" else e[col[key]] for _, e in fixes])
-            ax.plot([dd for dd, _ in fixes], fe, ".", ms=2, color="tab:gray", label="single fixes (before fusion)")
-        ax.plot(d, est, color="tab:purple", lw=1.0, label=summary["localizer"])
-        # Scaled to the localizer (the estimate and most single fixes); odometry alone runs off the scale.
-        lim = (
-            max(
-                float(np.abs(est).max()) if len(est) else 0.0,
-                float(np.percentile(np.abs(fe), 98)) if len(fe) else 0.0,
-                0.5,
-            )
-            * 1.15
-        )
-        odo_max = float(np.nanmax(np.abs(odo))) if len(odo) else 0.0
-        ax.set_ylim(-0.05 * lim if key == "position_m" else -lim, lim)
-        if odo_max > lim:
-            ax.text(
-                0.99,
-                0.9,
-                f"odometry only reaches {odo_max:.0f}",
-                transform=ax.transAxes,
-                ha="right",
-                fontsize=7,
-                color="tab:orange",
-            )
-        for k, dep in enumerate((summary.get("control") or {}).get("departures", [])):  # closed control
-            ax.axvspan(
-                dep["distance_m"] / 1000.0,
-                dep.get("until_m", dep["distance_m"]) / 1000.0 + 1e-3,
-                color="tab:red",
-                alpha=0.2,
-                lw=0,
-                label="lane departure" if k == 0 else None,
-            )
+    for ax, (key, label) in zip(axes, ERROR_PANELS):
+        _error_panel(ax, key, d, odo_all[:, ERROR_COLUMN[key]], est_all[:, ERROR_COLUMN[key]], fixes, summary)
         ax.set_ylabel(label)
-        ax.axhline(0.0, color="k", lw=0.5)
-        ax.grid(alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8, ncol=3)
     axes[-1].set_xlabel("distance travelled [km]")
     fig.suptitle(
@@ -206,6 +167,30 @@ def plot_errors(path: Path, rows: list[StepInfo], summary: dict) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def _error_panel(ax, key: str, d, odo, est, fixes, summary: dict) -> None:
+    """One panel of :func:`plot_errors`: error ``key`` of odometry alone and of the estimate over the distance
+    ``d`` [km], the single fixes' (distance, error) beside them."""
+    ax.plot(d, odo, color="tab:orange", lw=1.0, label="odometry only")
+    fe = np.zeros(0)
+    if fixes:
+        fe = np.array([math.hypot(e[0], e[1]) if key == "position_m" else e[ERROR_COLUMN[key]] for _, e in fixes])
+        ax.plot([dd for dd, _ in fixes], fe, ".", ms=2, color="tab:gray", label="single fixes (before fusion)")
+    ax.plot(d, est, color="tab:purple", lw=1.0, label=summary["localizer"])
+    # Scaled to the localizer (the estimate and most single fixes); odometry alone runs off the scale.
+    lim = max(float(np.abs(est).max()) if len(est) else 0.0,
+              float(np.percentile(np.abs(fe), 98)) if len(fe) else 0.0, 0.5) * 1.15
+    odo_max = float(np.nanmax(np.abs(odo))) if len(odo) else 0.0
+    ax.set_ylim(-0.05 * lim if key == "position_m" else -lim, lim)
+    if odo_max > lim:
+        ax.text(0.99, 0.9, f"odometry only reaches {odo_max:.0f}", transform=ax.transAxes, ha="right", fontsize=7,
+                color="tab:orange")
+    for k, dep in enumerate((summary.get("control") or {}).get("departures", [])):  # closed control
+        ax.axvspan(dep["distance_m"] / 1000.0, dep.get("until_m", dep["distance_m"]) / 1000.0 + 1e-3, color="tab:red",
+                   alpha=0.2, lw=0, label="lane departure" if k == 0 else None)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.grid(alpha=0.3)
 
 
 def table(summary: dict) -> str:

@@ -72,6 +72,14 @@ def evaluate(model: SeedModel, pairs: Batch, R_cv, t_vc, chunk: int = 8) -> dict
             "prior_heading_within_1deg": pct(prior, 1.0)}
 
 
+def progress_line(r: dict) -> str:
+    """One evaluation of :func:`overfit` (a row of ``overfit.csv``) as a line of its progress."""
+    return (f"step {r['step']:5d} {r['wall_s'] / 60:5.1f} min  loss {r['loss']:8.4f}  heading<1deg "
+            f"{r['heading_within_1deg']:5.1f} %  lateral<1m {r['lateral_within_1m']:5.1f} %  "
+            f"longitudinal<1m {r['longitudinal_within_1m']:5.1f} %  (medians {r['heading_median_deg']:.2f} deg, "
+            f"{r['lateral_median_m']:.2f} m, {r['longitudinal_median_m']:.2f} m)")
+
+
 def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50, target_share: float = 95.0,
             progress: bool = True, shift_m: float = 20.0, rot_deg: float = 10.0) -> dict:
     """Train ``cfg`` on ``n`` fixed pairs (priors within +-``shift_m``, +-``rot_deg``: the paper's by default;
@@ -91,25 +99,20 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
         init_weights(model, kendall, tc.init_from)
     optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=tc.lr)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
-    (out / "config.json").write_text(json.dumps({**cfg.to_dict(), "overfit": {"n": n, "minutes": minutes,
-                                                                              "shift_m": shift_m, "rot_deg": rot_deg}},
-                                                indent=2))
+    check = {"n": n, "minutes": minutes, "shift_m": shift_m, "rot_deg": rot_deg}
+    (out / "config.json").write_text(json.dumps({**cfg.to_dict(), "overfit": check}, indent=2))
     log = out / "overfit.csv"
     log.write_text(",".join(COLUMNS) + "\n")
     g = torch.Generator().manual_seed(tc.seed)
     steps_planned = max(1, tc.steps)
     step, loss, t0 = 0, float("nan"), time.perf_counter()
-    row: dict = {}
 
     def record() -> dict:
         r = {"step": step, "wall_s": time.perf_counter() - t0, "loss": loss, **evaluate(model, pairs, R_cv, t_vc)}
         with log.open("a") as fh:
             fh.write(",".join(f"{r[k]:.6g}" for k in COLUMNS) + "\n")
         if progress:
-            print(f"step {step:5d} {r['wall_s'] / 60:5.1f} min  loss {loss:8.4f}  heading<1deg "
-                  f"{r['heading_within_1deg']:5.1f} %  lateral<1m {r['lateral_within_1m']:5.1f} %  "
-                  f"longitudinal<1m {r['longitudinal_within_1m']:5.1f} %  (medians {r['heading_median_deg']:.2f} deg, "
-                  f"{r['lateral_median_m']:.2f} m, {r['longitudinal_median_m']:.2f} m)", flush=True)
+            print(progress_line(r), flush=True)
         return r
 
     row = record()

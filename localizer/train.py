@@ -197,12 +197,52 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
 
     DDP when WORLD_SIZE > 1 (launched by torchrun). An interrupt saves a checkpoint before it propagates.
     """
-    from localizer.data import PairGenerator
-
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     if world_size > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
+    tc = cfg.train
+    ckpt_path = out / "checkpoint.pt"
+    model, kendall, optim, gen, step = _start(cfg, ckpt_path, resume, rank, world_size)
+    net = torch.nn.parallel.DistributedDataParallel(model) if world_size > 1 else model
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    log = out / "train_log.csv"
+    if rank == 0:
+        _open_log(log, _log_columns(tc))
+    val = Validation(cfg, out) if tc.val_every and rank == 0 else None
+    bar = tqdm(total=tc.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step")
+    row = {}
+    t0 = time.perf_counter()
+    n_seen = 0
+    last = min(tc.steps, until) if until is not None else tc.steps
+    with _StopBetweenSteps() as stop:
+        try:
+            while step < last:
+                step, row, n_seen = _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank,
+                                          log, ckpt_path, t0, n_seen, row)
+                bar.update(1)
+                if val is not None and step % tc.val_every == 0:
+                    val.run(model, step, R_cv, t_vc, kendall, optim, gen)
+                if stop.requested:
+                    raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            if rank == 0:
+                save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
+            raise
+    if rank == 0:
+        save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
+    bar.close()
+    return row, model
+
+
+def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: int):
+    """The model, Kendall weights, optimiser and pair stream a run starts from, seeded from the config, and
+    the step it starts at: step 0 (from ``init_from`` when set) or, with ``resume``, the checkpoint's."""
+    from localizer.data import PairGenerator
+
     tc = cfg.train
     torch.manual_seed(tc.seed)
     torch.set_num_threads(tc.threads)
@@ -210,7 +250,6 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     params = list(model.parameters()) + list(kendall.parameters())
     optim = torch.optim.Adam(params, lr=tc.lr)
     step = 0
-    ckpt_path = out / "checkpoint.pt"
     gen = PairGenerator(
         cfg.model,
         list(tc.worlds),
@@ -230,54 +269,7 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
         step = int(ckpt["step"])
         if ckpt.get("data") and world_size == 1:
             gen.restore(ckpt["data"])  # the same sample stream as an uninterrupted run
-    net = torch.nn.parallel.DistributedDataParallel(model) if world_size > 1 else model
-    R_cv, t_vc = camera_matrices(frames.CameraMount())
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-    log = out / "train_log.csv"
-    if rank == 0:
-        _open_log(log, _log_columns(tc))
-    val = Validation(cfg, out) if tc.val_every and rank == 0 else None
-    bar = tqdm(total=tc.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step")
-    row = {}
-    t0 = time.perf_counter()
-    n_seen = 0
-    last = min(tc.steps, until) if until is not None else tc.steps
-    with _StopBetweenSteps() as stop:
-        try:
-            while step < last:
-                step, row, n_seen = _step(
-                    net,
-                    model,
-                    kendall,
-                    optim,
-                    gen,
-                    cfg,
-                    step,
-                    R_cv,
-                    t_vc,
-                    world_size,
-                    rank,
-                    log,
-                    ckpt_path,
-                    t0,
-                    n_seen,
-                    row,
-                )
-                bar.update(1)
-                if val is not None and step % tc.val_every == 0:
-                    val.run(model, step, R_cv, t_vc, kendall, optim, gen)
-                if stop.requested:
-                    raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            if rank == 0:
-                save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
-            raise
-    if rank == 0:
-        save_checkpoint(ckpt_path, model, kendall, optim, step, cfg, gen.state())
-    bar.close()
-    return row, model
+    return model, kendall, optim, gen, step
 
 
 class _StopBetweenSteps:

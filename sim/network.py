@@ -373,14 +373,6 @@ def read_osm_features(src: Path, net_file: Path, rng: np.random.Generator, style
     def xy_of(lon, lat):
         return net.convertLonLat2XY(lon, lat)
 
-    def ring_xy(ring) -> np.ndarray | None:
-        pts = np.array([xy_of(nd.lon, nd.lat) for nd in ring], dtype=float)
-        if len(pts) < 4:
-            return None
-        pts = pts[:-1] if np.allclose(pts[0], pts[-1]) else pts
-        area2 = np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
-        return pts[::-1] if area2 < 0 else pts
-
     candidates: set[int] = set()  # area ids (way id * 2, relation id * 2 + 1) that should give a building
     assembled: set[int] = set()
     outlines: list[Building] = []
@@ -400,7 +392,7 @@ def read_osm_features(src: Path, net_file: Path, rng: np.random.Generator, style
             elif obj.is_area() and is_building:
                 assembled.add(obj.id)
                 for outer in obj.outer_rings():
-                    pts = ring_xy(outer)
+                    pts = _ring_xy(outer, xy_of)
                     if pts is None:
                         continue
                     skipped["courtyards_filled"] += sum(1 for _ in obj.inner_rings(outer))
@@ -408,14 +400,7 @@ def read_osm_features(src: Path, net_file: Path, rng: np.random.Generator, style
                     b = Building(pts, h if h else float(style_height_m(rng)))
                     (parts if "building:part" in tags and "building" not in tags else outlines).append(b)
             elif obj.is_way() and tags.get("natural") == "tree_row":
-                run = []  # consecutive nodes with a location; a missing one breaks the row
-                for nd in list(obj.nodes) + [None]:
-                    if nd is not None and nd.location.valid():
-                        run.append(xy_of(nd.lon, nd.lat))
-                        continue
-                    skipped["tree_row_gaps"] += int(nd is not None)
-                    feats.trees.extend(_tree_row(np.array(run, float).reshape(-1, 2), rng))
-                    run = []
+                feats.trees.extend(_tree_row_trees(obj, xy_of, rng, skipped))
     except (RuntimeError, osmium.InvalidLocationError) as exc:
         raise NetworkBuildError(f"cannot read OSM features of {src}: {exc}") from None
     skipped["buildings_incomplete"] = len(candidates - assembled)
@@ -426,6 +411,31 @@ def read_osm_features(src: Path, net_file: Path, rng: np.random.Generator, style
             feats.buildings.append(b)
     feats.buildings.extend(parts)
     return feats
+
+
+def _ring_xy(ring, xy_of) -> np.ndarray | None:
+    """An OSM ring's nodes in the network's frame [N, 2] m, counter-clockwise and not closed (None: fewer
+    than three distinct corners)."""
+    pts = np.array([xy_of(nd.lon, nd.lat) for nd in ring], dtype=float)
+    if len(pts) < 4:
+        return None
+    pts = pts[:-1] if np.allclose(pts[0], pts[-1]) else pts
+    area2 = np.sum(pts[:, 0] * np.roll(pts[:, 1], -1) - np.roll(pts[:, 0], -1) * pts[:, 1])
+    return pts[::-1] if area2 < 0 else pts
+
+
+def _tree_row_trees(way, xy_of, rng, skipped: dict) -> list:
+    """The trees of a ``natural=tree_row`` way: each run of consecutive nodes with a location is a row (a node
+    beyond the extract's edge breaks it, counted in ``skipped["tree_row_gaps"]``)."""
+    trees, run = [], []
+    for nd in list(way.nodes) + [None]:
+        if nd is not None and nd.location.valid():
+            run.append(xy_of(nd.lon, nd.lat))
+            continue
+        skipped["tree_row_gaps"] += int(nd is not None)
+        trees.extend(_tree_row(np.array(run, float).reshape(-1, 2), rng))
+        run = []
+    return trees
 
 
 def _tree_row(pts: np.ndarray, rng) -> list[Tree]:

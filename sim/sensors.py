@@ -222,31 +222,10 @@ class SatelliteCamera:
                     else:
                         fill(poly, col)
             elif what == "car":
-                box = self.world.sat_cars[i]
-                col = tuple(float(c) for c in self.world.sat_car_colour[i])
-                body, cabin = car_outlines(box)
-                fill(body[0], col)
-                fill(cabin[0], (50.0, 55.0, 65.0))  # windows around the roof
-                roof = cabin[0].mean(axis=0) + 0.6 * (cabin[0] - cabin[0].mean(axis=0))
-                fill(roof, col)
+                _car_top(fill, self.world.sat_cars[i], tuple(float(c) for c in self.world.sat_car_colour[i]))
             else:
-                x, y, zc, rxy, rz = s.ell[i]
-                tint = s.ell_tint[i]
-                base = np.array(canopy, np.float32) * tint
-                c = px([(x, y)])[0]
-                r = int(round(rxy * m_px * sc))
-                cv2.circle(img, (int(c[0]), int(c[1])), r, tuple(float(v) for v in base * 0.8), -1, cv2.LINE_AA, sh)
-                # Sunlit side brighter, with leafy blotches.
-                off = sun_h / max(np.linalg.norm(sun_h), 1e-9) * rxy * 0.3
-                c2 = px([(x + off[0], y + off[1])])[0]
-                cv2.circle(img, (int(c2[0]), int(c2[1])), int(r * 0.6), tuple(float(v) for v in base * 1.05), -1,
-                           cv2.LINE_AA, sh)
-                for _ in range(6):
-                    d = rng.normal(0, rxy * 0.45, 2)
-                    cb = px([(x + d[0], y + d[1])])[0]
-                    shade = rng.uniform(0.65, 1.2)
-                    cv2.circle(img, (int(cb[0]), int(cb[1])), int(r * rng.uniform(0.15, 0.35)),
-                               tuple(float(v) for v in base * shade), -1, cv2.LINE_AA, sh)
+                base = np.array(canopy, np.float32) * s.ell_tint[i]
+                _canopy_top(img, px, s.ell[i], base, sun_h, int(round(s.ell[i, 3] * m_px * sc)), rng)
 
     def _level(self, m_per_px: float) -> tuple[np.ndarray, frames.TileGeoref]:
         level = 0
@@ -274,6 +253,34 @@ class SatelliteCamera:
         img = cv2.warpAffine(src, M, (geo.width, geo.height), flags=cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=(96, 96, 96))
         return img, geo
+
+
+def _car_top(fill, box, col) -> None:
+    """A parked car seen from above (``box`` = x, y, yaw, length, width): its body, the windows around the
+    roof and the roof, in ``col``."""
+    body, cabin = car_outlines(box)
+    fill(body[0], col)
+    fill(cabin[0], (50.0, 55.0, 65.0))  # windows around the roof
+    roof = cabin[0].mean(axis=0) + 0.6 * (cabin[0] - cabin[0].mean(axis=0))
+    fill(roof, col)
+
+
+def _canopy_top(img, px, ell, base, sun_h, r: int, rng) -> None:
+    """A tree canopy seen from above (``ell`` = x, y, z centre, r across, r up; ``r`` its radius in the fixed-point
+    pixels of ``draw.SHIFT``): a disc in ``base`` colour, its sunlit side brighter, with leafy blotches."""
+    sh = draw.SHIFT
+    x, y, _zc, rxy, _rz = ell
+    c = px([(x, y)])[0]
+    cv2.circle(img, (int(c[0]), int(c[1])), r, tuple(float(v) for v in base * 0.8), -1, cv2.LINE_AA, sh)
+    off = sun_h / max(np.linalg.norm(sun_h), 1e-9) * rxy * 0.3
+    c2 = px([(x + off[0], y + off[1])])[0]
+    cv2.circle(img, (int(c2[0]), int(c2[1])), int(r * 0.6), tuple(float(v) for v in base * 1.05), -1, cv2.LINE_AA, sh)
+    for _ in range(6):
+        d = rng.normal(0, rxy * 0.45, 2)
+        cb = px([(x + d[0], y + d[1])])[0]
+        shade = rng.uniform(0.65, 1.2)
+        cv2.circle(img, (int(cb[0]), int(cb[1])), int(r * rng.uniform(0.15, 0.35)),
+                   tuple(float(v) for v in base * shade), -1, cv2.LINE_AA, sh)
 
 
 def _gable(poly, col, sun_h, fill, px, img) -> None:

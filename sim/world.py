@@ -505,53 +505,49 @@ def _place_along_roads(
         length = g2.polyline_length(outer)
         if length < 8.0:
             continue
-        # Parked cars on the strip (two independent draws: ground time and satellite time).
         if inf["parking"]:
-            strip_line = g2.offset_polyline(right.shape, -(right.width_m / 2 + 1.15))
-            pts, tans, _ = g2.resample(strip_line, 6.0, 6.0, g2.polyline_length(strip_line) - 6.0)
-            for c, t in zip(pts, tans):
-                yaw = float(np.arctan2(t[1], t[0]))
-                length_car, width_car = rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9)
-                col = CAR_COLOURS[rng.integers(len(CAR_COLOURS))]
-                if rng.random() < 0.65:
-                    sb.car(c, yaw, length_car, width_car, col)
-                    counts["parked_cars"] += 1
-                if rng.random() < 0.65:
-                    sat_cars.append(
-                        ((c[0], c[1], yaw, length_car, width_car), CAR_COLOURS[rng.integers(len(CAR_COLOURS))])
-                    )
-        # Street trees and lamps in the sidewalk, near the kerb.
+            _parked_cars(right, rng, sb, sat_cars, counts)
         if inf["sidewalk_m"] > 0:
-            kerb_line = g2.offset_polyline(right.shape, -(kerb_off + 0.8))
-            if synthesise and inf["trees"] < trees_frac:
-                pts, tans, _ = g2.resample(
-                    kerb_line, rng.uniform(8.0, 13.0), rng.uniform(3, 8), g2.polyline_length(kerb_line) - 5
-                )
-                for c in pts:
-                    if rng.random() < 0.85:
-                        _tree(sb, c + rng.normal(0, 0.2, 2), rng, street=True)
-                        counts["trees"] += 1
-            lamp_line = g2.offset_polyline(right.shape, -(kerb_off + 0.35))
-            pts, tans, _ = g2.resample(lamp_line, 32.0, rng.uniform(5, 20), g2.polyline_length(lamp_line) - 3)
-            for c, t in zip(pts, tans):
-                _lamp(sb, c, t, rng)
-                counts["poles"] += 1
+            _sidewalk_furniture(right, kerb_off, synthesise and inf["trees"] < trees_frac, rng, sb, counts)
         # Buildings and lots facing the street; dense styles get a second row behind the first.
         for row in range(p.rows if synthesise else 0):
-            _frontage(
-                outer,
-                length,
-                row * (p.depth_m[1] + 3.0),
-                p,
-                occ,
-                rng,
-                heights,
-                sb,
-                paint,
-                sat_cars,
-                counts,
-                lots=row == 0,
-            )
+            _frontage(outer, length, row * (p.depth_m[1] + 3.0), p, occ, rng, heights, sb, paint, sat_cars, counts,
+                      lots=row == 0)
+
+
+def _parked_cars(right, rng, sb: SolidsBuilder, sat_cars: list, counts: dict) -> None:
+    """Parked cars on the strip right of lane ``right``, every 6 m, each place drawn twice (ground time and
+    satellite time)."""
+    strip_line = g2.offset_polyline(right.shape, -(right.width_m / 2 + 1.15))
+    pts, tans, _ = g2.resample(strip_line, 6.0, 6.0, g2.polyline_length(strip_line) - 6.0)
+    for c, t in zip(pts, tans):
+        yaw = float(np.arctan2(t[1], t[0]))
+        length_car, width_car = rng.uniform(4.0, 4.8), rng.uniform(1.7, 1.9)
+        col = CAR_COLOURS[rng.integers(len(CAR_COLOURS))]
+        if rng.random() < 0.65:
+            sb.car(c, yaw, length_car, width_car, col)
+            counts["parked_cars"] += 1
+        if rng.random() < 0.65:
+            sat_cars.append(((c[0], c[1], yaw, length_car, width_car), CAR_COLOURS[rng.integers(len(CAR_COLOURS))]))
+
+
+def _sidewalk_furniture(right, kerb_off: float, trees: bool, rng, sb: SolidsBuilder, counts: dict) -> None:
+    """Street trees (when ``trees``) and lamps in the sidewalk right of lane ``right``, near the kerb
+    (``kerb_off`` [m] from the lane centre)."""
+    kerb_line = g2.offset_polyline(right.shape, -(kerb_off + 0.8))
+    if trees:
+        pts, tans, _ = g2.resample(
+            kerb_line, rng.uniform(8.0, 13.0), rng.uniform(3, 8), g2.polyline_length(kerb_line) - 5
+        )
+        for c in pts:
+            if rng.random() < 0.85:
+                _tree(sb, c + rng.normal(0, 0.2, 2), rng, street=True)
+                counts["trees"] += 1
+    lamp_line = g2.offset_polyline(right.shape, -(kerb_off + 0.35))
+    pts, tans, _ = g2.resample(lamp_line, 32.0, rng.uniform(5, 20), g2.polyline_length(lamp_line) - 3)
+    for c, t in zip(pts, tans):
+        _lamp(sb, c, t, rng)
+        counts["poles"] += 1
 
 
 def _frontage(outer, length, extra_setback, p, occ, rng, heights, sb, paint, sat_cars, counts, lots: bool) -> None:
