@@ -1,4 +1,4 @@
-"""World specs and scenario files the tests share."""
+"""What the tests share: the small world, scenarios on it, a SUMO drive."""
 
 from pathlib import Path
 
@@ -24,3 +24,12 @@ def small_scenario_file(folder: Path) -> str:
     path = Path(folder) / "small.toml"
     path.write_text(text.replace(line, f'world = "{SMALL}"'))
     return str(path)
+
+
+def drive(sim, n: int) -> list:
+    """``n`` steps of the traffic simulation ``sim``: the ego's state after each (each step must succeed)."""
+    states = []
+    for _ in range(n):
+        assert sim.step()
+        states.append(sim.ego())
+    return states

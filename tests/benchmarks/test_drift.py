@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from benchmarks.cli import main
 
 
@@ -39,6 +41,7 @@ def test_the_same_command_gives_the_same_results_in_two_processes_and_with_one_o
         assert json.dumps(_without_timing(a / rel)) == json.dumps(_without_timing(b / rel))
 
 
+@pytest.mark.slow  # a drift process stopped by a signal
 def test_sigterm_on_a_drift_writes_what_was_done_and_a_rerun_completes_it(tmp_path, small_scenario):
     out = tmp_path / "d"
     cmd = [sys.executable, "-m", "benchmarks.cli", *_args(small_scenario)[:-4], "--seeds", "3", "--route-m", "200",

@@ -320,6 +320,7 @@ def test_a_worker_that_dies_fails_its_episode_alone_and_a_rerun_runs_only_what_i
     assert [r for r in again if r["seed"] != dead[0]["seed"]] == [r for r in rows if r["complete"]]
 
 
+@pytest.mark.slow  # Ray; its fan-out alone: test_fanout.py
 def test_a_plugin_localizer_in_a_drift_on_a_local_ray_instance(plugin, tmp_path, small_scenario):
     pytest.importorskip("ray")
     out = tmp_path / "drift"

@@ -205,7 +205,7 @@ def test_a_stored_route_is_driven_and_with_its_seed_is_the_run_again(run_dir, tm
     assert "'no-such-edge' is not in this network" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+@pytest.mark.parametrize("sig", ["SIGTERM", pytest.param("SIGHUP", marks=pytest.mark.slow)])  # the same path
 def test_a_terminated_run_writes_what_it_measured_and_exits_with_the_signal(tmp_path, sig):
     """kill (SIGTERM) or a closed terminal (SIGHUP) ends a run as SIGINT does: summary, series and report are
     written, marked incomplete, and the exit code is 128 + the signal."""

@@ -105,6 +105,7 @@ def test_drift_takes_a_scenario_file_and_names_its_outputs_in_one_level(tmp_path
     assert (out / name / "consumer-odometry-replace" / "seed0" / "series.csv").exists()
 
 
+@pytest.mark.slow  # closed control over drift routes (one route: tests/sim/test_control.py)
 def test_drift_in_closed_control_counts_departures_per_route(tmp_path, capsys):
     out = tmp_path / "closed"
     rc = main(["drift", "--scenarios", "default", "--odometry", "poor", "--localizers", "odometry,oracle",

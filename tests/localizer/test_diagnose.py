@@ -62,7 +62,7 @@ def _batch(flat_pair, cfg):
 def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     torch.manual_seed(0)
     b = _batch(flat_pair, CPU)
-    good = diagnose(_matched(), [b])
+    good = diagnose(_matched(), [b], seed=3)
     assert good["n"] == 2
     # Raw colour at 1.6 / 0.8 m cells pins the east offset, and at 0.8 m the heading too (3.2 m cells
     # and 1.6 m headings are too coarse for raw colour: learned features exist for that).
@@ -74,7 +74,7 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert good["optimizer"]["heading_within_1deg"] == good["optimizer"]["prior_heading_within_1deg"]
     # Gauss-Newton on those fixed features, from priors near the truth (both over 1 deg off with this seed),
     # reaches it at the fine level; the shares are shares.
-    gn = diagnose(_matched(), [b], seed=3)["image_gauss_newton"]
+    gn = good["image_gauss_newton"]
     assert set(gn) == {"+-2deg", "+-5deg", "+-10deg"}
     assert gn["+-2deg"]["prior_within_1deg"] == 0.0 and gn["+-2deg"]["level_2_within_1deg"] == 1.0
     assert all(0.0 <= v <= 1.0 for r in gn.values() for v in r.values())

@@ -224,6 +224,7 @@ def _ddp_worker(rank, world_size, port, cfg_path, out):
     torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow  # DDP on two processes
 def test_ddp_two_cpu_processes_on_gloo(tmp_path):
     import torch.multiprocessing as mp
 
@@ -277,6 +278,7 @@ def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys, monkeyp
     assert "no shipped checkpoint" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a training process stopped by a signal (in-process: the test after this one)
 def test_sigterm_writes_a_checkpoint(tmp_path):
     """A stopped background job (SIGTERM) leaves a checkpoint of the step it reached."""
     import signal

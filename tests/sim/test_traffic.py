@@ -1,4 +1,4 @@
-"""libsumo in-process: routes, determinism, close / restart, external driving; trajectory replay."""
+"""libsumo in-process: routes, determinism, close / restart, external driving."""
 
 import numpy as np
 import pytest
@@ -6,15 +6,7 @@ import pytest
 import frames
 from errors import RouteError, SimulationError
 from sim.traffic import TrafficSim, plan_route
-from sim.trajectory import Trajectory
-
-
-def _drive(sim, n):
-    states = []
-    for _ in range(n):
-        assert sim.step()
-        states.append(sim.ego())
-    return states
+from tests.worlds import drive
 
 
 def test_route_of_requested_length_uses_no_edge_twice(small_world):
@@ -39,13 +31,13 @@ def test_route_longer_than_the_network_allows(small_world):
 def test_run_close_restart_is_deterministic(small_world):
     r = plan_route(small_world.network, 600.0, np.random.default_rng(1))
     sim = TrafficSim(small_world.network, r, seed=4, density=10.0)
-    a = _drive(sim, 150)
+    a = drive(sim, 150)
     assert sim.n_background > 0
     sim.close()
     with pytest.raises(SimulationError, match="closed"):
         sim.ego()
     sim.start()
-    b = _drive(sim, 150)
+    b = drive(sim, 150)
     sim.close()
     assert all(np.array_equal(x.xy, y.xy) and x.yaw_rad == y.yaw_rad for x, y in zip(a, b))
     assert a[-1].distance_m > 10.0  # it moved
@@ -54,10 +46,10 @@ def test_run_close_restart_is_deterministic(small_world):
 def test_other_seed_gives_other_traffic(small_world):
     r = plan_route(small_world.network, 600.0, np.random.default_rng(1))
     with TrafficSim(small_world.network, r, seed=1, density=10.0) as s1:
-        _drive(s1, 50)
+        drive(s1, 50)
         b1 = s1.traffic_around(1000.0).boxes
     with TrafficSim(small_world.network, r, seed=2, density=10.0) as s2:
-        _drive(s2, 50)
+        drive(s2, 50)
         b2 = s2.traffic_around(1000.0).boxes
     assert b1.shape != b2.shape or not np.allclose(b1, b2)
 
@@ -75,7 +67,7 @@ def test_a_second_simulation_closes_the_first(small_world):
 def test_ego_pose_is_the_geometric_centre_on_its_lane(small_world):
     r = plan_route(small_world.network, 400.0, np.random.default_rng(3))
     with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
-        s = _drive(sim, 80)[-1]
+        s = drive(sim, 80)[-1]
         import libsumo
 
         front = np.array(libsumo.vehicle.getPosition("ego"))
@@ -117,24 +109,10 @@ def test_a_lane_change_moves_the_ego_sideways_over_time_not_in_one_jump():
 def test_external_driving_places_the_ego_exactly(small_world):
     r = plan_route(small_world.network, 400.0, np.random.default_rng(3))
     with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
-        s = _drive(sim, 30)[-1]
+        s = drive(sim, 30)[-1]
         target = s.xy + 3.0 * frames.heading_vector(s.yaw_rad) + np.array([0.3, -0.2])
         sim.move_ego(target, s.yaw_rad + 0.05, speed_mps=0.0)
         sim.step()
         e = sim.ego()
         assert np.allclose(e.xy, target, atol=1e-6)
         assert e.yaw_rad == pytest.approx(s.yaw_rad + 0.05, abs=1e-6)
-
-
-def test_recorded_trajectory_replays_without_sumo(small_world, tmp_path):
-    r = plan_route(small_world.network, 400.0, np.random.default_rng(4))
-    with TrafficSim(small_world.network, r, seed=0, density=0.0) as sim:
-        states = _drive(sim, 100)
-    traj = Trajectory.from_states(states)
-    back = Trajectory.load_csv(traj.save_csv(tmp_path / "ego.csv"))
-    assert len(back) == 100
-    assert np.allclose(back.xy, traj.xy, atol=1e-6)
-    xy, yaw = back.pose_at(states[40].time_s)
-    assert np.allclose(xy, states[40].xy, atol=1e-5) and yaw == pytest.approx(states[40].yaw_rad, abs=1e-5)
-    mid, _ = back.pose_at(0.5 * (states[40].time_s + states[41].time_s))
-    assert np.allclose(mid, 0.5 * (states[40].xy + states[41].xy), atol=1e-5)
