@@ -88,12 +88,13 @@ def image_gauss_newton(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_v
     t_true = target[:, 1:]
     img_g, img_s = image_channels(ground), image_channels(sat)
     d = float(np.deg2rad(1.0))
+    pooled = {lv: (F.avg_pool2d(img_g, lv), F.normalize(F.avg_pool2d(img_s, lv), dim=1)) for lv in LEVELS}
     out = {}
     for r in BASIN_RANGES_DEG:
         off = torch.as_tensor(rng.uniform(-r, r, len(yaw0)), dtype=yaw0.dtype)
         out[(0, r)] = off.abs().numpy()
         for lv in LEVELS:
-            g_lv, s_lv = F.avg_pool2d(img_g, lv), F.normalize(F.avg_pool2d(img_s, lv), dim=1)
+            g_lv, s_lv = pooled[lv]
             grid = model._grid(lv, ground.device, sat.shape[-1])
             Kl = scale_intrinsics(K, 1.0 / lv)
 

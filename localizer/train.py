@@ -309,19 +309,21 @@ def basin_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tu
     """(yaws [B, 2 n]: ``n`` wrong headings, then each one's half-way to the true heading, t [B, 2] the true
     translation); see ``TrainConfig.heading_basin``."""
     yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
-    B = yaw_true.shape[0]
-    off = torch.deg2rad((deg[0] + (deg[1] - deg[0]) * torch.rand(B, n, generator=gen))
-                        * (torch.randint(0, 2, (B, n), generator=gen) * 2 - 1))
+    off = torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen))
     return torch.cat([yaw_true[:, None] + off, yaw_true[:, None] + 0.5 * off], dim=1), b.target[:, 1:]
+
+
+def _heading_offsets(B: int, n: int, deg: tuple[float, float], gen: torch.Generator) -> torch.Tensor:
+    """[B, n] heading offsets [deg]: magnitudes uniform in ``deg``, random signs (drawn from ``gen`` in that
+    order)."""
+    mag = deg[0] + (deg[1] - deg[0]) * torch.rand(B, n, generator=gen)
+    return mag * (torch.randint(0, 2, (B, n), generator=gen) * 2 - 1)
 
 
 def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:
     """(yaws [B, 1 + n] (the true yaw first, then ``n`` wrong ones), t [B, 2] the true translation)."""
     yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
-    B = yaw_true.shape[0]
-    mag = deg[0] + (deg[1] - deg[0]) * torch.rand(B, n, generator=gen)
-    sign = torch.randint(0, 2, (B, n), generator=gen) * 2 - 1
-    wrong = yaw_true[:, None] + torch.deg2rad(mag * sign)
+    wrong = yaw_true[:, None] + torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen))
     return torch.cat([yaw_true[:, None], wrong], dim=1), b.target[:, 1:]
 
 

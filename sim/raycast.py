@@ -148,15 +148,15 @@ def _rows(a, b, H):
 
 
 @njit(cache=True, inline="always")
-def _paint_prism(img, depth, ids, u, cam, prisms, light, p, t_in, t_out, k, s_along, dx, dy, mix):
+def _paint_prism(img, depth, ids, u, cam, prisms, light, sun_xy, p, t_in, t_out, k, s_along, dx, dy, mix):
     """Prism ``p`` hit at forward depths t_in .. t_out through edge ``k`` (at ``s_along`` of it): its roof
-    (seen from above when it is lower than the camera) and its wall, into column ``u``."""
+    (seen from above when it is lower than the camera) and its wall, into column ``u``. ``sun_xy``: the sun
+    vector's horizontal length and unit direction (length, x, y)."""
     ox, oy, _yaw, h, _fx, fy, _cx, cy = cam
     verts, start, count, z0, z1, colour, roof, kind, pid, _ranges = prisms
     sun, haze, _haze_m = light
     H = img.shape[0]
-    sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
-    sxh, syh = sun[0] / sun_h, sun[1] / sun_h
+    sun_h, sxh, syh = sun_xy
     za, zb = z0[p], z1[p]
     pk = kind[p]
     if zb < h and t_out > t_in:
@@ -182,13 +182,12 @@ def _paint_prism(img, depth, ids, u, cam, prisms, light, p, t_in, t_out, k, s_al
 
 
 @njit(cache=True, inline="always")
-def _paint_cylinder(img, depth, ids, u, cam, cylinders, light, q, t_in, dx, dy, mix):
+def _paint_cylinder(img, depth, ids, u, cam, cylinders, light, sun_xy, q, t_in, dx, dy, mix):
     """Cylinder ``q`` (a trunk or a pole) entered at forward depth ``t_in``, into column ``u``."""
     ox, oy, _yaw, h, _fx, fy, _cx, cy = cam
     cyl, cyl_col, cid, _ranges = cylinders
-    sun, haze, _haze_m = light
-    sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
-    sxh, syh = sun[0] / sun_h, sun[1] / sun_h
+    _sun, haze, _haze_m = light
+    sun_h, sxh, syh = sun_xy
     px_, py_ = ox + t_in * dx - cyl[q, 0], oy + t_in * dy - cyl[q, 1]
     lam = 0.5 + 0.5 * max(0.0, (px_ * sxh + py_ * syh) / cyl[q, 2]) * sun_h
     for row in _rows(cy - fy * (cyl[q, 4] - h) / t_in, cy - fy * (cyl[q, 3] - h) / t_in, img.shape[0]):
@@ -270,7 +269,10 @@ def render_columns(img, depth, ids, cam, prisms, cylinders, canopies, light):
     distance scale [m]). Columns are independent and run in parallel (numba threads).
     """
     ox, oy, yaw, _h, fx, _fy, cx, _cy = cam
-    haze_m = light[2]
+    sun, haze_m = light[0], light[2]
+    # The sun's horizontal length and direction, once per render (the walls' and poles' shading).
+    sun_h = math.sqrt(sun[0] * sun[0] + sun[1] * sun[1]) + 1e-9
+    sun_xy = (sun_h, sun[0] / sun_h, sun[1] / sun_h)
     W = img.shape[1]
     c, s = math.cos(yaw), math.sin(yaw)
     TIN = np.empty((W, MAX_HITS))
@@ -294,9 +296,9 @@ def render_columns(img, depth, ids, cam, prisms, cylinders, canopies, light):
             i = order[oi]
             mix = 1.0 - math.exp(-tin[i] * dnorm / haze_m)
             if htype[i] == HIT_PRISM:
-                _paint_prism(img, depth, ids, u, cam, prisms, light, hidx[i], tin[i], tout[i], hk[i], hs[i], dx, dy,
-                             mix)
+                _paint_prism(img, depth, ids, u, cam, prisms, light, sun_xy, hidx[i], tin[i], tout[i], hk[i], hs[i],
+                             dx, dy, mix)
             elif htype[i] == HIT_CYL:
-                _paint_cylinder(img, depth, ids, u, cam, cylinders, light, hidx[i], tin[i], dx, dy, mix)
+                _paint_cylinder(img, depth, ids, u, cam, cylinders, light, sun_xy, hidx[i], tin[i], dx, dy, mix)
             else:
                 _paint_canopy(img, depth, ids, u, cam, canopies, light, hidx[i], tin[i], tout[i], dnorm, mix)
