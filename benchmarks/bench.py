@@ -47,7 +47,7 @@ def env_steps_per_s(scenario: str, world: str | None, steps: int) -> float:
 
 def _model_localizers() -> list[str]:
     """The model-based localizers whose shipped checkpoints exist (and lm and seed+classical on the seed's)."""
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
 
     have = [name for name, f in SHIPPED.items() if (CHECKPOINT_DIR / f).exists()]
     return have + (["lm", "seed+classical"] if "seed" in have else [])

@@ -80,13 +80,13 @@ def _init_worker(threads: int) -> None:
     # semaphores are released, not reported leaked by the resource tracker).
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     _die_with_parent()
+    # Read by numba and by torch when they are imported (a worker of a baseline localizer never imports torch).
     os.environ["NUMBA_NUM_THREADS"] = str(threads)
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    import torch
-
+    if "torch" in sys.modules:  # imported before the environment was set (by the module of the task function)
+        sys.modules["torch"].set_num_threads(threads)
     from benchmarks.machine import pin_allocator
 
-    torch.set_num_threads(threads)
     pin_allocator()
 
 

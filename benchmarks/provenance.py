@@ -1,9 +1,10 @@
 """Where a result came from: the block every output JSON carries (``provenance``) and its schema version.
 
 ``provenance(...)`` = {``schema``, ``package`` (name and version), ``git`` (commit and whether the work tree
-had uncommitted changes, where the package runs from a git checkout), ``python``, ``torch`` (where it is
-imported), ``checkpoints`` (each model file a localizer loads, with its sha256), and what the caller adds:
-the resolved scenario (every field), the route (its edges), the seeds}. A reader compares two results by it.
+had uncommitted changes, where the package runs from a git checkout), ``python``, ``torch`` (the installed
+version, read without importing it), ``checkpoints`` (each model file a localizer loads, with its sha256),
+and what the caller adds: the resolved scenario (every field), the route (its edges), the seeds}. A reader
+compares two results by it.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import json
 import math
 import platform
 import subprocess
-import sys
 from pathlib import Path
 
 SCHEMA_VERSION = 2  # of summary.json, metrics.json, speed.json, drift.json: 2 added provenance, APE / RPE
@@ -90,8 +90,10 @@ def provenance(localizers=(), scenario=None, **extra) -> dict:
     block = {"schema": SCHEMA_VERSION, "package": {"name": "crossview-loop", "version": version}, "git": _git(),
              "python": platform.python_version(), "platform": platform.platform(),
              "checkpoints": checkpoints(localizers)}
-    if "torch" in sys.modules:
-        block["torch"] = sys.modules["torch"].__version__
+    try:
+        block["torch"] = importlib.metadata.version("torch")
+    except importlib.metadata.PackageNotFoundError:
+        pass
     if scenario is not None:
         block["scenario"] = dataclasses.asdict(scenario)
     return {**block, **extra}

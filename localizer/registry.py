@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+from pathlib import Path
 from urllib.parse import parse_qsl
 
 from errors import CvloopError
@@ -28,6 +29,10 @@ from localizer.base import Localizer, OdometryOnly, Oracle
 NAMES = ("odometry", "oracle", "classical")  # the baselines; "seed", "seed-gp", "seed-nounc" or a .pt path load a model
 MODELS = ("seed", "seed-gp", "seed-nounc", "lm")
 ENTRY_POINT_GROUP = "crossview_loop.localizers"
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+# The shipped checkpoint of each seed name. seed-cpu.pt is the base run from which seed and the ablations were
+# fine-tuned (a candidate, see docs/findings.md).
+SHIPPED = {"seed": "seed-cpu-rot.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "seed-nounc-cpu.pt"}
 
 
 def make_localizer(name: str, seed: int = 0) -> Localizer:
@@ -68,12 +73,8 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
 def checkpoint_files(name: str) -> list:
     """The model files the localizer ``name`` loads (Paths; none for a plugin or a baseline): a seed name's
     shipped checkpoint, ``lm``'s (the seed's features), a ``.pt`` path, each member's for ``A+B``."""
-    from pathlib import Path
-
     if "+" in name:
         return [p for part in name.split("+") for p in checkpoint_files(part.strip())]
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
-
     model = "seed" if name == "lm" else name
     path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if name.endswith(".pt") else None)
     return [path] if path is not None and path.is_file() else []

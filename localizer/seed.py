@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,10 +12,6 @@ import frames
 from localizer.base import Fix, Query
 from localizer.model import SeedModel
 from localizer.projection import camera_matrices, scale_intrinsics
-
-CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
-# seed-cpu.pt: the base run (step 6780), from which seed (seed-cpu-rot.pt) and the ablations were fine-tuned.
-SHIPPED = {"seed": "seed-cpu-rot.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "seed-nounc-cpu.pt"}
 
 
 class SeedLocalizer:
@@ -94,10 +89,11 @@ class SeedLocalizer:
 
 def make_seed(name_or_path: str) -> SeedLocalizer:
     from errors import CvloopError
+    from localizer import registry
     from localizer.checkpoint import model_from_checkpoint
 
-    if name_or_path in SHIPPED:
-        path = CHECKPOINT_DIR / SHIPPED[name_or_path]
+    if name_or_path in registry.SHIPPED:
+        path = registry.CHECKPOINT_DIR / registry.SHIPPED[name_or_path]
         if not path.exists():
             raise CvloopError(f"no shipped checkpoint for {name_or_path!r} yet (localizer/checkpoints/{path.name} is "
                               "missing): train one with `cvloop train` and pass it with --checkpoint")

@@ -8,6 +8,11 @@ import pytest
 from tests.worlds import SMALL, small_scenario_file
 
 os.environ.setdefault("CVLOOP_CACHE", os.path.join(os.path.dirname(__file__), "..", "cache", "tests"))
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # pytest -n K: K worker processes on as many cores, one thread each (torch, OpenMP, numba, read at their
+    # import; subprocesses inherit it), as the benchmarks' own workers run, not K x cores threads contending.
+    for var in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 @pytest.fixture(scope="session")

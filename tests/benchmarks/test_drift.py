@@ -15,7 +15,7 @@ from benchmarks.cli import main
 
 def _args(scenario: str) -> list[str]:
     return ["drift", "--scenarios", scenario, "--odometry", "consumer", "--localizers", "classical", "--fusion",
-            "filter", "--route-m", "120", "--seeds", "2", "--no-rrd", "--quiet"]
+            "filter", "--route-m", "80", "--seeds", "2", "--no-rrd", "--quiet"]
 
 
 def _without_timing(path: Path) -> dict:

@@ -19,6 +19,15 @@ def square(t: dict) -> dict:  # top level: worker processes import it
     return {"x": t["x"] ** 2, "pid": os.getpid()}
 
 
+def torch_threads(t: dict) -> dict:  # top level: worker processes import it
+    import sys
+
+    had = "torch" in sys.modules
+    import torch
+
+    return {"had_torch": had, "threads": torch.get_num_threads()}
+
+
 def failed(t: dict, reason: str) -> dict:
     return {"x": None, "error": reason}
 
@@ -29,6 +38,11 @@ def test_fan_out_over_processes_keeps_the_task_order():
     assert [r["x"] for r in res] == [x * x for x in range(6)]
     # Ran in worker processes (how the tasks spread over the two workers is the scheduler's affair).
     assert all(r["pid"] != os.getpid() for r in res)
+
+
+def test_a_worker_runs_one_thread_and_imports_torch_only_when_its_task_does():
+    # A baseline localizer's worker is spared torch's import; a task that imports it gets one thread.
+    assert fan_out(torch_threads, [{}, {}], workers=2, progress=False) == [{"had_torch": False, "threads": 1}] * 2
 
 
 def test_a_task_that_raises_is_a_failed_result_or_an_error_naming_it():

@@ -34,3 +34,14 @@ def test_the_block_states_the_scenario_the_checkpoints_and_what_the_caller_adds(
     assert block["scenario"]["route"]["length_m"] == 123.0 and block["seeds"] == {"episode": 4}
     assert block["checkpoints"] == {str(ckpt): sha256(ckpt)} and block["package"]["name"] == "crossview-loop"
     assert json.loads(json.dumps(block))["scenario"]["localization"]["fusion"] == "replace"  # enums as values
+
+
+def test_the_provenance_of_a_baseline_imports_no_model_code():
+    """A baseline's run records its checkpoints (none) without importing torch (seconds per worker process)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from benchmarks.provenance import provenance; p = provenance(['classical', 'oracle']); "
+            "print('torch' in sys.modules, p['checkpoints'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "{}"]

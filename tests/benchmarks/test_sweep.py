@@ -68,7 +68,7 @@ def test_sweep_rejects_bad_values(tmp_path, capsys):
     assert "has no query on world" in capsys.readouterr().err
 
 
-def test_drift_runs_every_combination_once(tmp_path):
+def test_drift_runs_every_combination_once(tmp_path, small_scenario):
     tasks = tasks_for(["default", "suburb"], ["good", "poor"], ["odometry", "oracle"], ["replace", "filter"], 0, 100.0,
                       tmp_path, False)
     assert len(tasks) == 2 * 2 * (1 + 2)  # odometry-only once per preset, the oracle with both fusions
@@ -78,7 +78,7 @@ def test_drift_runs_every_combination_once(tmp_path):
     assert [Path(t["dir"]).relative_to(tmp_path).parts[1] for t in ckpt] == \
         ["good-runs_a_seed.pt-filter", "good-runs_b_seed.pt-filter"]
     out = tmp_path / "drift"
-    rc = main(["drift", "--scenarios", "default", "--odometry", "consumer", "--localizers", "odometry,oracle",
+    rc = main(["drift", "--scenarios", small_scenario, "--odometry", "consumer", "--localizers", "odometry,oracle",
                "--fusion", "replace,filter", "--route-m", "150", "--no-rrd", "--quiet", "--out", str(out)])
     assert rc == 0
     rows = json.loads((out / "drift.json").read_text())["rows"]
@@ -87,12 +87,13 @@ def test_drift_runs_every_combination_once(tmp_path):
     for r in rows:
         if r["localizer"] == "oracle":
             assert r["position_p95_m"] < odo["position_p95_m"]
-    assert (out / "drift_default.png").stat().st_size > 10_000
-    assert (out / "default" / "consumer-oracle-filter" / "seed0" / "series.csv").exists()
+    name = small_scenario.replace("/", "_").replace("\\", "_")
+    assert (out / f"drift_{name}.png").stat().st_size > 10_000
+    assert (out / name / "consumer-oracle-filter" / "seed0" / "series.csv").exists()
 
 
-def test_drift_takes_a_scenario_file_and_names_its_outputs_in_one_level(tmp_path):
-    toml = Path(__file__).resolve().parents[2] / "scenarios" / "default.toml"
+def test_drift_takes_a_scenario_file_and_names_its_outputs_in_one_level(tmp_path, small_scenario):
+    toml = Path(small_scenario)
     rel = "scenarios/default.toml"
     assert Path(tasks_for([rel], ["good"], ["odometry"], ["replace"], 0, 100.0, tmp_path, False)[0]["dir"]) \
         .relative_to(tmp_path).parts[0] == "scenarios_default.toml"

@@ -7,8 +7,7 @@ def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
     import numpy as np
 
     from localizer.base import Query
-    from localizer.registry import make_localizer
-    from localizer.seed import CHECKPOINT_DIR, SHIPPED
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED, make_localizer
 
     path = CHECKPOINT_DIR / SHIPPED["seed"]
     assert path.stat().st_size < 20 * 2**20

@@ -269,9 +269,9 @@ def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
 
 
 def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys, monkeypatch):
-    import localizer.seed
+    import localizer.registry
 
-    monkeypatch.setattr(localizer.seed, "CHECKPOINT_DIR", tmp_path / "empty")
+    monkeypatch.setattr(localizer.registry, "CHECKPOINT_DIR", tmp_path / "empty")
     assert (
         main(["eval", "--localizer", "seed-gp", "--split", "test2", "--n", "1", "--quiet", "--out", str(tmp_path)]) == 2
     )
@@ -385,7 +385,7 @@ def _is_fine_tune_served_with_the_search(checkpoint: str, config: str, base: str
     BASE, shipped without its optimizer state and served with the rotation search; returns (checkpoint, config)."""
     import dataclasses
 
-    from localizer.seed import CHECKPOINT_DIR
+    from localizer.registry import CHECKPOINT_DIR
     from localizer.train import load_config
 
     cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / config))
@@ -399,7 +399,7 @@ def _is_fine_tune_served_with_the_search(checkpoint: str, config: str, base: str
 
 
 def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_served_with_the_search():
-    from localizer.seed import SHIPPED
+    from localizer.registry import SHIPPED
 
     _is_fine_tune_served_with_the_search(SHIPPED["seed"], "seed-rot.toml", "seed-cpu.pt")
 
@@ -414,7 +414,7 @@ def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_serv
 def test_each_candidate_is_its_config_fine_tuned_from_the_shipped_seed(checkpoint, config, field, value):
     """The candidates in localizer/checkpoints that are not the default (see their configs' headers): the
     lane-wide one and the one trained with half its truths near junctions."""
-    from localizer.seed import SHIPPED
+    from localizer.registry import SHIPPED
 
     assert SHIPPED["seed"] != checkpoint
     cand, cfg = _is_fine_tune_served_with_the_search(checkpoint, config, SHIPPED["seed"])
@@ -425,7 +425,7 @@ def test_each_candidate_is_its_config_fine_tuned_from_the_shipped_seed(checkpoin
 def test_the_shipped_ablation_configs_start_from_the_base_seed_checkpoint(name):
     from localizer.losses import KendallWeights
     from localizer.model import SeedModel
-    from localizer.seed import CHECKPOINT_DIR
+    from localizer.registry import CHECKPOINT_DIR
     from localizer.train import init_weights, load_config
 
     cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
