@@ -2,7 +2,9 @@
 
 cv2.fillPoly fills every pixel whose centre lies within half a pixel of the polygon (it rounds the
 vertices and fills inclusively), so a polygon comes out about one pixel too large. Polygons are
-inset by half a pixel before drawing, which makes the filled pixels those whose centres lie inside.
+inset by half a pixel before drawing, which makes the filled pixels those whose centres lie inside:
+exactly for edges along the pixel axes, and to within about half a pixel of a slanted edge or a sharp
+corner (the inset is perpendicular to an edge, OpenCV's half pixel along the scan line).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def _ccw(poly: np.ndarray) -> np.ndarray:
 
 def fill_polygon(img: np.ndarray, A: np.ndarray, poly, value, m_per_px: float, convex: bool = False,
                  line_type: int = cv2.LINE_8) -> None:
-    """Fill a world polygon [N, 2] so that exactly the pixels with centres inside it change."""
+    """Fill a world polygon [N, 2] so that the pixels with centres inside it change (see the module doc)."""
     poly = _ccw(np.asarray(poly, float))
     inset = offset_polygon(poly, 0.5 * m_per_px)
     p = px(A, inset)

@@ -104,8 +104,9 @@ def smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell_px: floa
 
 
 def upsample_rows(coarse: np.ndarray, step: int, r0: int, r1: int, w: int) -> np.ndarray:
-    """Rows r0:r1 (width w) of ``coarse`` bilinearly upsampled by ``step``, without the full array."""
-    cr0, cr1 = r0 // step, min(coarse.shape[0], (r1 + step - 1) // step + 1)
+    """Rows r0:r1 (width w) of ``coarse`` bilinearly upsampled by ``step``, without the full array: the rows of
+    the whole upsampling (the coarse row above the first one is included, which its first rows interpolate from)."""
+    cr0, cr1 = max(0, r0 // step - 1), min(coarse.shape[0], (r1 + step - 1) // step + 1)
     sub = cv2.resize(coarse[cr0:cr1], (coarse.shape[1] * step, (cr1 - cr0) * step), interpolation=cv2.INTER_LINEAR)
     return sub[r0 - cr0 * step:r1 - cr0 * step, :w]
 
