@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from pathlib import Path
 
@@ -30,7 +29,7 @@ from benchmarks.provenance import SCHEMA_VERSION, localizer_id, provenance, writ
 from benchmarks.render import out_dir
 from errors import CvloopError
 from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
-from localizer.query_splits import load_split
+from localizer.query_splits import QUERY_TILE_M_PER_PX, load_split, query_tile_px
 from localizer.registry import make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
@@ -46,27 +45,31 @@ def _block(abs_err: np.ndarray) -> dict:
 
 class SplitSensors:
     """The world and sensors of the current (world, capture time); queries come grouped by them, so
-    only one world's sensors are held at a time."""
+    only one world's sensors are held at a time. The last world and sensors built are kept by the process
+    (a world and its sensors are pure functions of the spec and the time), so that consecutive evaluations
+    on one split, as ``cvloop eval`` of several localizers makes, build them once."""
+
+    _kept: dict = {}  # "world": (spec, world), "cams": ((spec, time), cameras); one of each per process
 
     def __init__(self, times) -> None:
         self.times = times
-        self._worlds: dict = {}
-        self._cams: dict = {}
 
     def get(self, world: str, time_idx: int):
         from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
         from sim.world import build_world
 
-        key = (world, time_idx)
-        if key not in self._cams:
-            if world not in self._worlds:
-                self._worlds = {world: build_world(world)}
-            self._cams = {}
-            w = self._worlds[world]
-            (ga, ge, gs), (sa, se, ss) = self.times[time_idx]
-            self._cams[key] = (GroundCamera(w, conditions=GroundConditions(ga, ge, gs)),
-                               SatelliteCamera(w, SatelliteCapture(sa, se, ss)))
-        return self._cams[key]
+        kept = SplitSensors._kept
+        (ga, ge, gs), (sa, se, ss) = self.times[time_idx]
+        key = (world, (ga, ge, gs), (sa, se, ss))
+        if kept.get("cams", (None,))[0] != key:
+            kept.pop("cams", None)
+            if kept.get("world", (None,))[0] != world:
+                kept.pop("world", None)
+                kept["world"] = (world, build_world(world))
+            w = kept["world"][1]
+            kept["cams"] = (key, (GroundCamera(w, conditions=GroundConditions(ga, ge, gs)),
+                                  SatelliteCamera(w, SatelliteCapture(sa, se, ss))))
+        return kept["cams"][1]
 
 
 DRAWN_N = 100  # queries drawn on a world of one's own when --n does not say
@@ -174,12 +177,6 @@ def queries_on(doc: dict, world: str | None) -> list:
     return queries
 
 
-def tile_px_for(shift_m: float, m_per_px: float = 0.2) -> int:
-    """Query tile size: the protocol's 512 px at 0.2 m/px (102 m) for +-20 m, grown with the prior so
-    that the tile still reaches 31 m beyond the search area."""
-    return max(512, 32 * int(math.ceil(2 * (shift_m + 31.2) / m_per_px / 32)))
-
-
 def moved_sideways(q, lateral_m: float):
     """The query with its truth ``lateral_m`` to the left (its vehicle frame), the prior offset kept."""
     if lateral_m == 0.0:
@@ -202,7 +199,7 @@ def render_query(sensors: "SplitSensors", q, shift_m: float, rot_deg: float) -> 
     cam, sat = sensors.get(q.world, q.time)
     (txy, tyaw), (pxy, pyaw) = q.truth, q.prior
     ground = cam.render(txy, tyaw, rng=np.random.default_rng(q.seed)).image
-    tile, geo = sat.tile(pxy, tile_px_for(shift_m), 0.2)
+    tile, geo = sat.tile(pxy, query_tile_px(shift_m), QUERY_TILE_M_PER_PX)
     query = Query(ground, tile, geo, pxy, pyaw, cam.K, cam.mount, search_range_m=2 * shift_m,
                   rotation_range_deg=2 * rot_deg)
     return query, Pose(np.asarray(txy, float), float(tyaw))

@@ -4,8 +4,10 @@ Each sample: a true pose on a lane of one of the worlds (up to ``lateral_m`` off
 ``junction_share`` of them near a junction, see :func:`localizer.query_splits.sample_poses`), a
 prior offset uniform within +-``shift_m`` (lateral and longitudinal, true vehicle frame) and
 +-``rot_deg``, the ground image at the truth (that sample's capture time), the satellite tile around
-the prior (the same time's satellite capture), both resized to the model's input sizes. Samples come
-in runs of ``run`` from one (world, time) so that only one world's sensors are held at a time.
+the prior (the same time's satellite capture) as a query carries it, both made into the model's inputs by
+:mod:`localizer.inputs`, the path serving takes. ``pool`` (world, capture time) pairs are held at once and
+each sample comes from one of them at random, so that a batch mixes worlds; each is replaced by a new
+draw after it has given ``run`` samples (memory: ``pool`` worlds' sensors).
 """
 
 from __future__ import annotations
@@ -13,14 +15,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 
 import frames
+from localizer.inputs import ground_input, tile_input
 from localizer.model import SeedConfig
-from localizer.projection import scale_intrinsics
-from localizer.query_splits import SPLIT_TIMES, sample_poses
+from localizer.query_splits import QUERY_TILE_M_PER_PX, SPLIT_TIMES, query_tile_px, sample_poses
 
 
 @dataclass
@@ -35,48 +36,61 @@ class Batch:
 class PairGenerator:
     def __init__(self, cfg: SeedConfig, worlds: list[str], times=None, seed: int = 0, shift_m: float = 20.0,
                  rot_deg: float = 10.0, run: int = 32, lateral_m: float = 0.5, junction_share: float = 0.0,
-                 junction_m: float = 30.0) -> None:
+                 junction_m: float = 30.0, pool: int = 1) -> None:
+        if pool < 1 or run < 1:
+            raise ValueError(f"pool {pool} / run {run}: both >= 1")
         self.cfg, self.worlds = cfg, list(worlds)
         self.times = times or SPLIT_TIMES["train"]
         self.rng = np.random.default_rng(seed)
         self.shift_m, self.rot_deg, self.run, self.lateral_m = shift_m, rot_deg, run, lateral_m
         self.junction_share, self.junction_m = junction_share, junction_m
-        self._key = None
-        self._left = 0
-        self._built: dict = {}
+        self.pool = pool
+        self._slots: list[list] = []  # per held pair: [world index, time index, samples left]
+        self._built: dict = {}  # (world index, time index) -> (world, cameras); the held ones only
 
     def _sensors(self):
+        """The world and cameras of the next sample's (world, time): a slot drawn from the pool (the only one
+        when ``pool`` is 1), refilled with a new draw when it has given ``run`` samples."""
+        while len(self._slots) < self.pool:
+            self._slots.append([0, 0, 0])
+        i = int(self.rng.integers(self.pool)) if self.pool > 1 else 0
+        slot = self._slots[i]
+        if slot[2] <= 0:
+            slot[:] = [int(self.rng.integers(len(self.worlds))), int(self.rng.integers(len(self.times))), self.run]
+        slot[2] -= 1
+        return self._held(slot[0], slot[1])
+
+    def _held(self, w_i: int, t_i: int):
         from sim.world import build_world
 
-        if self._left <= 0:
-            self._key = (int(self.rng.integers(len(self.worlds))), int(self.rng.integers(len(self.times))))
-            self._left = self.run
-        if self._built.get("key") != self._key:
-            w_i, t_i = self._key
-            spec = self.worlds[w_i]
-            world = self._built["world"] if self._built.get("spec") == spec else build_world(spec)
-            self._built = {"spec": spec, "key": self._key, "world": world, "cams": cameras(world, self.times[t_i])}
-        self._left -= 1
-        return self._built["world"], self._built["cams"]
+        if (w_i, t_i) not in self._built:
+            world = next((v[0] for k, v in self._built.items() if k[0] == w_i), None)
+            world = build_world(self.worlds[w_i]) if world is None else world
+            self._built[(w_i, t_i)] = (world, cameras(world, self.times[t_i]))
+        keys = {(s[0], s[1]) for s in self._slots}
+        self._built = {k: v for k, v in self._built.items() if k in keys}  # only the pool's sensors are held
+        return self._built[(w_i, t_i)]
 
     def state(self) -> dict:
         """Everything needed to continue the same stream of samples (for checkpoints)."""
-        return {"rng": self.rng.bit_generator.state, "key": list(self._key) if self._key else None, "left": self._left}
+        return {"rng": self.rng.bit_generator.state, "slots": [list(s) for s in self._slots]}
 
     def restore(self, state: dict) -> None:
         self.rng.bit_generator.state = state["rng"]
-        self._key = tuple(state["key"]) if state["key"] is not None else None
-        self._left = int(state["left"])
+        if "slots" in state:
+            self._slots = [[int(a), int(b), int(c)] for a, b, c in state["slots"]]
+        else:  # a checkpoint of one held pair (key, left)
+            self._slots = [] if state["key"] is None else [[*map(int, state["key"]), int(state["left"])]]
 
     def sample(self):
         world, (cam, sat) = self._sensors()
         (x, y, yaw), = sample_poses(world, 1, self.rng, self.lateral_m, self.junction_share, self.junction_m)
         d_lon, d_lat = self.rng.uniform(-self.shift_m, self.shift_m, 2)
         d_yaw = float(self.rng.uniform(-self.rot_deg, self.rot_deg))
-        return render_pair(self.cfg, cam, sat, (x, y, yaw), (d_lon, d_lat, d_yaw), self.rng)
+        return render_pair(self.cfg, cam, sat, (x, y, yaw), (d_lon, d_lat, d_yaw), self.rng, self.shift_m)
 
     def batch(self, n: int) -> Batch:
-        return to_batch(self.cfg, [self.sample() for _ in range(n)])
+        return to_batch([self.sample() for _ in range(n)])
 
 
 def cameras(world, time):
@@ -89,35 +103,30 @@ def cameras(world, time):
             SatelliteCamera(world, SatelliteCapture(sa, se, ss)))
 
 
-def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generator):
-    """One pair as the model takes it: the ground image at ``truth`` (x, y [m], yaw [rad]) from ``cam``, the
+def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generator, shift_m: float = 20.0):
+    """One pair as the model takes it: the ground image at ``truth`` (x, y [m], yaw [rad]) from ``cam`` and the
     tile of ``sat`` around the prior (``offset`` = longitudinal, lateral [m] in the true vehicle frame and
-    heading [deg] from the truth), both at the model's input sizes; (ground, tile, intrinsics, prior yaw,
-    target = (-d_yaw [deg], east, north [m] of the truth from the prior))."""
+    heading [deg] from the truth) as a query of a +-``shift_m`` protocol carries it, both made into the model's
+    inputs as serving makes them (:mod:`localizer.inputs`); (ground [h, w, 3] uint8, tile [S, S, 3] uint8,
+    intrinsics [3, 3], prior yaw, target = (-d_yaw [deg], east, north [m] of the truth from the prior))."""
     x, y, yaw = truth
     d_lon, d_lat, d_yaw = offset
     t_xy = np.array([x, y])
     prior = t_xy + frames.rot2(yaw) @ np.array([d_lon, d_lat])
-    ground = cam.render(t_xy, yaw, rng=rng).image
-    tile, _ = sat.tile(prior, cfg.sat_px, cfg.sat_m_per_px)
-    h, w = cfg.ground_hw
-    ground = cv2.resize(ground, (w, h), interpolation=cv2.INTER_AREA)
+    ground, K = ground_input(cam.render(t_xy, yaw, rng=rng).image, cam.K, cfg)
+    tile, geo = sat.tile(prior, query_tile_px(shift_m), QUERY_TILE_M_PER_PX)
+    tile, _ = tile_input(tile, geo, cfg, cfg.sat_px)  # the trained size (serving's for +-search_m)
     t = t_xy - prior  # east, north [m]
-    return ground, tile, cam.K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), np.array([-d_yaw, t[0], t[1]],
-                                                                                        np.float32)
+    return ground, tile, K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), np.array([-d_yaw, t[0], t[1]], np.float32)
 
 
-def to_batch(cfg: SeedConfig, items: list) -> Batch:
+def to_batch(items: list) -> Batch:
     """Pairs of :func:`render_pair` stacked into a :class:`Batch`."""
-    n = len(items)
-    h, w = cfg.ground_hw
-    K0 = torch.as_tensor(items[0][2].K, dtype=torch.float32)
-    K = scale_intrinsics(K0, w / items[0][2].width)
     to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
     return Batch(
         to([i[0] for i in items]),
         to([i[1] for i in items]),
-        K[None].repeat(n, 1, 1),
+        torch.stack([i[2] for i in items]),
         torch.tensor([i[3] for i in items], dtype=torch.float32),
         torch.as_tensor(np.stack([i[4] for i in items])),
     )
@@ -138,5 +147,5 @@ def split_pairs(cfg: SeedConfig, doc: dict, n: int) -> Batch:
                      "cams": cameras(world, doc["times"][q.time])}
         cam, sat = built["cams"]
         items.append(render_pair(cfg, cam, sat, (q.x_m, q.y_m, q.yaw_rad), (q.d_lon_m, q.d_lat_m, q.d_yaw_deg),
-                                 np.random.default_rng(q.seed)))
-    return to_batch(cfg, items)
+                                 np.random.default_rng(q.seed), doc["shift_m"]))
+    return to_batch(items)

@@ -160,7 +160,8 @@ def main(argv=None) -> int:
     except CvloopError as exc:
         print(f"error: {exc}")
         return 2
-    gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["train"]), seed=args.seed, run=8)
+    # The first four training worlds (test1's list), those the shipped checkpoints were trained on.
+    gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["test1"]), seed=args.seed, run=8)
     batches = [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in (gen.batch(8) for _ in range(max(1, args.n // 8)))]
     res = diagnose(model, batches, args.seed)
     text = json.dumps(res, indent=2)

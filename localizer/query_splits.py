@@ -6,8 +6,9 @@ paper's KITTI protocol) and the capture conditions of both sensors. Test splits 
 files in ``localizer/splits/`` together with the command and seed that made them, so that every
 localizer is measured on the same offsets.
 
-* ``train``: worlds of several kinds (the training worlds);
-* ``test1``: the training worlds, other places (another sampling seed) and other capture times;
+* ``train``: 28 worlds of the kinds grid, spider and random in every style (the training worlds; none of
+  test2's highway kind, nor its spider in the urban style or its random in the suburban one);
+* ``test1``: the first four training worlds, other places (another sampling seed) and other capture times;
 * ``test2``: worlds of seeds and kinds never seen in training (and other capture times);
 * ``val``: worlds of seeds of their own (neither training's nor test2's) and capture times of their own,
   for choosing checkpoints and recipes (``TrainConfig.val_every``); the test splits are for reporting only;
@@ -33,7 +34,20 @@ SPLIT_DIR = Path(__file__).resolve().parent / "splits"
 
 # World specs per split. test1 reuses the training worlds; test2's seeds and kinds are unseen.
 SPLIT_WORLDS = {
-    "train": ["grid:seed=11", "grid:seed=12,style=suburban", "spider:seed=13", "random:seed=14,style=urban"],
+    "train": ["grid:seed=11", "grid:seed=12,style=suburban", "spider:seed=13", "random:seed=14,style=urban",
+              "grid:seed=101,blocks=3", "grid:seed=102,blocks=4,block_m=100,style=suburban",
+              "grid:seed=103,blocks=3,block_m=150,style=rural", "grid:seed=104,blocks=4,perturb_m=15",
+              "grid:seed=105,blocks=3,style=suburban,lanes=2", "grid:seed=106,blocks=5,block_m=90",
+              "grid:seed=107,blocks=4,style=rural,trees=0.9", "grid:seed=108,blocks=3,block_m=110,parking=0.8",
+              "spider:seed=109,arms=4", "spider:seed=110,arms=5,style=rural", "spider:seed=111,arms=6,circles=3",
+              "spider:seed=112,arms=8,radius_m=70,style=rural", "spider:seed=113,arms=5,circles=3,lanes=2",
+              "spider:seed=114,arms=7,circles=3", "spider:seed=115,arms=4,radius_m=110,trees=0.9",
+              "spider:seed=116,arms=6,circles=2,style=rural",
+              "random:seed=117,style=urban,iterations=80", "random:seed=118,style=urban,lanes=2",
+              "random:seed=119,style=rural", "random:seed=120,iterations=40,style=urban",
+              "random:seed=121,min_m=50,max_m=120,style=urban", "random:seed=122,style=rural,trees=0.9",
+              "random:seed=123,iterations=40,style=urban,parking=0.8",
+              "random:seed=124,min_m=90,max_m=200,style=rural"],
     "test1": ["grid:seed=11", "grid:seed=12,style=suburban", "spider:seed=13", "random:seed=14,style=urban"],
     "test2": ["grid:seed=21,blocks=5,block_m=140", "spider:seed=22,arms=6,style=urban",
               "random:seed=23,style=suburban", "highway:layout=merge,seed=24,length_m=1200"],
@@ -48,6 +62,13 @@ SPLIT_TIMES = {
     "val": [((170.0, 42.0, "summer"), (210.0, 48.0, "autumn")), ((230.0, 35.0, "spring"), (140.0, 50.0, "summer"))],
 }
 SPLIT_SEEDS = {"train": 1000, "test1": 2000, "test2": 3000, "val": 4000}
+QUERY_TILE_M_PER_PX = 0.2  # the satellite tile a query carries, as the paper's (512 px for +-20 m priors)
+
+
+def query_tile_px(shift_m: float, m_per_px: float = QUERY_TILE_M_PER_PX) -> int:
+    """A query's tile size [px]: the protocol's 512 px at 0.2 m/px (102 m) for +-20 m, grown with the prior so
+    that the tile still reaches 31 m beyond the search area."""
+    return max(512, 32 * int(math.ceil(2 * (shift_m + 31.2) / m_per_px / 32)))
 
 
 @dataclass(frozen=True)

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import math
-
-import cv2
 import numpy as np
 import torch
 
 import frames
 from localizer.base import Fix, Query
+from localizer.inputs import ground_input, model_sat_px, tile_input, to_tensor
 from localizer.model import SeedModel
-from localizer.projection import camera_matrices, scale_intrinsics
+from localizer.projection import camera_matrices
 
 
 class SeedLocalizer:
@@ -27,11 +25,9 @@ class SeedLocalizer:
         return 1.25 * 2 * self.model.cfg.sat_m_per_px
 
     def sat_px_for(self, search_half_m: float) -> int:
-        """The model's satellite input size for a search of +-``search_half_m``: the trained size, grown
-        (fully convolutional, same m/px) so that the correlation template keeps its trained size."""
-        cfg = self.model.cfg
-        extra = max(0.0, search_half_m - cfg.search_m)
-        return cfg.sat_px + 32 * int(math.ceil(2 * extra / cfg.sat_m_per_px / 32))
+        """The model's satellite input size for a search of +-``search_half_m``
+        (:func:`localizer.inputs.model_sat_px`)."""
+        return model_sat_px(self.model.cfg, search_half_m)
 
     def yaw_search_for(self, rotation_range_deg: float) -> tuple | None:
         """The checkpoint's rotation search (``SeedConfig.yaw_search``) kept within the query's stated
@@ -43,22 +39,11 @@ class SeedLocalizer:
         return (kept, ys[1]) if len(kept) >= 3 else None
 
     def _inputs(self, q: Query):
-        cfg = self.model.cfg
-        S = self.sat_px_for(0.5 * q.search_range_m)
-        h, w = cfg.ground_hw
-        ground = cv2.resize(q.ground, (w, h), interpolation=cv2.INTER_AREA)
-        K = scale_intrinsics(torch.as_tensor(q.intrinsics.K, dtype=torch.float32), w / q.intrinsics.width)[None]
-        # The model's tile: same centre, the model's size and scale (affine resampling of the query's tile).
-        geo = frames.TileGeoref(q.tile_geo.center_xy, cfg.sat_m_per_px, S, S)
-        A_m = np.vstack([geo.A_uv_from_xy, [0, 0, 1]])
-        A_q = np.vstack([q.tile_geo.A_uv_from_xy, [0, 0, 1]])
-        M = (A_m @ np.linalg.inv(A_q))[:2]
-        tile = cv2.warpAffine(q.tile, M, (S, S), flags=cv2.INTER_AREA if M[0, 0] < 1 else cv2.INTER_LINEAR)
-        def to(a):
-            x = torch.as_tensor(a, dtype=torch.float32).permute(2, 0, 1)[None] / 255.0
-            return x.contiguous(memory_format=torch.channels_last)
-
-        return to(ground), to(tile), K, geo
+        """(ground [1, 3, h, w], tile [1, 3, S, S], intrinsics [1, 3, 3], the model tile's georeference): the
+        query made into the model's inputs as training makes them (:mod:`localizer.inputs`)."""
+        ground, K = ground_input(q.ground, q.intrinsics, self.model.cfg)
+        tile, geo = tile_input(q.tile, q.tile_geo, self.model.cfg, self.sat_px_for(0.5 * q.search_range_m))
+        return to_tensor([ground]), to_tensor([tile]), K[None], geo
 
     @torch.inference_mode()
     def localize(self, q: Query) -> Fix:

@@ -47,7 +47,10 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
-    run: int = 32  # samples drawn per (world, capture time) before switching
+    run: int = 32  # samples drawn per (world, capture time) before it is replaced by a new draw
+    # (world, capture time) pairs held at once, each sample drawn from one of them at random: a batch mixes
+    # up to this many worlds (memory: this many worlds' sensors; 1: runs of ``run`` from one world).
+    pool: int = 1
     # Levels whose correlation the triplet loss supervises (the mean over them). The paper supervises the
     # read-out level (1/2) and starts from ImageNet features; from scratch the coarser levels need a matching
     # signal of their own (docs/findings.md, "Training from scratch").
@@ -96,7 +99,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for name, lo in (("steps", 1), ("batch", 1), ("checkpoint_every", 1), ("log_every", 1), ("seed", 0),
-                         ("threads", 1), ("run", 1)):
+                         ("threads", 1), ("run", 1), ("pool", 1)):
             v = getattr(self, name)
             if not isinstance(v, int) or v < lo:
                 raise CvloopError(f"{name} {v!r}: an integer >= {lo}")
@@ -255,6 +258,7 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
         list(tc.worlds),
         seed=tc.seed * 1000 + rank,
         run=tc.run,
+        pool=tc.pool,
         lateral_m=tc.truth_lateral_m,
         junction_share=tc.near_junction_share,
         junction_m=tc.near_junction_m,

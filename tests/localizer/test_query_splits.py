@@ -268,3 +268,17 @@ def test_the_val_split_shares_no_world_seed_or_capture_time_with_training_or_the
     doc = load_split("val")
     assert doc["split"] == "val" and doc["n"] == 300
     assert {q.world for q in doc["queries"]} == {str(parse_world_spec(w)) for w in SPLIT_WORLDS["val"]}
+
+
+def test_the_training_worlds_are_dozens_and_keep_test2_s_kind_and_styles_out():
+    from localizer.query_splits import SPLIT_WORLDS
+    from sim.spec import parse_world_spec
+
+    train = [parse_world_spec(w) for w in SPLIT_WORLDS["train"]]
+    test2 = [parse_world_spec(w) for w in SPLIT_WORLDS["test2"]]
+    assert len(train) >= 24 and len({str(w) for w in train}) == len(train)
+    assert {w.kind.value for w in train} == {"grid", "spider", "random"}  # test2's highway is unseen
+    assert not {w.seed for w in train} & {w.seed for w in test2}
+    kinds_styles = {(w.kind.value, w.style.value) for w in train}
+    assert ("spider", "urban") not in kinds_styles and ("random", "suburban") not in kinds_styles
+    assert SPLIT_WORLDS["test1"] == SPLIT_WORLDS["train"][:4]  # test1: training worlds, other places and times

@@ -1,0 +1,88 @@
+"""Training pairs (localizer.data): the target is the truth seen from the prior, the stream is a pure
+function of the seed and resumes from its state, runs come from one (world, time)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import frames
+from localizer.data import PairGenerator, render_pair, to_batch
+from localizer.model import CPU
+from tests.worlds import SMALL
+
+CFG = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=64)
+
+
+def test_a_pair_states_the_truth_relative_to_its_prior(flat_pair):
+    cam, sat, xy, yaw = flat_pair
+    ground, tile, K, yaw0, target = render_pair(CFG, cam, sat, (xy[0], xy[1], yaw), (4.0, -3.0, 7.0),
+                                                np.random.default_rng(0))
+    assert ground.shape == (32, 128, 3) and tile.shape == (64, 64, 3)
+    assert yaw0 == pytest.approx(frames.wrap_pi(yaw + math.radians(7.0)))
+    assert target[0] == pytest.approx(-7.0)  # true yaw - prior yaw [deg]
+    prior = np.asarray(xy) + frames.rot2(yaw) @ np.array([4.0, -3.0])  # 4 m ahead, 3 m right of the truth
+    assert np.allclose(target[1:], np.asarray(xy) - prior, atol=1e-5)
+    b = to_batch([(ground, tile, K, yaw0, target)] * 2)
+    assert b.ground.shape == (2, 3, 32, 128) and b.sat.shape == (2, 3, 64, 64) and float(b.ground.max()) <= 1.0
+    assert float(b.K[0, 0, 0]) == pytest.approx(cam.K.fx * 128 / cam.K.width)
+
+
+def test_the_stream_is_the_seed_s_and_resumes_from_its_state():
+    a = PairGenerator(CFG, [SMALL], seed=3, run=2)
+    first = a.batch(3)
+    state = a.state()
+    rest = a.batch(2)
+    b = PairGenerator(CFG, [SMALL], seed=3, run=2)
+    assert torch.equal(b.batch(3).target, first.target)
+    c = PairGenerator(CFG, [SMALL], seed=99, run=2)
+    c.restore(state)
+    again = c.batch(2)
+    assert torch.equal(again.target, rest.target) and torch.equal(again.ground, rest.ground)
+    for t in (first.target, rest.target):
+        assert float(t[:, 0].abs().max()) <= 10.0 and float(t[:, 1:].abs().max()) <= 20.0 * math.sqrt(2) + 1e-4
+
+
+def test_a_run_of_samples_comes_from_one_world_and_time():
+    g = PairGenerator(CFG, [SMALL, "grid:seed=6,blocks=2,block_m=100"], seed=0, run=3)
+    held = [g._sensors() for _ in range(6)]
+    assert held[0] is held[1] is held[2] and held[3] is held[4] is held[5]
+    assert len(g._built) == 1  # one pair held at a time
+
+
+def test_a_pool_mixes_pairs_within_a_batch_holds_only_its_own_and_resumes():
+    worlds = [SMALL, "grid:seed=6,blocks=2,block_m=100"]
+    g = PairGenerator(CFG, worlds, seed=1, run=4, pool=2)
+    held = [g._sensors() for _ in range(8)]
+    assert len({id(h) for h in held[:4]}) == 2  # the first draws alternate between the two slots
+    assert len(g._built) <= 2 and all(s[2] >= 0 for s in g.state()["slots"])
+    state = g.state()
+    a = g.batch(3)
+    h = PairGenerator(CFG, worlds, seed=7, run=4, pool=2)
+    h.restore(state)
+    b = h.batch(3)
+    assert torch.equal(a.target, b.target) and torch.equal(a.sat, b.sat)
+    with pytest.raises(ValueError, match="pool 0"):
+        PairGenerator(CFG, worlds, pool=0)
+
+
+def test_a_pose_gives_the_model_the_same_input_in_training_and_in_serving(flat_pair):
+    """A training pair and the query the loop or eval hands the localizer for the same pose and rendering seed
+    are the same model input, tile included (one path: localizer.inputs)."""
+    from localizer.base import Query
+    from localizer.model import SeedModel
+    from localizer.query_splits import QUERY_TILE_M_PER_PX, query_tile_px
+    from localizer.seed import SeedLocalizer
+
+    cam, sat, xy, yaw = flat_pair
+    offset = (4.0, -3.0, 7.0)
+    b = to_batch([render_pair(CPU, cam, sat, (xy[0], xy[1], yaw), offset, np.random.default_rng(5))])
+    prior = np.asarray(xy) + frames.rot2(yaw) @ np.array(offset[:2])
+    tile, geo = sat.tile(prior, query_tile_px(20.0), QUERY_TILE_M_PER_PX)
+    q = Query(cam.render(xy, yaw, rng=np.random.default_rng(5)).image, tile, geo, prior, float(b.yaw0[0]), cam.K,
+              cam.mount, search_range_m=40.0, rotation_range_deg=20.0)
+    ground, sat_in, K, _ = SeedLocalizer(SeedModel(CPU))._inputs(q)
+    assert torch.equal(ground, b.ground) and torch.equal(sat_in, b.sat) and torch.equal(K, b.K)
+    assert b.sat.shape[-1] == CPU.sat_px
