@@ -87,6 +87,7 @@ def _run_parser(sub) -> None:
         metavar="FILE.npz",
         help="also record the fusion's inputs (odometry, fixes with their maps, truth) for cvloop replay",
     )
+    _device_arg(r)
     r.set_defaults(func=_run)
 
 
@@ -120,8 +121,14 @@ def _train_parser(sub) -> None:
                    help="with --overfit: the pairs' priors within +-M m (default 20, the paper's; 0: heading alone)")
     t.add_argument("--overfit-rot-deg", type=WIDTH, default=10.0, metavar="D",
                    help="with --overfit: the pairs' priors within +-D deg (default 10, the paper's)")
+    _device_arg(t)
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_train)
+
+
+def _device_arg(p) -> None:
+    p.add_argument("--device", default=None, help="where the seed model runs: cpu (default), cuda, cuda:N "
+                   "(also $CVLOOP_DEVICE, which worker processes inherit)")
 
 
 def _eval_parser(sub) -> None:
@@ -164,6 +171,7 @@ def _eval_parser(sub) -> None:
     )
     e.add_argument("--quiet", action="store_true")
     e.add_argument("--out", default="runs/eval")
+    _device_arg(e)
     e.set_defaults(func=_eval)
 
 
@@ -211,6 +219,7 @@ def _drift_parser(sub) -> None:
     )
     d.add_argument("--quiet", action="store_true")
     d.add_argument("--out", default="runs/drift")
+    _device_arg(d)
     d.set_defaults(func=_drift)
 
 
@@ -289,6 +298,10 @@ def main(argv: list[str] | None = None) -> int:
     from benchmarks.machine import pin_allocator
 
     args = build_parser().parse_args(argv)
+    if getattr(args, "device", None):
+        import os
+
+        os.environ["CVLOOP_DEVICE"] = args.device  # read where a seed model is built, worker processes included
     pin_allocator()
     previous = _stop_on_signals()
     try:

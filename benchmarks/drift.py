@@ -235,7 +235,7 @@ def plot(out: Path, tasks: list[dict]) -> list[Path]:
 
 
 def drift_command(args) -> int:
-    from localizer.registry import make_localizer
+    from localizer.registry import check_localizer
     from scenarios import load_scenario
 
     out = out_dir(args.out)
@@ -249,7 +249,7 @@ def drift_command(args) -> int:
     for s in scenarios:
         load_scenario(s)  # fail early
     for loc in localizers:
-        make_localizer(loc)
+        check_localizer(loc)  # each episode builds its own, where it runs
     from sim.odometry import odometry_params
 
     for p in presets:

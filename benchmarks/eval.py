@@ -30,7 +30,7 @@ from benchmarks.render import out_dir
 from errors import CvloopError
 from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
 from localizer.query_splits import QUERY_TILE_M_PER_PX, load_split, query_tile_px
-from localizer.registry import make_localizer
+from localizer.registry import check_localizer, make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 
@@ -449,7 +449,7 @@ def eval_command(args) -> int:
     splits = _names(args.split)
     if len(names) * len(splits) > 1:  # fail before the first long evaluation, not after it
         for name in names:
-            make_localizer(name)
+            check_localizer(name)
         for split in splits:
             load_split(split)
     if len(names) == 1 and len(splits) == 1:

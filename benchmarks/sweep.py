@@ -210,10 +210,10 @@ def sweep_command(args) -> int:
     splits = args.splits.split(",")
     for s in splits:
         queries_on(load_split(s), args.world)  # fail early on an unknown split or a world not in it
-    from localizer.registry import make_localizer
+    from localizer.registry import check_localizer
 
     for loc in localizers:
-        make_localizer(loc)  # fail early on an unknown localizer or a missing checkpoint
+        check_localizer(loc)  # fail early on an unknown localizer or a missing checkpoint
     from benchmarks.fanout import Interrupted
 
     stopped = None

@@ -32,6 +32,10 @@ class Batch:
     yaw0: torch.Tensor  # [B] prior yaw [rad]
     target: torch.Tensor  # [B, 3] (true yaw - prior yaw [deg], tx, ty [m] from the tile centre = prior)
 
+    def to(self, device) -> "Batch":
+        """The same batch on ``device``."""
+        return Batch(*(getattr(self, f).to(device) for f in ("ground", "sat", "K", "yaw0", "target")))
+
 
 class PairGenerator:
     def __init__(self, cfg: SeedConfig, worlds: list[str], times=None, seed: int = 0, shift_m: float = 20.0,

@@ -89,6 +89,6 @@ class LMLocalizer(SeedLocalizer):
 
 def make_lm(checkpoint: str | None = None) -> LMLocalizer:
     from localizer.checkpoint import model_from_checkpoint
-    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.registry import shipped_checkpoint
 
-    return LMLocalizer(model_from_checkpoint(checkpoint or CHECKPOINT_DIR / SHIPPED["seed"]))
+    return LMLocalizer(model_from_checkpoint(checkpoint or shipped_checkpoint("seed")))

@@ -45,7 +45,7 @@ def triplet(scores: torch.Tensor, pos_uv: torch.Tensor, gamma: float = 10.0) -> 
     idx = pos_uv[:, 1].long() * N + pos_uv[:, 0].long()
     s_pos = flat.gather(1, idx[:, None])
     neg = torch.ones_like(flat, dtype=torch.bool)
-    neg[torch.arange(B), idx] = False
+    neg[torch.arange(B, device=idx.device), idx] = False
     loss = F.softplus(gamma * (flat - s_pos))
     return (loss * neg).sum(dim=1).div(neg.sum(dim=1)).mean()
 

@@ -123,6 +123,23 @@ PAPER = SeedConfig(name="paper", ground_hw=(256, 1024), sat_px=512, sat_m_per_px
 CPU = SeedConfig()
 
 
+def torch_device(name: str | None = None) -> torch.device:
+    """The torch device ``name`` means ("cpu", "cuda", "cuda:1"; None: ``$CVLOOP_DEVICE``, else "cpu"); an error
+    that says so when it is not there."""
+    import os
+
+    name = name or os.environ.get("CVLOOP_DEVICE") or "cpu"
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise CvloopError(f"device {name!r}: not a torch device ('cpu', 'cuda', 'cuda:1')") from None
+    if dev.type == "cuda" and (not torch.cuda.is_available() or (dev.index or 0) >= torch.cuda.device_count()):
+        raise CvloopError(f"device {name!r}: no such CUDA device here ({torch.cuda.device_count()} visible)")
+    if dev.type not in ("cpu", "cuda"):
+        raise CvloopError(f"device {name!r}: the seed model runs on 'cpu' or 'cuda'")
+    return dev
+
+
 def mean_cosine(f: torch.Tensor, s: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
     """Mean over the seen cells (mask ``m`` [B, 1, H, W]) of the cosine between unit-length feature maps
     ``f`` and ``s`` [B, C, H, W]: [B]."""

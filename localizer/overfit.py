@@ -25,7 +25,7 @@ import torch
 import frames
 from localizer.data import Batch, PairGenerator
 from localizer.losses import KendallWeights
-from localizer.model import SeedModel
+from localizer.model import SeedModel, torch_device
 from localizer.projection import camera_matrices
 
 COLUMNS = ("step", "wall_s", "loss", "heading_within_1deg", "lateral_within_1m", "longitudinal_within_1m",
@@ -53,12 +53,13 @@ def evaluate(model: SeedModel, pairs: Batch, R_cv, t_vc, chunk: int = 8) -> dict
     within 1 deg / 1 m and medians (the prior's heading share beside them, for reference)."""
     was = model.training
     model.eval()
+    dev = next(model.parameters()).device
     lon, lat, head = [], [], []
     for i in range(0, len(pairs.yaw0), chunk):
         b = subset(pairs, slice(i, i + chunk))
-        out = model(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0)
+        out = model(*(x.to(dev) for x in (b.ground, b.sat, b.K)), R_cv.to(dev), t_vc.to(dev), b.yaw0.to(dev))
         yaw_true = (b.yaw0 + torch.deg2rad(b.target[:, 0])).numpy()
-        e = frames.pose_errors(out["t"].numpy(), out["yaw"].numpy(), b.target[:, 1:].numpy(), yaw_true)
+        e = frames.pose_errors(out["t"].cpu().numpy(), out["yaw"].cpu().numpy(), b.target[:, 1:].numpy(), yaw_true)
         lon.append(e[0])
         lat.append(e[1])
         head.append(e[2])
@@ -81,10 +82,11 @@ def progress_line(r: dict) -> str:
 
 
 def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50, target_share: float = 95.0,
-            progress: bool = True, shift_m: float = 20.0, rot_deg: float = 10.0) -> dict:
+            progress: bool = True, shift_m: float = 20.0, rot_deg: float = 10.0, device: str | None = None) -> dict:
     """Train ``cfg`` on ``n`` fixed pairs (priors within +-``shift_m``, +-``rot_deg``: the paper's by default;
-    ``shift_m = 0`` isolates the heading) for at most ``minutes``; returns the last evaluation (with ``step``,
-    ``wall_s`` and ``reached``: heading < 1 deg and lateral < 1 m on ``target_share`` % or more)."""
+    ``shift_m = 0`` isolates the heading) for at most ``minutes`` on ``device`` (a ``torch_device`` name);
+    returns the last evaluation (with ``step``, ``wall_s`` and ``reached``: heading < 1 deg and lateral < 1 m on
+    ``target_share`` % or more)."""
     from localizer.train import basin_probe, init_weights, learning_rate, optimise, rotation_probe
 
     tc = cfg.train
@@ -97,8 +99,11 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
     model, kendall = SeedModel(cfg.model), KendallWeights()
     if tc.init_from:
         init_weights(model, kendall, tc.init_from)
+    dev = torch_device(device)
+    model.to(dev)
+    kendall.to(dev)
     optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=tc.lr)
-    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    R_cv, t_vc = camera_matrices(frames.CameraMount(), device=dev)
     check = {"n": n, "minutes": minutes, "shift_m": shift_m, "rot_deg": rot_deg}
     (out / "config.json").write_text(json.dumps({**cfg.to_dict(), "overfit": check}, indent=2))
     log = out / "overfit.csv"
@@ -120,7 +125,7 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
         idx = torch.randperm(n, generator=g)[:tc.batch]
         for pg in optim.param_groups:
             pg["lr"] = learning_rate(tc, min(step, steps_planned - 1))
-        b = subset(pairs, idx)
+        b = subset(pairs, idx).to(dev)
         probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g) if tc.rotation_negatives else None
         basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g) if tc.heading_basin else None
         lt = optimise(model, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin)[0]

@@ -70,6 +70,33 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
                       "or two or more joined by '+' (seed+classical)")
 
 
+def shipped_checkpoint(name: str) -> Path:
+    """The shipped checkpoint file of the seed name ``name`` (a key of :data:`SHIPPED`); an error naming the
+    missing file if it is not there."""
+    path = CHECKPOINT_DIR / SHIPPED[name]
+    if not path.is_file():
+        raise CvloopError(f"no shipped checkpoint for {name!r} yet (localizer/checkpoints/{path.name} is "
+                          "missing): train one with `cvloop train` and pass it with --checkpoint")
+    return path
+
+
+def check_localizer(name: str) -> None:
+    """Raise what :func:`make_localizer` would for ``name``, without loading a model (for a command to fail at
+    once on a bad name before its work, which builds each localizer where it runs): a seed name's shipped
+    checkpoint or a ``.pt`` path must be a file, a baseline or a plugin is built and dropped."""
+    if "+" in name:
+        for part in name.split("+"):
+            check_localizer(part.strip())
+        return
+    if name == "lm" or name in SHIPPED:
+        shipped_checkpoint("seed" if name == "lm" else name)
+    elif name.endswith(".pt"):
+        if not Path(name).is_file():
+            raise CvloopError(f"checkpoint not found: {name}")
+    else:
+        make_localizer(name)
+
+
 def checkpoint_files(name: str) -> list:
     """The model files the localizer ``name`` loads (Paths; none for a plugin or a baseline): a seed name's
     shipped checkpoint, ``lm``'s (the seed's features), a ``.pt`` path, each member's for ``A+B``."""

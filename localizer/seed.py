@@ -13,9 +13,11 @@ from localizer.projection import camera_matrices
 
 
 class SeedLocalizer:
-    def __init__(self, model: SeedModel, name: str = "seed") -> None:
+    def __init__(self, model: SeedModel, name: str = "seed", device: str | torch.device = "cpu") -> None:
+        """``device``: where the model runs (its inputs are moved there, its answers back)."""
+        self.device = torch.device(device)
         # channels_last: the convolutions' faster layout on CPU (same results; 181 -> 151 ms per query).
-        self.model = model.eval().to(memory_format=torch.channels_last)
+        self.model = model.eval().to(self.device, memory_format=torch.channels_last)
         self.name = name
 
     @property
@@ -43,14 +45,17 @@ class SeedLocalizer:
         query made into the model's inputs as training makes them (:mod:`localizer.inputs`)."""
         ground, K = ground_input(q.ground, q.intrinsics, self.model.cfg)
         tile, geo = tile_input(q.tile, q.tile_geo, self.model.cfg, self.sat_px_for(0.5 * q.search_range_m))
-        return to_tensor([ground]), to_tensor([tile]), K[None], geo
+        dev = self.device
+        return to_tensor([ground]).to(dev), to_tensor([tile]).to(dev), K[None].to(dev), geo
 
     @torch.inference_mode()
     def localize(self, q: Query) -> Fix:
         ground, sat, K, geo = self._inputs(q)
-        R_cv, t_vc = camera_matrices(q.mount)
-        out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([q.prior_yaw_rad], dtype=torch.float32),
+        R_cv, t_vc = camera_matrices(q.mount, device=self.device)
+        out = self.model(ground, sat, K, R_cv, t_vc,
+                         torch.tensor([q.prior_yaw_rad], dtype=torch.float32, device=self.device),
                          search_m=0.5 * q.search_range_m, yaw_search=self.yaw_search_for(q.rotation_range_deg))
+        out = {k: out[k].cpu() for k in ("t", "prob", "yaw")}
         t = out["t"][0].numpy().astype(float)
         xy = np.asarray(q.tile_geo.center_xy, float) + t
         p = out["prob"][0].numpy()
@@ -73,14 +78,12 @@ class SeedLocalizer:
 
 
 def make_seed(name_or_path: str) -> SeedLocalizer:
-    from errors import CvloopError
-    from localizer import registry
+    """A shipped seed name's or a checkpoint file's localizer, on ``$CVLOOP_DEVICE`` (default the CPU; the
+    commands' ``--device`` sets it, and worker processes inherit it)."""
     from localizer.checkpoint import model_from_checkpoint
+    from localizer.model import torch_device
+    from localizer.registry import SHIPPED, shipped_checkpoint
 
-    if name_or_path in registry.SHIPPED:
-        path = registry.CHECKPOINT_DIR / registry.SHIPPED[name_or_path]
-        if not path.exists():
-            raise CvloopError(f"no shipped checkpoint for {name_or_path!r} yet (localizer/checkpoints/{path.name} is "
-                              "missing): train one with `cvloop train` and pass it with --checkpoint")
-        return SeedLocalizer(model_from_checkpoint(path), name_or_path)
-    return SeedLocalizer(model_from_checkpoint(name_or_path), "seed")
+    if name_or_path in SHIPPED:
+        return SeedLocalizer(model_from_checkpoint(shipped_checkpoint(name_or_path)), name_or_path, torch_device())
+    return SeedLocalizer(model_from_checkpoint(name_or_path), "seed", torch_device())

@@ -27,7 +27,7 @@ import frames
 from errors import CvloopError
 from localizer.checkpoint import load_checkpoint, save_checkpoint
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
-from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel
+from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel, torch_device
 from localizer.projection import camera_matrices
 from localizer.query_splits import SPLIT_WORLDS
 
@@ -195,20 +195,28 @@ def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path) ->
     return left_over
 
 
-def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, until: int | None = None):
-    """Train (up to step ``until`` if given, e.g. to time-box a session); returns (last log row, model).
+def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, until: int | None = None,
+          device: str | None = None):
+    """Train (up to step ``until`` if given, e.g. to time-box a session) on ``device`` (``torch_device``'s name;
+    under DDP, a CUDA device's index is the process's LOCAL_RANK); returns (last log row, model).
 
-    DDP when WORLD_SIZE > 1 (launched by torchrun). An interrupt saves a checkpoint before it propagates.
+    DDP when WORLD_SIZE > 1 (launched by torchrun): NCCL on CUDA, gloo on the CPU. An interrupt saves a
+    checkpoint before it propagates.
     """
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
+    dev = torch_device(device)
+    if dev.type == "cuda" and world_size > 1:
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
     if world_size > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
+        torch.distributed.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     tc = cfg.train
     ckpt_path = out / "checkpoint.pt"
-    model, kendall, optim, gen, step = _start(cfg, ckpt_path, resume, rank, world_size)
-    net = torch.nn.parallel.DistributedDataParallel(model) if world_size > 1 else model
-    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    model, kendall, optim, gen, step = _start(cfg, ckpt_path, resume, rank, world_size, dev)
+    net = model
+    if world_size > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+    R_cv, t_vc = camera_matrices(frames.CameraMount(), device=dev)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
@@ -241,17 +249,16 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     return row, model
 
 
-def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: int):
-    """The model, Kendall weights, optimiser and pair stream a run starts from, seeded from the config, and
-    the step it starts at: step 0 (from ``init_from`` when set) or, with ``resume``, the checkpoint's."""
+def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: int, dev: torch.device):
+    """The model, Kendall weights (on ``dev``), optimiser and pair stream a run starts from, seeded from the
+    config, and the step it starts at: step 0 (from ``init_from`` when set) or, with ``resume``, the
+    checkpoint's."""
     from localizer.data import PairGenerator
 
     tc = cfg.train
     torch.manual_seed(tc.seed)
     torch.set_num_threads(tc.threads)
     model, kendall = SeedModel(cfg.model), KendallWeights()
-    params = list(model.parameters()) + list(kendall.parameters())
-    optim = torch.optim.Adam(params, lr=tc.lr)
     step = 0
     gen = PairGenerator(
         cfg.model,
@@ -265,6 +272,9 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
     )
     if tc.init_from and not resume:
         init_weights(model, kendall, tc.init_from)
+    model.to(dev)
+    kendall.to(dev)
+    optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=tc.lr)
     if resume:
         ckpt = load_checkpoint(ckpt_path)
         model.load_state_dict(ckpt["model"], strict=True)
@@ -313,7 +323,7 @@ def basin_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tu
     """(yaws [B, 2 n]: ``n`` wrong headings, then each one's half-way to the true heading, t [B, 2] the true
     translation); see ``TrainConfig.heading_basin``."""
     yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
-    off = torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen))
+    off = torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen)).to(yaw_true.device)
     return torch.cat([yaw_true[:, None] + off, yaw_true[:, None] + 0.5 * off], dim=1), b.target[:, 1:]
 
 
@@ -321,13 +331,13 @@ def _heading_offsets(B: int, n: int, deg: tuple[float, float], gen: torch.Genera
     """[B, n] heading offsets [deg]: magnitudes uniform in ``deg``, random signs (drawn from ``gen`` in that
     order)."""
     mag = deg[0] + (deg[1] - deg[0]) * torch.rand(B, n, generator=gen)
-    return mag * (torch.randint(0, 2, (B, n), generator=gen) * 2 - 1)
+    return mag * (torch.randint(0, 2, (B, n), generator=gen) * 2 - 1)  # on the CPU, as its generator
 
 
 def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:
     """(yaws [B, 1 + n] (the true yaw first, then ``n`` wrong ones), t [B, 2] the true translation)."""
     yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
-    wrong = yaw_true[:, None] + torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen))
+    wrong = yaw_true[:, None] + torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen)).to(yaw_true.device)
     return torch.cat([yaw_true[:, None], wrong], dim=1), b.target[:, 1:]
 
 
@@ -453,7 +463,7 @@ def _open_log(log: Path, columns: list[str]) -> None:
 def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):
     """One optimisation step (+ its log row and periodic checkpoint)."""
     tc = cfg.train
-    b = gen.batch(tc.batch)
+    b = gen.batch(tc.batch).to(kendall.log_var.device)
     lr = learning_rate(tc, step)
     for g in optim.param_groups:
         g["lr"] = lr
@@ -496,7 +506,7 @@ def train_command(args) -> int:
         from localizer.overfit import overfit
 
         r = overfit(cfg, args.overfit, out, minutes=args.minutes, progress=not args.quiet,
-                    shift_m=args.overfit_shift_m, rot_deg=args.overfit_rot_deg)
+                    shift_m=args.overfit_shift_m, rot_deg=args.overfit_rot_deg, device=args.device)
         print(
             f"overfit {args.overfit} pairs, step {r['step']} ({r['wall_s'] / 60:.1f} min): heading < 1 deg "
             f"{r['heading_within_1deg']:.1f} %, lateral < 1 m {r['lateral_within_1m']:.1f} %, longitudinal < 1 m "
@@ -506,7 +516,7 @@ def train_command(args) -> int:
         return 0
     if args.resume and not (out / "checkpoint.pt").exists():
         raise CvloopError(f"--resume: no checkpoint in {out}")
-    row, _ = train(cfg, out, resume=args.resume, progress=not args.quiet, until=args.until)
+    row, _ = train(cfg, out, resume=args.resume, progress=not args.quiet, until=args.until, device=args.device)
     if row:
         print(
             f"step {row['step']}: loss {row['loss']:.4f} ({row['samples_per_s']:.2f} samples/s); "

@@ -205,3 +205,17 @@ def test_the_heading_terms_step_towards_the_heading_the_satellite_features_were_
         assert float(at_truth[:, 0].abs().max()) == 0.0
         out = model(torch.rand(1, 3, 32, 128), torch.rand(1, 3, 128, 128), K, R_cv, t_vc, torch.tensor([0.3]))
     assert torch.isfinite(out["t"]).all() and len(out["poses"]) == 2 * 3
+
+
+def test_a_device_name_is_a_torch_device_or_a_clear_error(monkeypatch):
+    from errors import CvloopError
+    from localizer.model import torch_device
+
+    monkeypatch.delenv("CVLOOP_DEVICE", raising=False)
+    assert torch_device() == torch.device("cpu") and torch_device("cpu") == torch.device("cpu")
+    monkeypatch.setenv("CVLOOP_DEVICE", "cpu")
+    assert torch_device() == torch.device("cpu")
+    for bad, why in (("abacus", "not a torch device"), ("meta", "runs on 'cpu' or 'cuda'"),
+                     (f"cuda:{torch.cuda.device_count()}", "no such CUDA device")):
+        with pytest.raises(CvloopError, match=why):
+            torch_device(bad)

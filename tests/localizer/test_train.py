@@ -67,6 +67,26 @@ def test_train_checkpoint_and_resume_match_an_uninterrupted_run(tmp_path):
     assert model.cfg.width == 4
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="the error of a machine without CUDA")
+def test_training_on_a_device_that_is_not_there_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("CVLOOP_DEVICE", "cpu")  # restored after the test: the command sets it for its processes
+    assert main(["train", "--config", _config(tmp_path, 1), "--out", str(tmp_path / "x"), "--device", "cuda",
+                 "--quiet"]) == 2
+    assert "no such CUDA device here" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_training_on_cuda_checkpoints_weights_that_load_on_the_cpu_and_resume(tmp_path, monkeypatch):
+    monkeypatch.setenv("CVLOOP_DEVICE", "cpu")
+    out = tmp_path / "cuda"
+    assert main(["train", "--config", _config(tmp_path, 2), "--out", str(out), "--until", "1", "--device", "cuda",
+                 "--quiet"]) == 0
+    assert main(["train", "--config", _config(tmp_path, 2), "--out", str(out), "--resume", "--device", "cuda",
+                 "--quiet"]) == 0
+    assert load_checkpoint(out / "checkpoint.pt")["step"] == 2
+    assert next(model_from_checkpoint(out / "checkpoint.pt").parameters()).device.type == "cpu"
+
+
 def test_the_triplet_loss_reaches_the_coarse_features_only_when_their_level_is_supervised():
     """The read-out level's correlation gives the 1/8 features no gradient; supervising 1/8 does."""
 
