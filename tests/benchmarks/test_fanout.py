@@ -110,6 +110,7 @@ def sleepy(t: dict) -> dict:
     return t
 
 
+@pytest.mark.slow  # Ray, an optional back end
 def test_fan_out_on_a_local_ray_instance():
     pytest.importorskip("ray")
     tasks = [{"x": x} for x in range(4)] + [{"x": 4, "fail": True}, {"x": 5, "die": True}]

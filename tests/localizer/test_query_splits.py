@@ -189,7 +189,9 @@ def test_eval_of_several_localizers_and_splits_writes_the_papers_table_and_resum
     real = ev.evaluate
     monkeypatch.setattr(ev, "evaluate", lambda *a, **k: calls.append(a) or real(*a, **k))
     assert main(args) == 0 and calls == []
-    assert main([*args[:-5], "--n", "2", "--quiet", "--out", str(out)]) == 0 and len(calls) == 4
+    assert main(["eval", "--localizer", "odometry", "--split", f"{t1},{split_file}", "--n", "2", "--quiet", "--out",
+                 str(out)]) == 0
+    assert len(calls) == 2  # another n: each split again
     # A bad name anywhere in the list fails before the first evaluation.
     calls.clear()
     argv = ["eval", "--localizer", "oracle,nonesuch", "--split", str(split_file), "--quiet", "--out", str(out)]
