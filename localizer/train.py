@@ -31,6 +31,7 @@ from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel, torch_dev
 from localizer.projection import camera_matrices
 from localizer.query_splits import SPLIT_WORLDS
 
+PRIOR_ROT_DEG = 10.0  # the heading prior of training pairs, +- [deg] (the paper's)
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -78,6 +79,10 @@ class TrainConfig:
     # optimizer compares (``SeedModel.basin_cosine``). It asks for features whose match improves all the way in
     # to the true heading, so that the residual's local slope points at it from anywhere in the prior's range.
     heading_basin: int = 0
+    # A 2-DoF warm-up (not in the paper; 0 = off): for the first this many steps every prior has the true heading
+    # (the translation prior as usual), as the public code's own 2-DoF trainer; from then on +-10 deg. The
+    # nearest thing here to the ImageNet start the paper had: the features learn to match before the heading moves.
+    warmup_2dof_steps: int = 0
     # How far off its lane's centreline a training truth may lie (uniform, +-m). The test splits keep 0.5 m
     # (the paper's vehicles keep their lane); a model trained on that alone pulls an off-centre truth back
     # towards the centre, a lateral error in closed control, where the truth lies wherever the estimate's
@@ -99,7 +104,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for name, lo in (("steps", 1), ("batch", 1), ("checkpoint_every", 1), ("log_every", 1), ("seed", 0),
-                         ("threads", 1), ("run", 1), ("pool", 1)):
+                         ("threads", 1), ("run", 1), ("pool", 1), ("warmup_2dof_steps", 0)):
             v = getattr(self, name)
             if not isinstance(v, int) or v < lo:
                 raise CvloopError(f"{name} {v!r}: an integer >= {lo}")
@@ -264,6 +269,7 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
         cfg.model,
         list(tc.worlds),
         seed=tc.seed * 1000 + rank,
+        rot_deg=PRIOR_ROT_DEG,
         run=tc.run,
         pool=tc.pool,
         lateral_m=tc.truth_lateral_m,
@@ -463,6 +469,8 @@ def _open_log(log: Path, columns: list[str]) -> None:
 def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):
     """One optimisation step (+ its log row and periodic checkpoint)."""
     tc = cfg.train
+    # The same draws with a prior heading of 0 or not: a resumed run draws what an uninterrupted one would.
+    gen.rot_deg = 0.0 if step < tc.warmup_2dof_steps else PRIOR_ROT_DEG
     b = gen.batch(tc.batch).to(kendall.log_var.device)
     lr = learning_rate(tc, step)
     for g in optim.param_groups:

@@ -86,3 +86,16 @@ def test_a_pose_gives_the_model_the_same_input_in_training_and_in_serving(flat_p
     ground, sat_in, K, _ = SeedLocalizer(SeedModel(CPU))._inputs(q)
     assert torch.equal(ground, b.ground) and torch.equal(sat_in, b.sat) and torch.equal(K, b.K)
     assert b.sat.shape[-1] == CPU.sat_px
+
+
+def test_a_prior_of_the_true_heading_draws_the_same_stream(flat_pair):
+    """The 2-DoF warm-up (TrainConfig.warmup_2dof_steps) sets rot_deg to 0 for a while: the priors' headings are
+    then the truth's, and every other draw is what it would have been, so a resumed run stays exact."""
+    a = PairGenerator(CFG, [SMALL], seed=4, run=8)
+    b = PairGenerator(CFG, [SMALL], seed=4, run=8)
+    a.rot_deg = 0.0
+    warm, plain = a.batch(2), b.batch(2)
+    assert torch.equal(warm.target[:, 0], torch.zeros(2)) and bool((plain.target[:, 0] != 0).all())
+    assert torch.equal(warm.target[:, 1:], plain.target[:, 1:])
+    a.rot_deg = 10.0
+    assert torch.equal(a.batch(2).target, b.batch(2).target)
