@@ -77,7 +77,10 @@ def measure(config: dict, progress: bool = False, workers: int = 1) -> dict[str,
     ``<localizer>.<metric>``."""
     from benchmarks.fanout import fan_out
 
-    tasks = [{"config": config, "name": name, "progress": progress and workers <= 1} for name in config["localizers"]]
+    # The model rows first: the longest episodes start at once and the short ones fill the workers in after them
+    # (the metrics are keyed by row, whatever order they come back in).
+    names = sorted(config["localizers"], key=lambda n: ("seed" not in n and "lm" not in split_name(n)[0], n))
+    tasks = [{"config": config, "name": name, "progress": progress and workers <= 1} for name in names]
     out: dict[str, float] = {}
     for row in fan_out(_measure_one, tasks, workers=workers, progress=progress and workers > 1, desc="regress"):
         out.update(row)

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 import frames
-from localizer.inputs import ground_input, tile_input
+from localizer.inputs import ground_input, tile_input, to_tensor
 from localizer.model import SeedConfig
 from localizer.query_splits import QUERY_TILE_M_PER_PX, SPLIT_TIMES, query_tile_px, sample_poses
 
@@ -126,10 +126,9 @@ def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generat
 
 def to_batch(items: list) -> Batch:
     """Pairs of :func:`render_pair` stacked into a :class:`Batch`."""
-    to = lambda a: torch.as_tensor(np.stack(a), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0  # noqa: E731
     return Batch(
-        to([i[0] for i in items]),
-        to([i[1] for i in items]),
+        to_tensor([i[0] for i in items]),
+        to_tensor([i[1] for i in items]),
         torch.stack([i[2] for i in items]),
         torch.tensor([i[3] for i in items], dtype=torch.float32),
         torch.as_tensor(np.stack([i[4] for i in items])),

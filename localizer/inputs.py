@@ -47,7 +47,7 @@ def tile_input(tile: np.ndarray, geo: frames.TileGeoref, cfg: SeedConfig, size_p
 
 
 def to_tensor(images: list[np.ndarray]) -> torch.Tensor:
-    """uint8 images [H, W, 3] -> float [N, 3, H, W] in 0..1 (channels-last memory, the convolutions' faster
-    layout on CPU)."""
+    """uint8 images [H, W, 3] -> float [N, 3, H, W] in 0..1, in channels-last memory (the convolutions' faster
+    layout on CPU; the permuted stack already is, so this copies nothing more)."""
     x = torch.as_tensor(np.stack(images), dtype=torch.float32).permute(0, 3, 1, 2) / 255.0
     return x.contiguous(memory_format=torch.channels_last)
