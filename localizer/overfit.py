@@ -24,7 +24,6 @@ import torch
 
 import frames
 from localizer.data import Batch, PairGenerator
-from localizer.losses import KendallWeights
 from localizer.model import SeedModel, torch_device
 from localizer.projection import camera_matrices
 
@@ -81,25 +80,13 @@ def progress_line(r: dict) -> str:
             f"{r['lateral_median_m']:.2f} m, {r['longitudinal_median_m']:.2f} m)")
 
 
-def _trainable(cfg, dev: torch.device):
-    """(model, Kendall weights, Adam) on ``dev``: from ``init_from`` when the config names it, else at random."""
-    from localizer.train import init_weights
-
-    model, kendall = SeedModel(cfg.model), KendallWeights()
-    if cfg.train.init_from:
-        init_weights(model, kendall, cfg.train.init_from)
-    model.to(dev)
-    kendall.to(dev)
-    return model, kendall, torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=cfg.train.lr)
-
-
 def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50, target_share: float = 95.0,
             progress: bool = True, shift_m: float = 20.0, rot_deg: float = 10.0, device: str | None = None) -> dict:
     """Train ``cfg`` on ``n`` fixed pairs (priors within +-``shift_m``, +-``rot_deg``: the paper's by default;
     ``shift_m = 0`` isolates the heading) for at most ``minutes`` on ``device`` (a ``torch_device`` name);
     returns the last evaluation (with ``step``, ``wall_s`` and ``reached``: heading < 1 deg and lateral < 1 m on
     ``target_share`` % or more)."""
-    from localizer.train import basin_probe, learning_rate, optimise, rotation_probe
+    from localizer.train import basin_probe, learning_rate, optimise, rotation_probe, trainable
 
     tc = cfg.train
     torch.manual_seed(tc.seed)
@@ -109,7 +96,7 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
     pairs = fixed_pairs(cfg, n, shift_m, rot_deg)
     draw_s = time.perf_counter() - t_draw
     dev = torch_device(device)
-    model, kendall, optim = _trainable(cfg, dev)
+    model, kendall, optim = trainable(cfg, dev)
     R_cv, t_vc = camera_matrices(frames.CameraMount(), device=dev)
     check = {"n": n, "minutes": minutes, "shift_m": shift_m, "rot_deg": rot_deg}
     (out / "config.json").write_text(json.dumps({**cfg.to_dict(), "overfit": check}, indent=2))

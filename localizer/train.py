@@ -254,6 +254,17 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
     return row, model
 
 
+def trainable(cfg: Config, dev: torch.device, init: bool = True):
+    """(model, Kendall weights, Adam) on ``dev``: from ``init_from`` when the config names it and ``init``, else
+    at random (the torch seed's draws)."""
+    model, kendall = SeedModel(cfg.model), KendallWeights()
+    if init and cfg.train.init_from:
+        init_weights(model, kendall, cfg.train.init_from)
+    model.to(dev)
+    kendall.to(dev)
+    return model, kendall, torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=cfg.train.lr)
+
+
 def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: int, dev: torch.device):
     """The model, Kendall weights (on ``dev``), optimiser and pair stream a run starts from, seeded from the
     config, and the step it starts at: step 0 (from ``init_from`` when set) or, with ``resume``, the
@@ -263,7 +274,7 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
     tc = cfg.train
     torch.manual_seed(tc.seed)
     torch.set_num_threads(tc.threads)
-    model, kendall = SeedModel(cfg.model), KendallWeights()
+    model, kendall, optim = trainable(cfg, dev, init=not resume)
     step = 0
     gen = PairGenerator(
         cfg.model,
@@ -276,11 +287,6 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
         junction_share=tc.near_junction_share,
         junction_m=tc.near_junction_m,
     )
-    if tc.init_from and not resume:
-        init_weights(model, kendall, tc.init_from)
-    model.to(dev)
-    kendall.to(dev)
-    optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=tc.lr)
     if resume:
         ckpt = load_checkpoint(ckpt_path)
         model.load_state_dict(ckpt["model"], strict=True)

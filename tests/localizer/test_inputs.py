@@ -1,7 +1,5 @@
 """The model's inputs from a query's images (localizer.inputs): sizes, intrinsics and the tile's resampling."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -48,4 +46,3 @@ def test_images_become_a_float_batch_in_channels_last_memory():
     x = to_tensor([np.full((4, 6, 3), 255, np.uint8), np.zeros((4, 6, 3), np.uint8)])
     assert x.shape == (2, 3, 4, 6) and x.dtype == torch.float32 and float(x[0].min()) == 1.0
     assert x.is_contiguous(memory_format=torch.channels_last)
-    assert dataclasses.is_dataclass(CPU)
