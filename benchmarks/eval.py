@@ -44,32 +44,17 @@ def _block(abs_err: np.ndarray) -> dict:
 
 
 class SplitSensors:
-    """The world and sensors of the current (world, capture time); queries come grouped by them, so
-    only one world's sensors are held at a time. The last world and sensors built are kept by the process
-    (a world and its sensors are pure functions of the spec and the time), so that consecutive evaluations
-    on one split, as ``cvloop eval`` of several localizers makes, build them once."""
-
-    _kept: dict = {}  # "world": (spec, world), "cams": ((spec, time), cameras); one of each per process
+    """The sensors of a split's (world, capture time); queries come grouped by them. They are the process's kept
+    ones (:mod:`sim.scene`), so that consecutive evaluations on one split, as ``cvloop eval`` of several
+    localizers makes, build them once."""
 
     def __init__(self, times) -> None:
         self.times = times
 
     def get(self, world: str, time_idx: int):
-        from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
-        from sim.world import build_world
+        from localizer.data import cameras
 
-        kept = SplitSensors._kept
-        (ga, ge, gs), (sa, se, ss) = self.times[time_idx]
-        key = (world, (ga, ge, gs), (sa, se, ss))
-        if kept.get("cams", (None,))[0] != key:
-            kept.pop("cams", None)
-            if kept.get("world", (None,))[0] != world:
-                kept.pop("world", None)
-                kept["world"] = (world, build_world(world))
-            w = kept["world"][1]
-            kept["cams"] = (key, (GroundCamera(w, conditions=GroundConditions(ga, ge, gs)),
-                                  SatelliteCamera(w, SatelliteCapture(sa, se, ss))))
-        return kept["cams"][1]
+        return cameras(world, self.times[time_idx])
 
 
 DRAWN_N = 100  # queries drawn on a world of one's own when --n does not say

@@ -65,12 +65,12 @@ class PairGenerator:
         return self._held(slot[0], slot[1])
 
     def _held(self, w_i: int, t_i: int):
-        from sim.world import build_world
+        from sim import scene
 
         if (w_i, t_i) not in self._built:
-            world = next((v[0] for k, v in self._built.items() if k[0] == w_i), None)
-            world = build_world(self.worlds[w_i]) if world is None else world
-            self._built[(w_i, t_i)] = (world, cameras(world, self.times[t_i]))
+            held = next((v[0] for k, v in self._built.items() if k[0] == w_i), None)  # the world another slot holds
+            world = scene.world(self.worlds[w_i]) if held is None else held
+            self._built[(w_i, t_i)] = (world, cameras(self.worlds[w_i] if held is None else held, self.times[t_i]))
         keys = {(s[0], s[1]) for s in self._slots}
         self._built = {k: v for k, v in self._built.items() if k in keys}  # only the pool's sensors are held
         return self._built[(w_i, t_i)]
@@ -99,12 +99,17 @@ class PairGenerator:
 
 def cameras(world, time):
     """The ground camera and satellite capture of one capture time ((ground: sun azimuth, elevation, season),
-    (satellite: the same)) on ``world``."""
-    from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, SatelliteCapture
+    (satellite: the same)) on ``world``: a spec's the process keeps (:mod:`sim.scene`), a ``World`` object's
+    built for it."""
+    from sim import scene
+    from sim.sensors import GroundConditions, SatelliteCapture
+    from sim.world import World
 
     (ga, ge, gs), (sa, se, ss) = time
-    return (GroundCamera(world, conditions=GroundConditions(ga, ge, gs)),
-            SatelliteCamera(world, SatelliteCapture(sa, se, ss)))
+    ground, capture = GroundConditions(ga, ge, gs), SatelliteCapture(sa, se, ss)
+    if isinstance(world, World):
+        return scene.cameras(world, "default", ground, capture)
+    return scene.ground_camera(world, "default", ground), scene.satellite_camera(world, capture)
 
 
 def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generator, shift_m: float = 20.0):
@@ -138,17 +143,11 @@ def to_batch(items: list) -> Batch:
 def split_pairs(cfg: SeedConfig, doc: dict, n: int) -> Batch:
     """``n`` queries of a stored split (``localizer.query_splits.load_split``), spread over its worlds, rendered
     as training pairs (each query's own capture time and rendering seed): a fixed set to select on."""
-    from sim.world import build_world
-
     qs = doc["queries"]
     qs = qs[:: max(1, len(qs) // n)][:n]
-    items, built = [], {}
+    items = []
     for q in sorted(qs, key=lambda q: (q.world, q.time)):
-        if built.get("key") != (q.world, q.time):
-            world = built["world"] if built.get("spec") == q.world else build_world(q.world)
-            built = {"key": (q.world, q.time), "spec": q.world, "world": world,
-                     "cams": cameras(world, doc["times"][q.time])}
-        cam, sat = built["cams"]
+        cam, sat = cameras(q.world, doc["times"][q.time])
         items.append(render_pair(cfg, cam, sat, (q.x_m, q.y_m, q.yaw_rad), (q.d_lon_m, q.d_lat_m, q.d_yaw_deg),
                                  np.random.default_rng(q.seed), doc["shift_m"]))
     return to_batch(items)

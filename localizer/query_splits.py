@@ -139,7 +139,7 @@ def make_split(split: str, n: int, seed: int | None = None, shift_m: float = 20.
                worlds: list[str] | None = None, junction_share: float = 0.0) -> list[QuerySpec]:
     """Queries of a split, deterministic in ``seed`` (default: the split's own); ``junction_share`` of the
     truths near a junction (:func:`sample_poses`; the stored test1 / test2 have none)."""
-    from sim.world import build_world
+    from sim import scene
 
     if split not in SPLIT_WORLDS:
         raise CvloopError(f"unknown split {split!r}; known: {sorted(SPLIT_WORLDS)}")
@@ -149,7 +149,7 @@ def make_split(split: str, n: int, seed: int | None = None, shift_m: float = 20.
     per = [n // len(worlds) + (1 if i < n % len(worlds) else 0) for i in range(len(worlds))]
     out = []
     for spec, k in zip(worlds, per):
-        w = build_world(spec)
+        w = scene.world(spec)
         for x, y, yaw in sample_poses(w, k, rng, junction_share=junction_share):
             out.append(QuerySpec(str(w.spec), x, y, yaw, float(rng.uniform(-shift_m, shift_m)),
                                  float(rng.uniform(-shift_m, shift_m)), float(rng.uniform(-rot_deg, rot_deg)),

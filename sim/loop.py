@@ -33,13 +33,13 @@ import numpy as np
 import frames
 from errors import RouteError
 from interfaces import Fix, Pose, Query
+from sim import scene
 from sim.fusion import FusionMode, ParticleFilter, make_fusion
 from sim.odometry import OdometrySensor, OdometryStep, apply_increment, odometry_params, true_motion, true_sideslip_mps
 from sim.scenario import ControlMode, Scenario
-from sim.sensors import GroundCamera, GroundConditions, GroundFrame, SatelliteCamera, SatelliteCapture
-from sim.spec import parse_world_spec
+from sim.sensors import GroundFrame
 from sim.traffic import EgoState, Route, TrafficSim, plan_route, route_from_edges
-from sim.world import World, build_world
+from sim.world import World
 
 
 @dataclass
@@ -109,33 +109,6 @@ class FixCounts:
     rejected: int = 0
 
 
-def _cameras(world: World, camera: str, ground: GroundConditions, satellite: SatelliteCapture) \
-        -> tuple[GroundCamera, SatelliteCamera]:
-    K = frames.Intrinsics.paper() if camera == "paper" else frames.Intrinsics.kitti_like()
-    return GroundCamera(world, K, conditions=ground), SatelliteCamera(world, satellite)
-
-
-_SCENE: dict = {}  # this process's last scene: {key: (world, ground camera, satellite camera)}
-
-
-def scene(world_spec, camera: str, ground: GroundConditions, satellite: SatelliteCapture) \
-        -> tuple[World, GroundCamera, SatelliteCamera]:
-    """The world of ``world_spec`` with its ground camera (``camera``: "default" or "paper", under
-    ``ground``) and satellite camera (``satellite``), kept for the next call in this process.
-
-    A world is a pure function of its spec and the cameras of their settings, and an episode only
-    reads them, so consecutive episodes of one scene (a drift benchmark's routes in a worker, the
-    regression benchmark's localizers) share one build (the default scenario's: 15 s and 600 MB).
-    One scene is kept: a different one replaces it, the old one released before the new one is built.
-    """
-    key = (str(parse_world_spec(world_spec)), camera, ground, satellite)
-    if key not in _SCENE:
-        _SCENE.clear()
-        world = build_world(key[0])
-        _SCENE[key] = (world, *_cameras(world, camera, ground, satellite))
-    return _SCENE[key]
-
-
 @dataclass
 class LoopCore:
     """One scenario's world, sensors and an episode at a time. ``images``: "always" or "on_fix"."""
@@ -152,9 +125,9 @@ class LoopCore:
     def __post_init__(self) -> None:
         sc = self.scenario
         if self.world is None:
-            self.world, self.camera, self.satellite = scene(sc.world, sc.sensors.camera, sc.ground, sc.satellite)
+            self.world, self.camera, self.satellite = scene.scene(sc.world, sc.sensors.camera, sc.ground, sc.satellite)
         else:
-            self.camera, self.satellite = _cameras(self.world, sc.sensors.camera, sc.ground, sc.satellite)
+            self.camera, self.satellite = scene.cameras(self.world, sc.sensors.camera, sc.ground, sc.satellite)
         self.sim: TrafficSim | None = None
         self.route: Route | None = None
         self.events = None  # closed control's ControlEvents of the episode (None in open control)

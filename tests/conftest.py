@@ -17,10 +17,10 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 @pytest.fixture(scope="session")
 def small_world():
-    """A 2 x 2 block urban grid (about 320 m across) built once per pytest process."""
-    from sim.world import build_world
+    """A 2 x 2 block urban grid (about 320 m across): the process's kept world (sim.scene), if still kept."""
+    from sim import scene
 
-    return build_world(SMALL)
+    return scene.world(SMALL)
 
 
 @pytest.fixture(scope="session")

@@ -172,22 +172,23 @@ def test_each_fix_is_told_the_heading_range_of_the_fusion_that_holds_the_prior(f
 
 
 def test_an_episode_on_the_process_s_kept_scene_equals_one_on_a_fresh_build():
-    from sim import loop
+    from sim import scene
+    from sim.spec import parse_world_spec
 
     sc = small(route={"length_m": 120.0}, localization={"fusion": "filter"})
-    loop._SCENE.clear()
+    scene.release()
     fresh = run_episode(sc, "classical", seed=1, out=None, progress=False)
-    kept = loop._SCENE[next(iter(loop._SCENE))]
+    kept = scene.scene(sc.world, sc.sensors.camera, sc.ground, sc.satellite)
     # Another episode on the same scene renders and localizes on it first, then the first again.
     run_episode(sc, "classical", seed=4, out=None, progress=False)
-    assert loop._SCENE[next(iter(loop._SCENE))] is kept
+    assert all(a is b for a, b in zip(scene.scene(sc.world, sc.sensors.camera, sc.ground, sc.satellite), kept))
     again = run_episode(sc, "classical", seed=1, out=None, progress=False)
     assert again["fixes"]["accepted"] == fresh["fixes"]["accepted"] > 5
     assert again["errors"] == fresh["errors"]
     # A different scene replaces the kept one.
     other = sc.with_world("grid:seed=6,blocks=2,block_m=100").replace(route={"length_m": 50.0})
     run_episode(other, "odometry", seed=1, out=None, progress=False)
-    assert len(loop._SCENE) == 1 and loop._SCENE[next(iter(loop._SCENE))] is not kept
+    assert scene.kept_spec() == str(parse_world_spec(other.world)) and scene.world(other.world) is not kept[0]
 
 
 def test_a_stored_route_is_driven_and_with_its_seed_is_the_run_again(run_dir, tmp_path, capsys):
