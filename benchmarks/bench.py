@@ -3,7 +3,9 @@
 Medians over repeated calls in one process, on ``--threads`` threads (numba, OpenCV and torch;
 default 1, one core). ``env_steps_per_s`` renders the ground image and the tile at every step;
 ``localizer_ms`` covers the baselines and every model localizer with a shipped checkpoint (and
-``lm``); ``train_samples_per_s`` is the default CPU configuration's training throughput.
+``lm``); ``train_samples_per_s`` is the default CPU configuration's training throughput; ``model_query``
+is the serving time by part and the peak memory of the seed model in the configuration ``--config``
+(``cpu``, ``paper`` or a TOML file), random weights (``--model-only``: that alone).
 """
 
 from __future__ import annotations
@@ -109,6 +111,63 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     return 4 * steps / (time.perf_counter() - t0)
 
 
+def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
+    """In a fresh process: the seed model of ``config`` (random weights, seed 0) on one query ``n`` + 1 times
+    (the first a warm-up, not counted); medians [ms] of the whole forward and of its parts, and the process's
+    peak resident memory [MB]."""
+    import resource
+
+    import torch
+
+    from localizer.correlation import subpixel_argmax
+    from localizer.model import LEVELS, SeedModel
+    from localizer.train import load_config
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = SeedModel(load_config(config).model).eval()
+    g, s, K, yaw0, R_cv, t_vc = (inputs[k] for k in ("ground", "sat", "K", "yaw0", "R_cv", "t_vc"))
+    S = s.shape[-1]
+    parts: dict[str, list[float]] = {"backbones": [], "pose_optimizer": [], "readout": [], "query": []}
+    with torch.no_grad():
+        for i in range(n + 1):
+            t0 = time.perf_counter()
+            fg, (fs, us) = model.ground_net(g), model.sat_net(s)
+            t1 = time.perf_counter()
+            yaw, _ = model.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S)
+            t2 = time.perf_counter()
+            scores = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, None, S, (LEVELS[-1],))[LEVELS[-1]]
+            subpixel_argmax(scores)
+            t3 = time.perf_counter()
+            if i:
+                for k, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):
+                    parts[k].append(1000.0 * dt)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"config": config, "threads": threads, "queries": n,
+            **{f"{k}_ms": round(float(np.median(v)), 1) for k, v in parts.items()}, "peak_rss_mb": round(peak_mb, 1)}
+
+
+def model_query_profile(config: str, threads: int, n: int = 3, world: str = "grid:seed=5,blocks=2,block_m=100") -> dict:
+    """Serving time and memory of the seed model in configuration ``config`` (``cpu``, ``paper`` or a TOML
+    file) with random weights: one real query of ``world`` at that configuration's input sizes, made here and
+    localised in a fresh process (so that its peak memory is the model's and torch's alone), batch 1, on
+    ``threads`` threads. The parts: both backbones, the pose optimizer's updates, the translation read-out
+    (synthesis at the final yaw, the correlation and its peak)."""
+    import multiprocessing as mp
+
+    import frames
+    from localizer.data import PairGenerator
+    from localizer.projection import camera_matrices
+    from localizer.train import load_config
+
+    cfg = load_config(config).model
+    b = PairGenerator(cfg, [world], seed=0, run=1).batch(1)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    inputs = {"ground": b.ground, "sat": b.sat, "K": b.K, "yaw0": b.yaw0, "R_cv": R_cv, "t_vc": t_vc}
+    with mp.get_context("spawn").Pool(1) as pool:
+        return pool.apply(_profile_queries, (config, threads, n, inputs))
+
+
 def bench_command(args) -> int:
     from benchmarks.machine import machine
     from benchmarks.sim_bench import bench_sensors
@@ -116,6 +175,10 @@ def bench_command(args) -> int:
 
     out = out_dir(args.out)
     _set_threads(args.threads)
+    profile = model_query_profile(args.config, args.threads, args.queries)
+    if args.model_only:
+        result = {"cpu": machine()["cpu"], "threads": args.threads, "machine": machine(), "model_query": profile}
+        return _write(out, result, [], args)
     sensors = bench_sensors(args.world or "grid:seed=1", args.n)
     result = {
         "cpu": machine()["cpu"], "threads": args.threads, "machine": machine(),
@@ -125,11 +188,17 @@ def bench_command(args) -> int:
         "env_steps_per_s": round(env_steps_per_s(args.scenario, args.world, args.n * 3), 1),
         "localizer_ms": localizer_ms(args.scenario, args.world, [*NAMES, *_model_localizers()], max(10, args.n // 5)),
         "train_samples_per_s": round(train_samples_per_s(args.threads), 2),
+        "model_query": profile,
     }
+    return _write(out, result, list(result["localizer_ms"]), args)
+
+
+def _write(out, result: dict, localizers: list[str], args) -> int:
+    """speed.json with its schema version and provenance, printed too."""
     from benchmarks.provenance import SCHEMA_VERSION, provenance, write_json
 
     result = {"schema_version": SCHEMA_VERSION, **result,
-              "provenance": provenance(list(result["localizer_ms"]), world=args.world, scenario_name=args.scenario)}
+              "provenance": provenance(localizers, world=args.world, scenario_name=args.scenario)}
     write_json(out / "speed.json", result)
     print(json.dumps(result, indent=2))
     return 0

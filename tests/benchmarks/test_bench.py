@@ -14,3 +14,26 @@ def test_the_bench_steps_every_fusion_mode_of_the_scenarios():
         assert env_steps_per_s(scenario, world, 3) > 0
     ms = localizer_ms("default", world, ["odometry", "oracle"], 2)
     assert set(ms) == {"odometry", "oracle"} and all(v >= 0 for v in ms.values())
+
+
+def test_the_model_query_profile_times_its_parts_in_a_fresh_process(tmp_path):
+    """`cvloop bench --config C --model-only`: the seed model of C on one real query, its parts adding up to the
+    whole query, the peak memory that of the process that ran it; a config that is not there says so."""
+    import json
+
+    from benchmarks.cli import main
+    from errors import CvloopError
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('[model]\nground_hw = [32, 128]\nsat_px = 128\nsat_m_per_px = 0.8\nwidth = 8\n'
+                   'optimizer_dim = 16\nwindow = 4\nsearch_m = 16.0\n')
+    assert main(["bench", "--config", str(cfg), "--model-only", "--queries", "2", "--out", str(tmp_path / "b")]) == 0
+    q = json.loads((tmp_path / "b" / "speed.json").read_text())["model_query"]
+    parts = q["backbones_ms"] + q["pose_optimizer_ms"] + q["readout_ms"]
+    assert q["queries"] == 2 and min(q["backbones_ms"], q["pose_optimizer_ms"], q["readout_ms"]) > 0
+    assert 0.8 * q["query_ms"] <= parts <= 1.25 * q["query_ms"]  # medians of parts against the median whole
+    assert 100 < q["peak_rss_mb"] < 4000  # torch and a tiny model
+    with pytest.raises(CvloopError, match="not found"):
+        from benchmarks.bench import model_query_profile
+
+        model_query_profile(str(tmp_path / "missing.toml"), 1)
