@@ -118,8 +118,11 @@ class SeedConfig:
         return tuple(k * self.yaw_search_step_deg for k in range(-n, n + 1)), self.yaw_search_level
 
 
+# The paper's sizes; its pose optimizer on plain GP features, as the public code's default (TransV1G2SP): with the
+# transformer inside each of the six updates a query takes 2.5 times as long (docs/findings.md, "The paper
+# configuration's serving time").
 PAPER = SeedConfig(name="paper", ground_hw=(256, 1024), sat_px=512, sat_m_per_px=0.2, width=64, heads=8,
-                   optimizer_dim=128, window=8)
+                   optimizer_dim=128, window=8, optimizer_input="gp")
 CPU = SeedConfig()
 
 
