@@ -7,7 +7,8 @@ prior offset uniform within +-``shift_m`` (lateral and longitudinal, true vehicl
 the prior (the same time's satellite capture) as a query carries it, both made into the model's inputs by
 :mod:`localizer.inputs`, the path serving takes. ``pool`` (world, capture time) pairs are held at once and
 each sample comes from one of them at random, so that a batch mixes worlds; each is replaced by a new
-draw after it has given ``run`` samples (memory: ``pool`` worlds' sensors).
+draw after it has given ``run`` samples (memory: ``pool`` worlds' sensors, and the process's kept world,
+:mod:`sim.scene`).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from sim.sensors import GroundCamera, GroundConditions, SatelliteCamera, Satelli
 from sim.spec import WorldSpec, parse_world_spec
 from sim.world import World, build_world
 
-CAMERAS_KEPT = 4  # of each kind, per kept world
+CAMERAS_KEPT = 2  # of each kind, per kept world (eval and training ask for one capture time after another)
 CAMERA_KINDS = ("default", "paper")  # the ground camera's intrinsics: frames.Intrinsics.kitti_like / .paper
 
 _KEPT: dict = {"spec": None, "world": None, "ground": {}, "satellite": {}}

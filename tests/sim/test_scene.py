@@ -17,7 +17,7 @@ def test_a_world_and_its_cameras_are_kept_until_another_world_is_asked_for():
     assert scene.ground_camera(SMALL, "paper") is not g  # another camera kind
     other = [scene.ground_camera(SMALL, conditions=GroundConditions(sun_azimuth_deg=a)) for a in (10.0, 20.0, 30.0)]
     assert scene.ground_camera(SMALL, conditions=GroundConditions(sun_azimuth_deg=30.0)) is other[-1]
-    assert scene.ground_camera(SMALL) is not g  # the least recently used of five fell out (four are kept)
+    assert scene.ground_camera(SMALL) is not g  # the least recently used fell out (two are kept)
     assert scene.scene(SMALL, "default", GroundConditions(), SatelliteCapture())[2] is s
     scene.world("grid:seed=6,blocks=2,block_m=100")  # another world: the kept one and its cameras go
     assert scene.kept_spec() == str(parse_world_spec("grid:seed=6,blocks=2,block_m=100"))
