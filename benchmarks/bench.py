@@ -17,6 +17,8 @@ import numpy as np
 
 from benchmarks.render import out_dir
 
+MODEL_WORLD = "grid:seed=5,blocks=2,block_m=100"  # the small world the model timings draw their pairs on
+
 
 def _set_threads(n: int) -> None:
     import cv2
@@ -101,7 +103,7 @@ def train_samples_per_s(threads: int, steps: int = 6) -> float:
     torch.manual_seed(0)
     model, kendall = SeedModel(CPU), KendallWeights()
     optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=1e-4)
-    gen = PairGenerator(CPU, ["grid:seed=5,blocks=2,block_m=100"], seed=0, run=1000)
+    gen = PairGenerator(CPU, [MODEL_WORLD], seed=0, run=1000)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
 
     optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)  # the training's default levels
@@ -147,7 +149,7 @@ def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
             **{f"{k}_ms": round(float(np.median(v)), 1) for k, v in parts.items()}, "peak_rss_mb": round(peak_mb, 1)}
 
 
-def model_query_profile(config: str, threads: int, n: int = 3, world: str = "grid:seed=5,blocks=2,block_m=100") -> dict:
+def model_query_profile(config: str, threads: int, n: int = 3, world: str = MODEL_WORLD) -> dict:
     """Serving time and memory of the seed model in configuration ``config`` (``cpu``, ``paper`` or a TOML
     file) with random weights: one real query of ``world`` at that configuration's input sizes, made here and
     localised in a fresh process (so that its peak memory is the model's and torch's alone), batch 1, on
