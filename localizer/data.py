@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 import frames
-from localizer.inputs import ground_input, tile_input, to_tensor
+from localizer.inputs import ground_input, tile_input, tile_turn, to_model_frame, to_tensor
 from localizer.model import SeedConfig
 from localizer.query_splits import QUERY_TILE_M_PER_PX, SPLIT_TIMES, query_tile_px, sample_poses
 
@@ -30,8 +30,8 @@ class Batch:
     ground: torch.Tensor  # [B, 3, h, w] 0..1
     sat: torch.Tensor  # [B, 3, S, S] 0..1
     K: torch.Tensor  # [B, 3, 3] ground intrinsics at the model's input size
-    yaw0: torch.Tensor  # [B] prior yaw [rad]
-    target: torch.Tensor  # [B, 3] (true yaw - prior yaw [deg], tx, ty [m] from the tile centre = prior)
+    yaw0: torch.Tensor  # [B] prior yaw [rad] in the model's frame (``SeedConfig.tile_frame``)
+    target: torch.Tensor  # [B, 3] (true yaw - prior yaw [deg], tx, ty [m] from the tile centre = prior, that frame)
 
     def to(self, device) -> "Batch":
         """The same batch on ``device``."""
@@ -117,17 +117,20 @@ def render_pair(cfg: SeedConfig, cam, sat, truth, offset, rng: np.random.Generat
     """One pair as the model takes it: the ground image at ``truth`` (x, y [m], yaw [rad]) from ``cam`` and the
     tile of ``sat`` around the prior (``offset`` = longitudinal, lateral [m] in the true vehicle frame and
     heading [deg] from the truth) as a query of a +-``shift_m`` protocol carries it, both made into the model's
-    inputs as serving makes them (:mod:`localizer.inputs`); (ground [h, w, 3] uint8, tile [S, S, 3] uint8,
-    intrinsics [3, 3], prior yaw, target = (-d_yaw [deg], east, north [m] of the truth from the prior))."""
+    inputs as serving makes them (:mod:`localizer.inputs`), in the model's frame (``cfg.tile_frame``); (ground
+    [h, w, 3] uint8, tile [S, S, 3] uint8, intrinsics [3, 3], prior yaw, target = (-d_yaw [deg], the truth's
+    offset [m] from the prior along the tile's +u and -v axes: east and north for a north-up tile))."""
     x, y, yaw = truth
     d_lon, d_lat, d_yaw = offset
     t_xy = np.array([x, y])
     prior = t_xy + frames.rot2(yaw) @ np.array([d_lon, d_lat])
+    prior_yaw = float(frames.wrap_pi(yaw + math.radians(d_yaw)))
+    turn = tile_turn(cfg, prior_yaw)
     ground, K = ground_input(cam.render(t_xy, yaw, rng=rng).image, cam.K, cfg)
     tile, geo = sat.tile(prior, query_tile_px(shift_m), QUERY_TILE_M_PER_PX)
-    tile, _ = tile_input(tile, geo, cfg, cfg.sat_px)  # the trained size (serving's for +-search_m)
-    t = t_xy - prior  # east, north [m]
-    return ground, tile, K, float(frames.wrap_pi(yaw + math.radians(d_yaw))), np.array([-d_yaw, t[0], t[1]], np.float32)
+    tile, _ = tile_input(tile, geo, cfg, cfg.sat_px, turn)  # the trained size (serving's for +-search_m)
+    yaw0, t = to_model_frame(turn, prior_yaw, t_xy - prior)
+    return ground, tile, K, yaw0, np.array([-d_yaw, t[0], t[1]], np.float32)
 
 
 def to_batch(items: list) -> Batch:

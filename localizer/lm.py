@@ -20,6 +20,7 @@ import torch.nn.functional as F
 
 import frames
 from localizer.base import Fix, Query
+from localizer.inputs import to_world_frame
 from localizer.model import LEVELS, SeedModel
 from localizer.projection import camera_matrices, project_to_overhead, scale_intrinsics
 from localizer.seed import SeedLocalizer
@@ -40,13 +41,12 @@ class LMLocalizer(SeedLocalizer):
 
     @torch.no_grad()
     def localize(self, q: Query) -> Fix:
-        ground, sat, K, geo = self._inputs(q)
+        ground, sat, K, turn, yaw0 = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount)
         model = self.model
         fg = model.ground_net(ground)
         fs, _u = model.sat_net(sat)
         half_t = 0.5 * q.search_range_m
-        yaw0 = float(q.prior_yaw_rad)
         half_r = math.radians(0.5 * q.rotation_range_deg)
         p = torch.tensor([yaw0, 0.0, 0.0])
         for i, lv in enumerate(LEVELS):
@@ -72,7 +72,8 @@ class LMLocalizer(SeedLocalizer):
                 else:
                     lam = min(lam * 10.0, 1e6)
 
-        xy = np.asarray(q.tile_geo.center_xy, float) + p[1:].numpy().astype(float)
+        yaw, t = to_world_frame(turn, float(p[0]), p[1:].numpy().astype(float))
+        xy = np.asarray(q.tile_geo.center_xy, float) + t
         # Confidence: how much of the residual the fit explained at the finest level (0 = none).
         r0 = self._residual(
             fg[-1],
@@ -84,7 +85,7 @@ class LMLocalizer(SeedLocalizer):
             torch.tensor([yaw0, 0.0, 0.0]),
         )
         conf = float(np.clip(1.0 - cost / max(float(r0 @ r0), 1e-9), 0.0, 1.0))
-        return Fix(xy, float(frames.wrap_pi(float(p[0]))), conf, None)
+        return Fix(xy, yaw, conf, None)
 
 
 def make_lm(checkpoint: str | None = None) -> LMLocalizer:

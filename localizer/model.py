@@ -1,9 +1,10 @@
 """The seed model assembled: backbones, GP + cross-view transformer, pose optimizer, correlation.
 
 Poses are relative to the prior: the satellite tile is centred on the prior position, and the model
-estimates the vehicle's yaw (absolute, world frame) and its position ``t`` [m] (east, north) from the
-tile centre. Coarse to fine over the levels 1/8, 1/4, 1/2 for ``iterations`` rounds, the optimizer
-updates (yaw, t); only its final yaw is kept (its translations are supervised and discarded). The
+estimates the vehicle's yaw and its position ``t`` [m] from the tile centre in the tile's frame (along its +u
+and -v axes: east and north for a north-up tile; see ``SeedConfig.tile_frame``). Coarse to fine over the levels
+1/8, 1/4, 1/2 for ``iterations`` rounds, the optimizer updates (yaw, t); only its final yaw is kept (its
+translations are supervised and discarded). The
 translation is read out by the uncertainty-guided correlation of the finest level's synthesised
 features at (final yaw, t = 0) against the satellite features. Training may also correlate the
 coarser levels (``aux_levels``) to give their features a matching signal of their own.
@@ -79,6 +80,11 @@ class SeedConfig:
     # Weight beta of three fixed image channels beside the learned features at every level, in both
     # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
     image_weight: float = 0.0
+    # The frame of the model's tile (``localizer.inputs.tile_turn``): "world", north-up, the model taking and giving
+    # world yaws; "prior", turned so that the prior's heading points up the tile, as the public code's loader
+    # rotates the satellite image to the vehicle's heading, so that every query reaches the model in the same
+    # orientation and only the residual rotation is left to find.
+    tile_frame: str = "world"
     # Serving: a rotation search after the pose optimizer (``SeedModel.search_yaw``) over its yaw
     # +- yaw_search_deg in yaw_search_step_deg steps, on the correlation peak at yaw_search_level;
     # 0 = off (the paper's heading: the optimizer's last rotation).
@@ -101,6 +107,8 @@ class SeedConfig:
             raise CvloopError(f"sat_m_per_px {self.sat_m_per_px} / search_m {self.search_m}: both > 0")
         if not 0.0 <= self.image_weight < 1.0:
             raise CvloopError(f"image_weight {self.image_weight}: 0 <= beta < 1")
+        if self.tile_frame not in ("world", "prior"):
+            raise CvloopError(f"tile_frame {self.tile_frame!r}: 'world' or 'prior'")
         if self.optimizer_input not in ("g2s", "gp"):
             raise CvloopError(f"optimizer_input {self.optimizer_input!r}: 'g2s' or 'gp'")
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:

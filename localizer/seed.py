@@ -7,7 +7,15 @@ import torch
 
 import frames
 from localizer.base import Fix, Query
-from localizer.inputs import ground_input, model_sat_px, tile_input, to_tensor
+from localizer.inputs import (
+    ground_input,
+    model_sat_px,
+    tile_input,
+    tile_turn,
+    to_model_frame,
+    to_tensor,
+    to_world_frame,
+)
 from localizer.model import SeedModel
 from localizer.projection import camera_matrices
 
@@ -41,22 +49,25 @@ class SeedLocalizer:
         return (kept, ys[1]) if len(kept) >= 3 else None
 
     def _inputs(self, q: Query):
-        """(ground [1, 3, h, w], tile [1, 3, S, S], intrinsics [1, 3, 3], the model tile's georeference): the
-        query made into the model's inputs as training makes them (:mod:`localizer.inputs`)."""
-        ground, K = ground_input(q.ground, q.intrinsics, self.model.cfg)
-        tile, geo = tile_input(q.tile, q.tile_geo, self.model.cfg, self.sat_px_for(0.5 * q.search_range_m))
+        """(ground [1, 3, h, w], tile [1, 3, S, S], intrinsics [1, 3, 3], the tile's turn [rad], the prior yaw in
+        the model's frame [rad]): the query made into the model's inputs as training makes them
+        (:mod:`localizer.inputs`)."""
+        cfg = self.model.cfg
+        turn = tile_turn(cfg, q.prior_yaw_rad)
+        ground, K = ground_input(q.ground, q.intrinsics, cfg)
+        tile, _ = tile_input(q.tile, q.tile_geo, cfg, self.sat_px_for(0.5 * q.search_range_m), turn)
         dev = self.device
-        return to_tensor([ground]).to(dev), to_tensor([tile]).to(dev), K[None].to(dev), geo
+        yaw0 = to_model_frame(turn, q.prior_yaw_rad, (0.0, 0.0))[0]
+        return to_tensor([ground]).to(dev), to_tensor([tile]).to(dev), K[None].to(dev), turn, yaw0
 
     @torch.inference_mode()
     def localize(self, q: Query) -> Fix:
-        ground, sat, K, geo = self._inputs(q)
+        ground, sat, K, turn, yaw0 = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount, device=self.device)
-        out = self.model(ground, sat, K, R_cv, t_vc,
-                         torch.tensor([q.prior_yaw_rad], dtype=torch.float32, device=self.device),
+        out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([yaw0], dtype=torch.float32, device=self.device),
                          search_m=0.5 * q.search_range_m, yaw_search=self.yaw_search_for(q.rotation_range_deg))
         out = {k: out[k].cpu() for k in ("t", "prob", "yaw")}
-        t = out["t"][0].numpy().astype(float)
+        yaw, t = to_world_frame(turn, float(out["yaw"][0]), out["t"][0].numpy().astype(float))
         xy = np.asarray(q.tile_geo.center_xy, float) + t
         p = out["prob"][0].numpy()
         n = p.shape[0]
@@ -67,14 +78,15 @@ class SeedLocalizer:
         # The search window's probabilities on the query tile's grid.
         prob = np.zeros(q.tile.shape[:2], np.float32)
         offs = (np.arange(n) - (n - 1) / 2) * mpp
-        ee, nn = np.meshgrid(offs, -offs)
-        uv = q.tile_geo.uv_from_xy(np.stack([ee.ravel(), nn.ravel()], 1) + np.asarray(q.tile_geo.center_xy))
+        ee, nn = np.meshgrid(offs, -offs)  # the window's offsets in the model's frame
+        world = np.stack([ee.ravel(), nn.ravel()], 1) @ frames.rot2(turn).T
+        uv = q.tile_geo.uv_from_xy(world + np.asarray(q.tile_geo.center_xy))
         ui, vi = np.round(uv).astype(int).T
         ok = (ui >= 0) & (vi >= 0) & (ui < prob.shape[1]) & (vi < prob.shape[0])
         np.add.at(prob, (vi[ok], ui[ok]), p.ravel()[ok])
         if prob.sum() > 0:
             prob /= prob.sum()
-        return Fix(xy, float(frames.wrap_pi(float(out["yaw"][0]))), conf, prob)
+        return Fix(xy, yaw, conf, prob)
 
 
 def make_seed(name_or_path: str) -> SeedLocalizer:

@@ -10,6 +10,7 @@ import torch
 
 import frames
 from localizer.data import PairGenerator, render_pair, to_batch
+from localizer.inputs import to_world_frame
 from localizer.model import CPU
 from tests.worlds import SMALL
 
@@ -68,24 +69,32 @@ def test_a_pool_mixes_pairs_within_a_batch_holds_only_its_own_and_resumes():
         PairGenerator(CFG, worlds, pool=0)
 
 
-def test_a_pose_gives_the_model_the_same_input_in_training_and_in_serving(flat_pair):
+@pytest.mark.parametrize("tile_frame", ["world", "prior"])
+def test_a_pose_gives_the_model_the_same_input_in_training_and_in_serving(flat_pair, tile_frame):
     """A training pair and the query the loop or eval hands the localizer for the same pose and rendering seed
-    are the same model input, tile included (one path: localizer.inputs)."""
+    are the same model input, tile and prior yaw included (one path: localizer.inputs), in either tile frame."""
     from localizer.base import Query
     from localizer.model import SeedModel
     from localizer.query_splits import QUERY_TILE_M_PER_PX, query_tile_px
     from localizer.seed import SeedLocalizer
 
+    cfg = dataclasses.replace(CPU, tile_frame=tile_frame)
     cam, sat, xy, yaw = flat_pair
     offset = (4.0, -3.0, 7.0)
-    b = to_batch([render_pair(CPU, cam, sat, (xy[0], xy[1], yaw), offset, np.random.default_rng(5))])
+    b = to_batch([render_pair(cfg, cam, sat, (xy[0], xy[1], yaw), offset, np.random.default_rng(5))])
     prior = np.asarray(xy) + frames.rot2(yaw) @ np.array(offset[:2])
+    prior_yaw = float(frames.wrap_pi(yaw + math.radians(offset[2])))
     tile, geo = sat.tile(prior, query_tile_px(20.0), QUERY_TILE_M_PER_PX)
-    q = Query(cam.render(xy, yaw, rng=np.random.default_rng(5)).image, tile, geo, prior, float(b.yaw0[0]), cam.K,
+    q = Query(cam.render(xy, yaw, rng=np.random.default_rng(5)).image, tile, geo, prior, prior_yaw, cam.K,
               cam.mount, search_range_m=40.0, rotation_range_deg=20.0)
-    ground, sat_in, K, _ = SeedLocalizer(SeedModel(CPU))._inputs(q)
+    ground, sat_in, K, turn, yaw0 = SeedLocalizer(SeedModel(cfg))._inputs(q)
     assert torch.equal(ground, b.ground) and torch.equal(sat_in, b.sat) and torch.equal(K, b.K)
     assert b.sat.shape[-1] == CPU.sat_px
+    assert yaw0 == pytest.approx(float(b.yaw0[0]), abs=1e-6)
+    assert (turn == 0.0) == (tile_frame == "world")
+    # The target is the truth's offset in the model's frame: back in the world it is the truth less the prior.
+    _, t = to_world_frame(turn, 0.0, b.target[0, 1:].numpy())
+    assert np.allclose(t, np.asarray(xy) - prior, atol=1e-4)
 
 
 def test_a_prior_of_the_true_heading_draws_the_same_stream(flat_pair):

@@ -1,11 +1,23 @@
-"""The model's inputs from a query's images (localizer.inputs): sizes, intrinsics and the tile's resampling."""
+"""The model's inputs from a query's images (localizer.inputs): sizes, intrinsics, the tile's resampling and its
+frame."""
+
+import dataclasses
+import math
 
 import numpy as np
 import pytest
 import torch
 
 import frames
-from localizer.inputs import ground_input, model_sat_px, tile_input, to_tensor
+from localizer.inputs import (
+    ground_input,
+    model_sat_px,
+    tile_input,
+    tile_turn,
+    to_model_frame,
+    to_tensor,
+    to_world_frame,
+)
 from localizer.model import CPU
 
 
@@ -46,3 +58,27 @@ def test_images_become_a_float_batch_in_channels_last_memory():
     x = to_tensor([np.full((4, 6, 3), 255, np.uint8), np.zeros((4, 6, 3), np.uint8)])
     assert x.shape == (2, 3, 4, 6) and x.dtype == torch.float32 and float(x[0].min()) == 1.0
     assert x.is_contiguous(memory_format=torch.channels_last)
+
+
+def test_a_turned_tile_puts_the_prior_heading_up_the_tile():
+    """With tile_frame = "prior" a point ahead of the prior lies straight above the model tile's centre, one to its
+    left straight left, and the frames' conversions invert each other."""
+    cfg = dataclasses.replace(CPU, tile_frame="prior")
+    prior, prior_yaw = np.array([30.0, -12.0]), math.radians(35.0)
+    geo = frames.TileGeoref(tuple(prior), 0.2, 512, 512)
+    u_hat = frames.rot2(prior_yaw) @ np.array([1.0, 0.0])
+    for along, expect in (((20.0, 0.0), (0.0, -50.0)), ((0.0, 12.0), (-30.0, 0.0))):
+        tile = np.zeros((512, 512, 3), np.uint8)
+        spot = prior + frames.rot2(prior_yaw) @ np.array(along)
+        u, v = np.round(geo.uv_from_xy(spot)).astype(int)
+        tile[v - 2:v + 3, u - 2:u + 3] = 255
+        turn = tile_turn(cfg, prior_yaw)
+        out, _ = tile_input(tile, geo, cfg, cfg.sat_px, turn)
+        vv, uu = np.unravel_index(int(np.argmax(out[..., 0])), out.shape[:2])
+        c = (cfg.sat_px - 1) / 2.0
+        assert abs(uu - c - expect[0]) <= 1.0 and abs(vv - c - expect[1]) <= 1.0
+    assert abs(float(frames.wrap_pi(tile_turn(cfg, prior_yaw) + math.pi / 2 - prior_yaw))) < 1e-9
+    yaw_m, t_m = to_model_frame(turn, prior_yaw, 20.0 * u_hat)
+    assert yaw_m == pytest.approx(math.pi / 2) and np.allclose(t_m, [0.0, 20.0])
+    yaw_w, t_w = to_world_frame(turn, yaw_m, t_m)
+    assert yaw_w == pytest.approx(prior_yaw) and np.allclose(t_w, 20.0 * u_hat)

@@ -1,5 +1,7 @@
 """The seed localizer served (localizer.seed): the shipped checkpoint loads strictly and answers a query."""
 
+import pytest
+
 from localizer.checkpoint import load_checkpoint
 
 
@@ -76,3 +78,42 @@ def test_served_on_cuda_the_seed_answers_as_on_the_cpu():
     a = SeedLocalizer(model_from_checkpoint(shipped_checkpoint("seed"))).localize(q)
     b = SeedLocalizer(model_from_checkpoint(shipped_checkpoint("seed")), device="cuda").localize(q)
     assert np.allclose(a.xy, b.xy, atol=0.05) and abs(a.yaw_rad - b.yaw_rad) < 1e-3
+
+
+def test_a_prior_frame_model_s_answer_comes_back_in_the_world(monkeypatch):
+    """With tile_frame = "prior" the model answers in its turned tile's frame; the localizer's fix is that answer in
+    the world: the position rotated back about the tile centre, the yaw turned back, the probability map's peak at
+    the fix's position."""
+    import dataclasses
+    import math
+
+    import numpy as np
+    import torch
+
+    from localizer.inputs import tile_turn
+    from localizer.model import CPU, SeedModel
+    from localizer.seed import SeedLocalizer
+
+    cfg = dataclasses.replace(CPU, tile_frame="prior")
+    loc = SeedLocalizer(SeedModel(cfg))
+    q = _query()
+    seen = {}
+
+    def answer(ground, sat, K, R_cv, t_vc, yaw0, **kw):  # 6 m ahead, 2 m left of the prior, 3 deg to the left
+        seen["yaw0"] = float(yaw0[0])
+        n = 2 * loc.model.search_radius(2, kw.get("search_m")) + 1
+        prob = torch.zeros(1, n, n)
+        prob[0, n // 2 - 3, n // 2 - 2] = 1.0  # v up 3 cells (0.8 m) = ahead 2.4 m, u left 2 cells = left 1.6 m
+        return {"t": torch.tensor([[-1.6, 2.4]]), "yaw": torch.tensor([math.pi / 2 + math.radians(3.0)]),
+                "prob": prob}
+
+    monkeypatch.setattr(loc.model, "forward", answer)
+    fix = loc.localize(q)
+    assert seen["yaw0"] == pytest.approx(math.pi / 2)
+    fwd = np.array([math.cos(q.prior_yaw_rad), math.sin(q.prior_yaw_rad)])
+    left = np.array([-fwd[1], fwd[0]])
+    assert np.allclose(fix.xy, q.prior_xy + 2.4 * fwd + 1.6 * left, atol=1e-5)
+    assert fix.yaw_rad == pytest.approx(q.prior_yaw_rad + math.radians(3.0), abs=1e-6)
+    peak = np.unravel_index(int(np.argmax(fix.prob)), fix.prob.shape)
+    assert np.allclose(q.tile_geo.xy_from_uv(np.array(peak[::-1], float)), fix.xy, atol=0.15)
+    assert tile_turn(cfg, q.prior_yaw_rad) == pytest.approx(q.prior_yaw_rad - math.pi / 2)
