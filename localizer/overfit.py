@@ -118,7 +118,7 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
     while time.perf_counter() - t0 < minutes * 60.0:
         idx = torch.randperm(n, generator=g)[:tc.batch]
         for pg in optim.param_groups:
-            pg["lr"] = learning_rate(tc, min(step, steps_planned - 1))
+            pg["lr"] = learning_rate(tc, min(step, steps_planned - 1)) * pg.get("scale", 1.0)
         b = subset(pairs, idx).to(dev)
         probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g) if tc.rotation_negatives else None
         basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g) if tc.heading_basin else None

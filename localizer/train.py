@@ -62,6 +62,13 @@ class TrainConfig:
     # (``localizer/configs/seed-gp.toml``, ``seed-nounc.toml``, ``seed-rot.toml``): the modules an ablation
     # removes are the only weights allowed to be missing or left over.
     init_from: str = ""
+    # Module prefixes (e.g. "optimizers.") left at their fresh initialisation when starting from ``init_from``:
+    # for a model whose pose optimizer takes other inputs than the checkpoint's (``optimizer_coords``, another
+    # ``tile_frame``), the rest of the checkpoint still starts the run.
+    init_fresh: tuple[str, ...] = ()
+    # The pose optimizers' learning rate as a multiple of the rest's (the schedule scales both): a fresh optimizer
+    # beside features that start trained.
+    optimizer_lr_scale: float = 1.0
     # The yaw at which the triplet loss's correlation is computed: "estimate" (the pose optimizer's) or
     # "truth" (the public code's translation branch): at the estimate, features are rewarded for matching
     # despite a heading error, i.e. for being rotation-tolerant, which starves the optimizer's heading.
@@ -108,6 +115,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < lo:
                 raise CvloopError(f"{name} {v!r}: an integer >= {lo}")
+        if not self.optimizer_lr_scale > 0.0:
+            raise CvloopError(f"optimizer_lr_scale {self.optimizer_lr_scale}: a factor > 0")
         if not (self.lr > 0.0 and self.lr_end >= 0.0):  # also false for NaN
             raise CvloopError(f"lr {self.lr} / lr_end {self.lr_end}: a rate > 0 and an end rate >= 0")
         if self.val_every < 0 or self.val_n < 1:
@@ -178,14 +187,16 @@ def load_config(name_or_path: str) -> Config:
     return Config(model, train)
 
 
-def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path) -> list[str]:
-    """Load ``path``'s weights into ``model`` and ``kendall`` (``TrainConfig.init_from``); returns the
-    checkpoint's keys that ``model`` has no place for. Only the modules an ablation removes (the
-    cross-view transformer, ``attention.*``) may be missing on either side; any other mismatch, or a
-    tensor of another shape, is an error naming the file."""
+def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path, fresh: tuple[str, ...] = ()
+                 ) -> list[str]:
+    """Load ``path``'s weights into ``model`` and ``kendall`` (``TrainConfig.init_from``), all but those under the
+    prefixes ``fresh`` (``TrainConfig.init_fresh``), which keep their initialisation; returns the checkpoint's
+    keys that ``model`` has no place for. Only the modules an ablation removes (the cross-view transformer,
+    ``attention.*``) may be missing on either side; any other mismatch, or a tensor of another shape, is an
+    error naming the file."""
     ckpt = load_checkpoint(path)
-    state = ckpt["model"]
-    own = model.state_dict()
+    state = {k: v for k, v in ckpt["model"].items() if not k.startswith(tuple(fresh))}
+    own = {k: v for k, v in model.state_dict().items() if not k.startswith(tuple(fresh))}
     ablatable = ("attention.",)
     left_over = sorted(k for k in state if k not in own)
     missing = sorted(k for k in own if k not in state)
@@ -259,10 +270,17 @@ def trainable(cfg: Config, dev: torch.device, init: bool = True):
     at random (the torch seed's draws)."""
     model, kendall = SeedModel(cfg.model), KendallWeights()
     if init and cfg.train.init_from:
-        init_weights(model, kendall, cfg.train.init_from)
+        init_weights(model, kendall, cfg.train.init_from, cfg.train.init_fresh)
     model.to(dev)
     kendall.to(dev)
-    return model, kendall, torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=cfg.train.lr)
+    scale = cfg.train.optimizer_lr_scale
+    if scale == 1.0:  # one group (the layout of runs that predate the scale, so that they resume)
+        return model, kendall, torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=cfg.train.lr)
+    opt = list(model.optimizers.parameters())
+    ids = {id(p) for p in opt}
+    rest = [p for p in model.parameters() if id(p) not in ids] + list(kendall.parameters())
+    groups = [{"params": rest, "scale": 1.0}, {"params": opt, "scale": scale, "lr": cfg.train.lr * scale}]
+    return model, kendall, torch.optim.Adam(groups, lr=cfg.train.lr)
 
 
 def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: int, dev: torch.device):
@@ -480,7 +498,7 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     b = gen.batch(tc.batch).to(kendall.log_var.device)
     lr = learning_rate(tc, step)
     for g in optim.param_groups:
-        g["lr"] = lr
+        g["lr"] = lr * g.get("scale", 1.0)
     probe = None
     if tc.rotation_negatives:
         # Drawn from (seed, step, rank) alone: a resumed run draws what an uninterrupted one would.

@@ -540,3 +540,48 @@ def test_validation_keeps_the_best_weights_by_their_val_score(tmp_path):
         from localizer.train import TrainConfig
 
         TrainConfig(val_every=-1)
+
+
+def test_a_run_with_fresh_optimizers_starts_from_the_base_checkpoint_for_everything_else():
+    """localizer/configs/seed-prior.toml: the pose optimizer takes two more input channels than the base's, so it
+    starts afresh (``init_fresh``); every other weight is the base checkpoint's. Without ``init_fresh`` the same
+    model does not fit the checkpoint."""
+    from localizer.losses import KendallWeights
+    from localizer.model import SeedModel
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import init_weights, load_config
+
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior.toml"))
+    assert cfg.model.tile_frame == "prior" and cfg.train.init_fresh == ("optimizers.",)
+    torch.manual_seed(0)
+    model = SeedModel(cfg.model)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    init_weights(model, KendallWeights(), cfg.train.init_from, cfg.train.init_fresh)
+    base = load_checkpoint(cfg.train.init_from)["model"]
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, before[k] if k.startswith("optimizers.") else base[k]), k
+    with pytest.raises(CvloopError, match="does not fit"):
+        init_weights(SeedModel(cfg.model), KendallWeights(), cfg.train.init_from)
+
+
+def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(tmp_path):
+    """``optimizer_lr_scale``: the pose optimizers' parameters in a group of their own whose rate the schedule sets
+    to that multiple of the rest's; every parameter is in exactly one group. A prior-frame run trains and
+    resumes with it."""
+    from localizer.train import load_config, trainable
+
+    cfg_path = tmp_path / "scaled.toml"
+    cfg_path.write_text(TINY.replace("STEPS", "2").replace("[train]", "[train]\noptimizer_lr_scale = 10.0\nlr = 2e-4")
+                        .replace("search_m = 16.0", 'search_m = 16.0\ntile_frame = "prior"'))
+    cfg = load_config(str(cfg_path))
+    model, kendall, optim = trainable(cfg, torch.device("cpu"))
+    rest, opt = optim.param_groups
+    assert {id(p) for p in opt["params"]} == {id(p) for p in model.optimizers.parameters()}
+    n_all = len(list(model.parameters())) + len(list(kendall.parameters()))
+    assert len(rest["params"]) + len(opt["params"]) == n_all
+    assert (rest["lr"], opt["lr"]) == pytest.approx((2e-4, 2e-3))
+    assert main(["train", "--config", str(cfg_path), "--out", str(tmp_path / "run"), "--quiet", "--until", "1"]) == 0
+    assert main(["train", "--config", str(cfg_path), "--out", str(tmp_path / "run"), "--quiet", "--resume"]) == 0
+    groups = load_checkpoint(tmp_path / "run" / "checkpoint.pt")["optim"]["param_groups"]
+    assert [g["lr"] / groups[0]["lr"] for g in groups] == pytest.approx([1.0, 10.0])
+    assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
