@@ -4,10 +4,9 @@ Poses are relative to the prior: the satellite tile is centred on the prior posi
 estimates the vehicle's yaw and its position ``t`` [m] from the tile centre in the tile's frame (along its +u
 and -v axes: east and north for a north-up tile; see ``SeedConfig.tile_frame``). Coarse to fine over the levels
 1/8, 1/4, 1/2 for ``iterations`` rounds, the optimizer updates (yaw, t); only its final yaw is kept (its
-translations are supervised and discarded). The
-translation is read out by the uncertainty-guided correlation of the finest level's synthesised
-features at (final yaw, t = 0) against the satellite features. Training may also correlate the
-coarser levels (``aux_levels``) to give their features a matching signal of their own.
+translations are supervised and discarded). The translation is read out by the uncertainty-guided correlation of
+the finest level's synthesised features at (final yaw, t = 0) against the satellite features. Training may also
+correlate the coarser levels (``aux_levels``) to give their features a matching signal of their own.
 
 Beyond the paper (off by default): serving may re-pick the final yaw by a rotation search over the
 correlation peak (``SeedConfig.yaw_search_deg``, :meth:`SeedModel.search_yaw`), and training may compare
