@@ -314,11 +314,13 @@ def paper_cells(vals: list[float] | None, split_index: int) -> list[str]:
     return [f"{v:.2f}" for v in vals[9 * split_index : 9 * split_index + 9]]
 
 
-def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: bool = False) -> str:
+def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: bool = False,
+                ablations: set[str] = frozenset()) -> str:
     """Rows = localizers (``labels``, default each one's name); per split the lateral, longitudinal
     (d = 1/3/5 m) and heading (1/3/5 deg) percentages. ``paper``: add the seed paper's KITTI rows at
     +-10 deg, +-20 m (``benchmarks/data/paper_sweeps.json``) under ours: seed and lm always, its
-    ablations seed-gp and seed-nounc when they are among ours."""
+    ablations seed-gp and seed-nounc when they are among ours (by label, or named in ``ablations``: the
+    ablations that ours' checkpoints are, :func:`ablation_of`)."""
     labels = labels or [m["localizer"] for m in metrics]
     splits = sorted({m["split"] for m in metrics})
     head = (
@@ -338,10 +340,24 @@ def paper_table(metrics: list[dict], labels: list[str] | None = None, paper: boo
         doc = json.loads(PAPER_NUMBERS.read_text())
         ref = {"seed": doc["rotation"]["seed"]["20"], "lm": doc["rotation"]["lm"]["20"], **doc["ablation"]}
         if set(splits) <= {"test1", "test2"}:
-            for name in [k for k in ref if k in ("seed", "lm") or k in labels]:
+            for name in [k for k in ref if k in ("seed", "lm") or k in labels or k in ablations]:
                 cells = [c for s in splits for c in paper_cells(ref[name], ("test1", "test2").index(s))]
                 lines.append(f"| {name} (paper, KITTI) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def ablation_of(name: str) -> str | None:
+    """The paper's ablation (``seed-gp``: no cross-view transformer, ``seed-nounc``: no uncertainty map) that
+    the seed checkpoint ``name`` (a ``.pt`` path) is, from its stored model configuration; None for the full
+    model or any other localizer."""
+    if not name.endswith(".pt"):
+        return None
+    from localizer.checkpoint import load_checkpoint
+
+    model = load_checkpoint(name)["config"]["model"]
+    if not model.get("use_transformer", True):
+        return "seed-gp"
+    return "seed-nounc" if not model.get("use_uncertainty", True) else None
 
 
 def _folder(name: str) -> str:
@@ -390,7 +406,8 @@ def eval_many(
     protocol = {
         (m["protocol"]["shift_m"], m["protocol"]["rot_deg"], m["protocol"].get("truth_lateral_m", 0.0)) for m in results
     }
-    table = paper_table(results, labels, paper=protocol == {(20.0, 10.0, 0.0)})
+    ablations = {a for name in names for a in [ablation_of(name)] if a}
+    table = paper_table(results, labels, paper=protocol == {(20.0, 10.0, 0.0)}, ablations=ablations)
     moved = (
         f" Every truth moved {truth_lateral_m:+g} m sideways off its lane centre (lateral bias, the signed "
         "median of estimate minus truth, + left: "

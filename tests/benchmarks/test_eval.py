@@ -50,3 +50,17 @@ def test_a_stopped_eval_writes_what_it_measured_and_the_same_command_ends_it(
     assert main(argv) == 0  # the same command: the 3 logged queries are kept, the other 5 asked
     done = json.loads((out / "metrics.json").read_text())
     assert done["complete"] and done["n"] == 8 and len(_records(plugin)) == 5
+
+
+def test_a_checkpoint_of_an_ablation_brings_the_papers_row_of_that_ablation_into_the_table(split_file):  # noqa: F811
+    from benchmarks.eval import ablation_of, evaluate, paper_table
+    from localizer.registry import CHECKPOINT_DIR
+
+    gp, nounc, full = (str(CHECKPOINT_DIR / f) for f in ("seed-gp-cpu.pt", "seed-nounc-cpu.pt", "seed-cpu.pt"))
+    assert (ablation_of(gp), ablation_of(nounc), ablation_of(full), ablation_of("classical")) == (
+        "seed-gp", "seed-nounc", None, None)
+    m = evaluate("odometry", str(split_file), n=2, progress=False)
+    plain = paper_table([m], ["checkpoint-cand"], paper=True)
+    marked = paper_table([m], ["checkpoint-cand"], paper=True, ablations={"seed-gp"})
+    assert "seed-gp (paper, KITTI)" not in plain and "seed (paper, KITTI)" in plain
+    assert "seed-gp (paper, KITTI)" in marked and "seed-nounc (paper, KITTI)" not in marked
