@@ -395,7 +395,8 @@ class Validation:
         from localizer.overfit import evaluate
 
         r = {"step": step, **evaluate(model, self.pairs, R_cv, t_vc)}
-        r["score"] = r["heading_within_1deg"] + r["lateral_within_1m"]
+        # rounded so that equal shares tie exactly (a tie keeps the earlier step), whatever order they are summed in
+        r["score"] = round(r["heading_within_1deg"] + r["lateral_within_1m"], 6)
         with self.log.open("a") as fh:
             fh.write(",".join(f"{r[k]:.6g}" for k in self.COLUMNS) + "\n")
         if r["score"] > self.best:
