@@ -585,3 +585,26 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     groups = load_checkpoint(tmp_path / "run" / "checkpoint.pt")["optim"]["param_groups"]
     assert [g["lr"] / groups[0]["lr"] for g in groups] == pytest.approx([1.0, 10.0])
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
+
+
+@pytest.mark.parametrize("name", ["seed-prior", "seed-prior-gp", "seed-prior-nounc"])
+def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name):
+    """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
+    seed-prior.toml in the ablated [model] field alone (trained alike), served with the paper's pipeline."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    cfg, full = load_config(str(configs / f"{name}.toml")), load_config(str(configs / "seed-prior.toml"))
+    ablated = {"seed-prior": {}, "seed-prior-gp": {"use_transformer": False},
+               "seed-prior-nounc": {"use_uncertainty": False}}[name]
+    assert cfg.train == full.train and cfg.model == dataclasses.replace(full.model, **ablated)
+    assert cfg.model.tile_frame == "prior" and cfg.model.yaw_search() is None
+    ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
+    assert "optim" not in ckpt and 0 < ckpt["step"] <= cfg.train.steps and ckpt["step"] % cfg.train.val_every == 0
+    assert ckpt["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
+    assert ckpt["config"]["train"]["steps"] == cfg.train.steps and ckpt["config"]["train"]["seed"] == cfg.train.seed
+    assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == cfg.model
+    assert f"{name}.pt" not in SHIPPED.values()  # candidates, not the default (docs/findings.md)
