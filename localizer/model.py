@@ -33,6 +33,7 @@ from localizer.projection import overhead_grid, project_cells, sample_cells, sca
 LEVELS = (8, 4, 2)  # feature strides, coarse to fine
 GRADIENT_STEP_DEG = 1.0  # central-difference step of ``optimizer_gradient`` [deg]
 GRADIENT_SCALE = 10.0  # scales g and h to about unit size for unit-length features at a few degrees off
+PROFILE_STEP_DEG = 2.0  # spacing of the headings of ``optimizer_heading_profile`` [deg]
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,12 @@ class SeedConfig:
     # residual's energy along the heading. A network whose layers are linear in r and f until their
     # nonlinearities cannot form that product itself.
     optimizer_gradient: bool = False
+    # 2n + 1 more input channels for the optimizer: per seen cell, the match (cosine) of what it compares
+    # at the headings yaw + k x ``PROFILE_STEP_DEG``, k = -n..n, with the satellite features. The heading
+    # shows in these features as a global peak of that match, beyond the reach of a local slope from
+    # +-10 deg priors (docs/findings.md, "Where the heading is lost in seed-prior"); the profile hands the
+    # optimizer the peak itself to read. 0 = off.
+    optimizer_heading_profile: int = 0
     # Weight beta of three fixed image channels beside the learned features at every level, in both
     # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
     image_weight: float = 0.0
@@ -104,6 +111,8 @@ class SeedConfig:
                               f"optimizer_dim ({self.optimizer_dim})")
         if not (self.sat_m_per_px > 0.0 and self.search_m > 0.0):
             raise CvloopError(f"sat_m_per_px {self.sat_m_per_px} / search_m {self.search_m}: both > 0")
+        if not isinstance(self.optimizer_heading_profile, int) or self.optimizer_heading_profile < 0:
+            raise CvloopError(f"optimizer_heading_profile {self.optimizer_heading_profile!r}: an integer >= 0")
         if not 0.0 <= self.image_weight < 1.0:
             raise CvloopError(f"image_weight {self.image_weight}: 0 <= beta < 1")
         if self.tile_frame not in ("world", "prior"):
@@ -191,7 +200,8 @@ class SeedModel(nn.Module):
             {
                 str(lv): NeuralPoseOptimizer(
                     chans[lv] * (2 if cfg.optimizer_features else 1) + (2 if cfg.optimizer_coords else 0)
-                    + (2 if cfg.optimizer_gradient else 0),
+                    + (2 if cfg.optimizer_gradient else 0)
+                    + (2 * cfg.optimizer_heading_profile + 1 if cfg.optimizer_heading_profile else 0),
                     cfg.optimizer_dim,
                     2,
                     cfg.heads // 2 or 1,
@@ -268,6 +278,9 @@ class SeedModel(nn.Module):
                 extra = [f] if cfg.optimizer_features else []
                 if cfg.optimizer_gradient:
                     extra.append(self.heading_terms(fg, K, R_cv, t_vc, yaw, t, lv, sat_px, r, m))
+                if cfg.optimizer_heading_profile:
+                    fs_lv = fs[LEVELS.index(lv)]
+                    extra.append(self.heading_profile(fg, fs_lv, K, R_cv, t_vc, yaw, t, lv, sat_px, f, m))
                 if cfg.optimizer_coords:
                     extra.append(self.cell_coords(lv, yaw.detach(), t.detach(), sat_px) * m)
                 d = self.optimizers[str(lv)](torch.cat([r, *extra], dim=1), m)  # (dyaw deg, dx, dy)
@@ -294,6 +307,22 @@ class SeedModel(nn.Module):
         g = (r * J).sum(1, keepdim=True)
         h = (J * J).sum(1, keepdim=True)
         return torch.cat([g, h], dim=1) * GRADIENT_SCALE
+
+    def heading_profile(self, fg, fs_level, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None, f,
+                        m) -> torch.Tensor:
+        """Per cell, the cosine of the optimizer's view at yaw + k x ``PROFILE_STEP_DEG`` (k = -n..n, n =
+        ``cfg.optimizer_heading_profile``; ``f``, ``m`` are the view at k = 0) with the level's satellite
+        features ``fs_level`` [B, C, n, n]: [B, 2n + 1, cells, cells], zero where unseen at that heading or at yaw."""
+        n = self.cfg.optimizer_heading_profile
+        ks = [k for k in range(-n, n + 1) if k]
+        B = yaw.shape[0]
+        rep = lambda x: x.repeat_interleave(len(ks), 0)  # noqa: E731
+        d = torch.tensor([math.radians(k * PROFILE_STEP_DEG) for k in ks], dtype=yaw.dtype, device=yaw.device)
+        fk, mk = self.optimizer_view([rep(x) for x in fg], rep(K), R_cv, t_vc, (yaw[:, None] + d).reshape(-1), rep(t),
+                                     level, sat_px)
+        ck = ((fk * rep(fs_level)).sum(1, keepdim=True) * mk).reshape(B, len(ks), *fk.shape[-2:])
+        c0 = (f * fs_level).sum(1, keepdim=True)
+        return torch.cat([ck[:, :n], c0, ck[:, n:]], dim=1) * m
 
     # -- forward -----------------------------------------------------------------------------------
     def forward(

@@ -207,6 +207,40 @@ def test_the_heading_terms_step_towards_the_heading_the_satellite_features_were_
     assert torch.isfinite(out["t"]).all() and len(out["poses"]) == 2 * 3
 
 
+def test_the_heading_profile_peaks_at_the_heading_the_satellite_features_were_made_at():
+    """optimizer_heading_profile: with satellite features that are the ground's projected 4 deg off the current
+    heading, the profile's cell sum peaks at that offset (channel n + 2 of 2n + 1, 2 deg apart); its centre is the
+    match at the heading itself; the model runs with the extra channels, and a negative n is refused."""
+    import dataclasses
+    import math
+
+    import frames
+    from errors import CvloopError
+    from localizer.model import CPU, PROFILE_STEP_DEG, SeedModel
+    from localizer.projection import camera_matrices, scale_intrinsics
+
+    torch.manual_seed(0)
+    n = 3
+    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=8, optimizer_dim=16,
+                              window=4, search_m=16.0, optimizer_input="gp", optimizer_heading_profile=n)
+    model = SeedModel(cfg).eval()
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None]
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    with torch.no_grad():
+        fg = model.ground_net(torch.rand(1, 3, 32, 128))
+        yaw, t = torch.tensor([0.4]), torch.tensor([[1.0, -2.0]])
+        f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 4)
+        s, _ = model.optimizer_view(fg, K, R_cv, t_vc, yaw + math.radians(2 * PROFILE_STEP_DEG), t, 4)
+        p = model.heading_profile(fg, s, K, R_cv, t_vc, yaw, t, 4, None, f, m)
+        assert p.shape == (1, 2 * n + 1, *f.shape[-2:])
+        assert int(p.sum((2, 3)).argmax()) == n + 2
+        assert torch.allclose(p[:, n : n + 1], (f * s).sum(1, keepdim=True) * m)
+        out = model(torch.rand(1, 3, 32, 128), torch.rand(1, 3, 128, 128), K, R_cv, t_vc, torch.tensor([0.3]))
+    assert torch.isfinite(out["t"]).all() and len(out["poses"]) == 2 * 3
+    with pytest.raises(CvloopError, match="optimizer_heading_profile"):
+        dataclasses.replace(cfg, optimizer_heading_profile=-1)
+
+
 def test_a_device_name_is_a_torch_device_or_a_clear_error(monkeypatch):
     from errors import CvloopError
     from localizer.model import torch_device
