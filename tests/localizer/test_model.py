@@ -174,12 +174,10 @@ def test_the_optimizers_cell_coordinates_are_in_the_estimates_frame():
     assert torch.isfinite(out["t"]).all()
 
 
-def test_the_heading_terms_step_towards_the_heading_the_satellite_features_were_made_at():
-    """optimizer_gradient: with satellite features that are the ground's projected at a heading 2 deg off, the
-    Gauss-Newton step -sum(g) / sum(h) over the cells goes that way (and not past twice as far); g = 0 at the
-    truth (r = 0), h >= 0, and the model runs with the two extra channels."""
+def _tiny_gp_model(**fields):
+    """A tiny seed model (eval mode, seed 0) whose optimizer compares GP features, with ``fields`` set; and
+    (K [1, 3, 3], R_cv, t_vc) for its 32 x 128 ground input."""
     import dataclasses
-    import math
 
     import frames
     from localizer.model import CPU, SeedModel
@@ -187,14 +185,28 @@ def test_the_heading_terms_step_towards_the_heading_the_satellite_features_were_
 
     torch.manual_seed(0)
     cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=8, optimizer_dim=16,
-                              window=4, search_m=16.0, optimizer_input="gp", optimizer_gradient=True)
-    model = SeedModel(cfg).eval()
+                              window=4, search_m=16.0, optimizer_input="gp", **fields)
     K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None]
-    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    return SeedModel(cfg).eval(), K, *camera_matrices(frames.CameraMount())
+
+
+def _a_view(model, K, R_cv, t_vc):
+    """Random ground features, a pose (yaw 0.4 rad, t = (1, -2) m) and the optimizer's view there at 1/4:
+    (fg, yaw, t, f, m)."""
+    fg = model.ground_net(torch.rand(1, 3, 32, 128))
+    yaw, t = torch.tensor([0.4]), torch.tensor([[1.0, -2.0]])
+    return (fg, yaw, t, *model.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 4))
+
+
+def test_the_heading_terms_step_towards_the_heading_the_satellite_features_were_made_at():
+    """optimizer_gradient: with satellite features that are the ground's projected at a heading 2 deg off, the
+    Gauss-Newton step -sum(g) / sum(h) over the cells goes that way (and not past twice as far); g = 0 at the
+    truth (r = 0), h >= 0, and the model runs with the two extra channels."""
+    import math
+
+    model, K, R_cv, t_vc = _tiny_gp_model(optimizer_gradient=True)
     with torch.no_grad():
-        fg = model.ground_net(torch.rand(1, 3, 32, 128))
-        yaw, t = torch.tensor([0.4]), torch.tensor([[1.0, -2.0]])
-        f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 4)
+        fg, yaw, t, f, m = _a_view(model, K, R_cv, t_vc)
         for off in (2.0, -2.0):
             s, ms = model.optimizer_view(fg, K, R_cv, t_vc, yaw + math.radians(off), t, 4)
             gh = model.heading_terms(fg, K, R_cv, t_vc, yaw, t, 4, None, (f - s) * m * ms, m * ms)
@@ -214,22 +226,14 @@ def test_the_heading_profile_peaks_at_the_heading_the_satellite_features_were_ma
     import dataclasses
     import math
 
-    import frames
     from errors import CvloopError
-    from localizer.model import CPU, PROFILE_STEP_DEG, SeedModel
-    from localizer.projection import camera_matrices, scale_intrinsics
+    from localizer.model import PROFILE_STEP_DEG
 
-    torch.manual_seed(0)
     n = 3
-    cfg = dataclasses.replace(CPU, ground_hw=(32, 128), sat_px=128, sat_m_per_px=0.8, width=8, optimizer_dim=16,
-                              window=4, search_m=16.0, optimizer_input="gp", optimizer_heading_profile=n)
-    model = SeedModel(cfg).eval()
-    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 128 / 512)[None]
-    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    model, K, R_cv, t_vc = _tiny_gp_model(optimizer_heading_profile=n)
+    cfg = model.cfg
     with torch.no_grad():
-        fg = model.ground_net(torch.rand(1, 3, 32, 128))
-        yaw, t = torch.tensor([0.4]), torch.tensor([[1.0, -2.0]])
-        f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 4)
+        fg, yaw, t, f, m = _a_view(model, K, R_cv, t_vc)
         s, _ = model.optimizer_view(fg, K, R_cv, t_vc, yaw + math.radians(2 * PROFILE_STEP_DEG), t, 4)
         p = model.heading_profile(fg, s, K, R_cv, t_vc, yaw, t, 4, None, f, m)
         assert p.shape == (1, 2 * n + 1, *f.shape[-2:])
