@@ -136,7 +136,8 @@ def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
             t0 = time.perf_counter()
             fg, (fs, us) = model.ground_net(g), model.sat_net(s)
             t1 = time.perf_counter()
-            yaw, _ = model.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S)
+            t_start = model.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, None, S)
+            yaw, _ = model.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S, t_start)
             t2 = time.perf_counter()
             scores = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, None, S, (LEVELS[-1],))[LEVELS[-1]]
             subpixel_argmax(scores)
@@ -153,7 +154,8 @@ def model_query_profile(config: str, threads: int, n: int = 3, world: str = MODE
     """Serving time and memory of the seed model in configuration ``config`` (``cpu``, ``paper`` or a TOML
     file) with random weights: one real query of ``world`` at that configuration's input sizes, made here and
     localised in a fresh process (so that its peak memory is the model's and torch's alone), batch 1, on
-    ``threads`` threads. The parts: both backbones, the pose optimizer's updates, the translation read-out
+    ``threads`` threads. The parts: both backbones, the pose optimizer's updates (and its start, a read-out at
+    the prior's heading with ``optimizer_start = "readout"``), the translation read-out
     (synthesis at the final yaw, the correlation and its peak)."""
     import multiprocessing as mp
 

@@ -83,6 +83,13 @@ class SeedConfig:
     # +-10 deg priors (docs/findings.md, "Where the heading is lost in seed-prior"); the profile hands the
     # optimizer the peak itself to read. 0 = off.
     optimizer_heading_profile: int = 0
+    # Where the pose optimizer starts: "prior", at the prior's translation (t = 0), as the paper and the public
+    # code; "readout", at the translation the correlation read-out finds at the prior's heading. With the truth up
+    # to 20 m away the features compared at t = 0 show no heading (their landscape peaks at the true heading less
+    # often than chance); at the read-out's translation they show it as often as at the true translation
+    # (docs/findings.md, "The pose optimizer started at the read-out"). The start is not
+    # differentiated; the read-out at the optimizer's heading follows as before.
+    optimizer_start: str = "prior"
     # Weight beta of three fixed image channels beside the learned features at every level, in both
     # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
     image_weight: float = 0.0
@@ -117,6 +124,8 @@ class SeedConfig:
             raise CvloopError(f"image_weight {self.image_weight}: 0 <= beta < 1")
         if self.tile_frame not in ("world", "prior"):
             raise CvloopError(f"tile_frame {self.tile_frame!r}: 'world' or 'prior'")
+        if self.optimizer_start not in ("prior", "readout"):
+            raise CvloopError(f"optimizer_start {self.optimizer_start!r}: 'prior' or 'readout'")
         if self.optimizer_input not in ("g2s", "gp"):
             raise CvloopError(f"optimizer_input {self.optimizer_input!r}: 'g2s' or 'gp'")
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
@@ -263,13 +272,30 @@ class SeedModel(nn.Module):
                 break
         return out
 
-    def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int):
-        """The pose optimizer's updates from the prior (yaw0 [B], t = 0), coarse to fine over the levels for
-        ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after
-        each update)."""
+    def start_translation(self, fg, fs, us, K, R_cv, t_vc, yaw0, search_m: float | None = None,
+                          sat_px: int | None = None) -> torch.Tensor:
+        """Where the pose optimizer starts (``cfg.optimizer_start``): [B, 2] (east, north) [m] from the tile
+        centre; zero for "prior", the read-out's peak at the prior's heading ``yaw0`` for "readout" (not
+        differentiated)."""
+        if self.cfg.optimizer_start == "prior":
+            return torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device)
+        with torch.no_grad():
+            scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, sat_px)[LEVELS[-1]]
+            return self.readout_translation(scores)
+
+    def readout_translation(self, scores: torch.Tensor) -> torch.Tensor:
+        """The read-out level's scores [B, N, N] -> their sub-pixel peak as a translation [B, 2] (east, north) [m]."""
+        best = subpixel_argmax(scores.detach())  # (du, dv) px
+        mpp = self.cfg.sat_m_per_px * LEVELS[-1]
+        return torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
+
+    def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None):
+        """The pose optimizer's updates from (yaw0 [B], ``t0`` [B, 2] [m]; None: 0, the prior), coarse to fine over
+        the levels for ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] = (yaw - yaw0 [deg], tx, ty
+        [m]) after each update)."""
         cfg = self.cfg
         yaw = yaw0.clone()
-        t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device)
+        t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device) if t0 is None else t0.clone()
         poses = []
         for _ in range(cfg.iterations):
             for lv in LEVELS:
@@ -354,21 +380,18 @@ class SeedModel(nn.Module):
         only, ``TrainConfig.heading_basin``): (yaws [B, P], t [B, 2]); adds ``basin`` (level -> [B, P]), the same
         of what the pose optimizer compares (see ``basin_cosine``). ``yaw_search``
         (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`."""
-        cfg = self.cfg
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
         S = sat.shape[-1]
-        yaw, poses = self.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S)
+        t0 = self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, S)
+        yaw, poses = self.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S, t0)
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         level_scores = self.level_scores(
             fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S, (*aux_levels, LEVELS[-1])
         )
         scores = level_scores.pop(LEVELS[-1])
-        lv = LEVELS[-1]
-        mpp = cfg.sat_m_per_px * lv
-        best = subpixel_argmax(scores.detach())  # (du, dv) px
-        t_hat = torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
+        t_hat = self.readout_translation(scores)
         out = {
             "poses": poses,
             "yaw": yaw,

@@ -245,6 +245,32 @@ def test_the_heading_profile_peaks_at_the_heading_the_satellite_features_were_ma
         dataclasses.replace(cfg, optimizer_heading_profile=-1)
 
 
+def test_the_optimizer_starts_at_the_read_outs_translation_when_told():
+    """optimizer_start: "prior" starts the updates at t = 0; "readout" at the correlation's peak at the prior's
+    heading (an untrained optimizer's updates are zero, so every pose it gives is that start, and the final
+    read-out at the unchanged heading finds the same peak); another value is refused."""
+    import dataclasses
+
+    from errors import CvloopError
+
+    ground, sat, yaw0 = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), torch.tensor([0.3, -1.1])
+    starts = {}
+    for start in ("prior", "readout"):
+        model, K, R_cv, t_vc = _tiny_gp_model(optimizer_start=start)
+        K = K.repeat(2, 1, 1)
+        with torch.no_grad():
+            out = model(ground, sat, K, R_cv, t_vc, yaw0)
+            fg, (fs, us) = model.ground_net(ground), model.sat_net(sat)
+            peak = model.readout_translation(model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0)[2])
+        starts[start] = out["poses"][0][:, 1:]
+        assert all(torch.equal(p[:, 1:], starts[start]) for p in out["poses"])
+        assert torch.allclose(out["t"], peak)
+    assert float(starts["prior"].abs().max()) == 0.0
+    assert torch.allclose(starts["readout"], peak) and float(peak.abs().max()) > 0.0
+    with pytest.raises(CvloopError, match="optimizer_start"):
+        dataclasses.replace(model.cfg, optimizer_start="truth")
+
+
 def test_a_device_name_is_a_torch_device_or_a_clear_error(monkeypatch):
     from errors import CvloopError
     from localizer.model import torch_device
