@@ -12,6 +12,10 @@ The same landscape of fixed image features (``image_yaw_peak_at_truth``: local-c
 gradients, :func:`localizer.backbone.image_channels`, average-pooled to the level, compared by masked normalised
 cross-correlation) says how much heading the data and the geometry projection carry before anything is
 learned: learned features below it have lost signal that the pixels hold.
+``view_yaw_peak_at_truth``: the same landscape of what the pose optimizer compares (``SeedModel.optimizer_view``)
+with the translation at the truth, at the prior's (t = 0: where the paper's optimizer starts) and at the
+correlation read-out's at the prior's heading (``SeedConfig.optimizer_start = "readout"``): whether the heading
+is visible from where the optimizer starts.
 ``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
 translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
 steps on the residual energy of the unit-length image channels (the derivative by central difference over
@@ -49,16 +53,28 @@ def masked_ncc_cells(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor) -> torch
     return (da * db).sum((1, 2, 3)) / (da.pow(2).sum((1, 2, 3)).sqrt() * db.pow(2).sum((1, 2, 3)).sqrt() + 1e-9)
 
 
+def _view_and(view, s):
+    """(features, mask) of a view and satellite features ``s`` -> mean_cosine's arguments (f, s, m)."""
+    return view[0], s, view[1]
+
+
 def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) -> dict:
     """Best offset per pair: {(level, "yaw" | "east"): [B] offsets} (see the module doc)."""
     fg = model.ground_net(ground)
-    fs, _ = model.sat_net(sat)
+    fs, us = model.sat_net(sat)
     yaw_true = yaw0 + torch.deg2rad(target[:, 0])
     t_true = target[:, 1:]
+    S = sat.shape[-1]
+    t_readout = model.readout_translation(model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, None, S)[LEVELS[-1]])
+    starts = {"truth": t_true, "prior": torch.zeros_like(t_true), "readout": t_readout}
     img_g, img_s = image_channels(ground), image_channels(sat)
     out = {}
     for lv in LEVELS:
         s = fs[LEVELS.index(lv)]
+        for name, t in starts.items():
+            cos = [mean_cosine(*_view_and(model.optimizer_view(fg, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t,
+                                                               lv, S), s)) for o in OFFSETS]
+            out[(lv, "view_" + name)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
         g_lv, s_lv = F.avg_pool2d(img_g, lv), F.avg_pool2d(img_s, lv)
         ncc = []
         for o in OFFSETS:
@@ -132,11 +148,15 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     p, t = torch.cat(pred).numpy(), torch.cat(tgt).numpy()
     corr = [float(np.corrcoef(p[:, i], t[:, i])[0, 1]) if p[:, i].std() > 0 else 0.0 for i in range(3)]
     within = lambda key: float(np.mean(np.concatenate(basin[key]) < 1.0))  # noqa: E731
+    share_at_truth = lambda key: float(np.mean(np.concatenate(peaks[key]) == 0.0))  # noqa: E731
     gn = {f"+-{r:g}deg": {"prior_within_1deg": within((0, r)), **{f"level_{lv}_within_1deg": within((lv, r))
                                                                    for lv in LEVELS}} for r in BASIN_RANGES_DEG}
     return {"n": int(len(t)), "image_gauss_newton": gn,
-            "levels": {str(lv): {f"{kind}_peak_at_truth": float(np.mean(np.concatenate(peaks[(lv, kind)]) == 0.0))
-                                 for kind in ("yaw", "east", "image_yaw")} for lv in LEVELS},
+            "levels": {str(lv): {**{f"{kind}_peak_at_truth": share_at_truth((lv, kind))
+                                    for kind in ("yaw", "east", "image_yaw")},
+                                 "view_yaw_peak_at_truth": {name: share_at_truth((lv, "view_" + name))
+                                                            for name in ("truth", "prior", "readout")}}
+                       for lv in LEVELS},
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
                           "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),
                           "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0))}}

@@ -68,6 +68,11 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     # and 1.6 m headings are too coarse for raw colour: learned features exist for that).
     assert good["levels"]["4"]["east_peak_at_truth"] == 1.0, good["levels"]
     assert good["levels"]["2"]["yaw_peak_at_truth"] == good["levels"]["2"]["east_peak_at_truth"] == 1.0
+    # What the optimizer compares shows the heading at the truth's translation. (Along this flat world's road
+    # the read-out is not pinned, so its share here says nothing; the next test puts it at the truth.)
+    view = good["levels"]["2"]["view_yaw_peak_at_truth"]
+    assert set(view) == {"truth", "prior", "readout"} and view["truth"] == 1.0
+    assert all(0.0 <= v <= 1.0 for v in view.values())
     # The fixed image features find the heading at the fine level whatever the model (they are not learned).
     assert good["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
     # An untrained optimizer outputs zero: its heading is the prior's.
@@ -81,6 +86,17 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     random = diagnose(SeedModel(CPU).eval(), [b])
     assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
     assert random["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
+
+
+def test_the_view_at_the_read_out_is_taken_at_the_read_outs_translation(flat_pair, monkeypatch):
+    """``view_yaw_peak_at_truth["readout"]`` compares at the translation the read-out returns: made to return the
+    truth's, it is the truth's share; made to return the prior's, the prior's."""
+    b = _batch(flat_pair, CPU)
+    model = _matched()
+    for name, t in (("truth", b[4][:, 1:]), ("prior", torch.zeros(len(b[4]), 2))):
+        monkeypatch.setattr(model, "readout_translation", lambda scores, t=t: t)
+        view = diagnose(model, [b], seed=3)["levels"]["2"]["view_yaw_peak_at_truth"]
+        assert view["readout"] == view[name], view
 
 
 def test_a_bad_checkpoint_is_a_one_line_error(tmp_path, capsys):
