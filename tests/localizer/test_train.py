@@ -587,11 +587,12 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
 
 
-@pytest.mark.parametrize("name", ["seed-prior", "seed-prior-gp", "seed-prior-nounc", "seed-prior-readout"])
+@pytest.mark.parametrize("name", ["seed-prior", "seed-prior-gp", "seed-prior-nounc", "seed-prior-readout",
+                                  "seed-prior-readout-gp"])
 def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
-    seed-prior.toml in one [model] field alone (trained alike: the ablations, and the optimizer's start),
-    served with the paper's pipeline."""
+    seed-prior.toml in the [model] fields named here alone (trained alike: the ablations, and the optimizer's
+    start), served with the paper's pipeline."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -601,7 +602,8 @@ def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name)
     cfg, full = load_config(str(configs / f"{name}.toml")), load_config(str(configs / "seed-prior.toml"))
     ablated = {"seed-prior": {}, "seed-prior-gp": {"use_transformer": False},
                "seed-prior-nounc": {"use_uncertainty": False},
-               "seed-prior-readout": {"optimizer_start": "readout"}}[name]
+               "seed-prior-readout": {"optimizer_start": "readout"},
+               "seed-prior-readout-gp": {"optimizer_start": "readout", "use_transformer": False}}[name]
     assert cfg.train == full.train and cfg.model == dataclasses.replace(full.model, **ablated)
     assert cfg.model.tile_frame == "prior" and cfg.model.yaw_search() is None
     ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
