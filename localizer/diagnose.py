@@ -53,11 +53,6 @@ def masked_ncc_cells(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor) -> torch
     return (da * db).sum((1, 2, 3)) / (da.pow(2).sum((1, 2, 3)).sqrt() * db.pow(2).sum((1, 2, 3)).sqrt() + 1e-9)
 
 
-def _view_and(view, s):
-    """(features, mask) of a view and satellite features ``s`` -> mean_cosine's arguments (f, s, m)."""
-    return view[0], s, view[1]
-
-
 def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) -> dict:
     """Best offset per pair: {(level, "yaw" | "east"): [B] offsets} (see the module doc)."""
     fg = model.ground_net(ground)
@@ -72,8 +67,10 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
     for lv in LEVELS:
         s = fs[LEVELS.index(lv)]
         for name, t in starts.items():
-            cos = [mean_cosine(*_view_and(model.optimizer_view(fg, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t,
-                                                               lv, S), s)) for o in OFFSETS]
+            cos = []
+            for o in OFFSETS:
+                f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t, lv, S)
+                cos.append(mean_cosine(f, s, m))
             out[(lv, "view_" + name)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
         g_lv, s_lv = F.avg_pool2d(img_g, lv), F.avg_pool2d(img_s, lv)
         ncc = []
