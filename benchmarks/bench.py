@@ -121,7 +121,6 @@ def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
 
     import torch
 
-    from localizer.correlation import subpixel_argmax
     from localizer.model import LEVELS, SeedModel
     from localizer.train import load_config
 
@@ -140,7 +139,7 @@ def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
             yaw, _ = model.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S, t_start)
             t2 = time.perf_counter()
             scores = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, None, S, (LEVELS[-1],))[LEVELS[-1]]
-            subpixel_argmax(scores)
+            model.readout_translation(scores)
             t3 = time.perf_counter()
             if i:
                 for k, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):
