@@ -8,14 +8,14 @@ heading, or metres east) and compared with the satellite features (the mean cosi
 cells); ``*_peak_at_truth`` is the share of pairs whose best offset is the true one (0). With 11
 offsets, features that carry nothing score ~1/11. The pose optimizer: the correlation of its final
 (d_yaw, d_east, d_north) with the truth's, and the share of headings within 1 deg against the prior's.
-The same landscape of fixed image features (``image_yaw_peak_at_truth``: local-contrast-normalised grey and its
-gradients, :func:`localizer.backbone.image_channels`, average-pooled to the level, compared by masked normalised
-cross-correlation) says how much heading the data and the geometry projection carry before anything is
-learned: learned features below it have lost signal that the pixels hold.
 ``view_yaw_peak_at_truth``: the same landscape of what the pose optimizer compares (``SeedModel.optimizer_view``)
 with the translation at the truth, at the prior's (t = 0: where the paper's optimizer starts) and at the
 correlation read-out's at the prior's heading (``SeedConfig.optimizer_start = "readout"``): whether the heading
-is visible from where the optimizer starts.
+is visible from where the optimizer starts. ``image_view_yaw_peak_at_truth``: the same, of fixed image features
+(local-contrast-normalised grey and its gradients, :func:`localizer.backbone.image_channels`, average-pooled to
+the level, compared by masked normalised cross-correlation): how much heading the data and the geometry
+projection carry from each translation before anything is learned; learned features below it have lost signal
+that the pixels hold.
 ``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
 translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
 steps on the residual energy of the unit-length image channels (the derivative by central difference over
@@ -73,13 +73,14 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
                 cos.append(mean_cosine(f, s, m))
             out[(lv, "view_" + name)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
         g_lv, s_lv = F.avg_pool2d(img_g, lv), F.avg_pool2d(img_s, lv)
-        ncc = []
-        for o in OFFSETS:
-            u, v, z = project_cells(scale_intrinsics(K, 1.0 / lv), R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t_true,
-                                    model._grid(lv, ground.device, sat.shape[-1]))
-            g, m = sample_cells(g_lv, u, v, z)
-            ncc.append(masked_ncc_cells(g, s_lv, m))
-        out[(lv, "image_yaw")] = OFFSETS[torch.stack(ncc, 1).argmax(1).numpy()]
+        for name, t in starts.items():
+            ncc = []
+            for o in OFFSETS:
+                u, v, z = project_cells(scale_intrinsics(K, 1.0 / lv), R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t,
+                                        model._grid(lv, ground.device, sat.shape[-1]))
+                g, m = sample_cells(g_lv, u, v, z)
+                ncc.append(masked_ncc_cells(g, s_lv, m))
+            out[(lv, "image_view_" + name)] = OFFSETS[torch.stack(ncc, 1).argmax(1).numpy()]
         for kind in ("yaw", "east"):
             cos = []
             for o in OFFSETS:
@@ -149,10 +150,10 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     gn = {f"+-{r:g}deg": {"prior_within_1deg": within((0, r)), **{f"level_{lv}_within_1deg": within((lv, r))
                                                                    for lv in LEVELS}} for r in BASIN_RANGES_DEG}
     return {"n": int(len(t)), "image_gauss_newton": gn,
-            "levels": {str(lv): {**{f"{kind}_peak_at_truth": share_at_truth((lv, kind))
-                                    for kind in ("yaw", "east", "image_yaw")},
-                                 "view_yaw_peak_at_truth": {name: share_at_truth((lv, "view_" + name))
-                                                            for name in ("truth", "prior", "readout")}}
+            "levels": {str(lv): {**{f"{kind}_peak_at_truth": share_at_truth((lv, kind)) for kind in ("yaw", "east")},
+                                 **{f"{view}yaw_peak_at_truth": {name: share_at_truth((lv, view + name))
+                                                                 for name in ("truth", "prior", "readout")}
+                                    for view in ("view_", "image_view_")}}
                        for lv in LEVELS},
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
                           "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),

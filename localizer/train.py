@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 import frames
 from errors import CvloopError
+from localizer.backbone import IMAGE_CHANNELS
 from localizer.checkpoint import load_checkpoint, save_checkpoint
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel, torch_device
@@ -193,10 +194,17 @@ def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path, fr
     prefixes ``fresh`` (``TrainConfig.init_fresh``), which keep their initialisation; returns the checkpoint's
     keys that ``model`` has no place for. Only the modules an ablation removes (the cross-view transformer,
     ``attention.*``) may be missing on either side; any other mismatch, or a tensor of another shape, is an
-    error naming the file."""
+    error naming the file. A model with the fixed image channels (``SeedConfig.image_weight`` > 0) from a
+    checkpoint without them: each learned feature head (``*_net.out.*``) has ``IMAGE_CHANNELS`` fewer output
+    rows, and starts from the checkpoint's first rows."""
     ckpt = load_checkpoint(path)
     state = {k: v for k, v in ckpt["model"].items() if not k.startswith(tuple(fresh))}
     own = {k: v for k, v in model.state_dict().items() if not k.startswith(tuple(fresh))}
+    for k in own:
+        if (k in state and k.split(".")[0] in ("ground_net", "sat_net") and k.split(".")[1] == "out"
+                and state[k].shape[0] == own[k].shape[0] + IMAGE_CHANNELS and state[k].shape[1:] == own[k].shape[1:]
+                and model.cfg.image_weight > 0):
+            state[k] = state[k][: own[k].shape[0]]
     ablatable = ("attention.",)
     left_over = sorted(k for k in state if k not in own)
     missing = sorted(k for k in own if k not in state)

@@ -74,7 +74,7 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert set(view) == {"truth", "prior", "readout"} and view["truth"] == 1.0
     assert all(0.0 <= v <= 1.0 for v in view.values())
     # The fixed image features find the heading at the fine level whatever the model (they are not learned).
-    assert good["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
+    assert good["levels"]["2"]["image_view_yaw_peak_at_truth"]["truth"] == 1.0
     # An untrained optimizer outputs zero: its heading is the prior's.
     assert good["optimizer"]["heading_within_1deg"] == good["optimizer"]["prior_heading_within_1deg"]
     # Gauss-Newton on those fixed features, from priors near the truth (both over 1 deg off with this seed),
@@ -85,18 +85,20 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert all(0.0 <= v <= 1.0 for r in gn.values() for v in r.values())
     random = diagnose(SeedModel(CPU).eval(), [b])
     assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
-    assert random["levels"]["2"]["image_yaw_peak_at_truth"] == 1.0
+    assert random["levels"]["2"]["image_view_yaw_peak_at_truth"]["truth"] == 1.0
 
 
 def test_the_view_at_the_read_out_is_taken_at_the_read_outs_translation(flat_pair, monkeypatch):
-    """``view_yaw_peak_at_truth["readout"]`` compares at the translation the read-out returns: made to return the
-    truth's, it is the truth's share; made to return the prior's, the prior's."""
+    """``view_yaw_peak_at_truth["readout"]`` (and the image features' ``image_view_yaw_peak_at_truth["readout"]``)
+    compare at the translation the read-out returns: made to return the truth's, it is the truth's share; made to
+    return the prior's, the prior's."""
     b = _batch(flat_pair, CPU)
     model = _matched()
     for name, t in (("truth", b[4][:, 1:]), ("prior", torch.zeros(len(b[4]), 2))):
         monkeypatch.setattr(model, "readout_translation", lambda scores, t=t: t)
-        view = diagnose(model, [b], seed=3)["levels"]["2"]["view_yaw_peak_at_truth"]
-        assert view["readout"] == view[name], view
+        level = diagnose(model, [b], seed=3)["levels"]["2"]
+        for view in (level["view_yaw_peak_at_truth"], level["image_view_yaw_peak_at_truth"]):
+            assert view["readout"] == view[name], view
 
 
 def test_a_bad_checkpoint_is_a_one_line_error(tmp_path, capsys):

@@ -398,6 +398,13 @@ def test_an_ablation_starts_from_a_seed_checkpoint_without_its_transformer(tmp_p
     wide = SeedModel(dataclasses.replace(gp_cfg, width=8))
     with pytest.raises(CvloopError, match="does not fit"):
         init_weights(wide, KendallWeights(), full / "checkpoint.pt")
+    # With the fixed image channels, each learned feature head keeps the checkpoint's first rows.
+    img = SeedModel(dataclasses.replace(gp_cfg, image_weight=0.5))
+    init_weights(img, KendallWeights(), full / "checkpoint.pt")
+    heads = [k for k in img.state_dict() if ".out." in k]
+    assert heads and all(img.state_dict()[k].shape[0] == src["model"][k].shape[0] - 3 for k in heads)
+    for k, v in img.state_dict().items():
+        assert torch.equal(v, src["model"][k][: v.shape[0]] if k in heads else src["model"][k]), k
 
 
 def _is_fine_tune_served_with_the_search(checkpoint: str, config: str, base: str):
@@ -542,6 +549,20 @@ def test_validation_keeps_the_best_weights_by_their_val_score(tmp_path):
         TrainConfig(val_every=-1)
 
 
+def _started_from_its_base(cfg):
+    """A model of ``cfg.model`` started by ``init_weights`` from ``cfg.train.init_from`` (``init_fresh`` kept fresh):
+    (its weights, its own initialisation before that, the base checkpoint's weights)."""
+    from localizer.losses import KendallWeights
+    from localizer.model import SeedModel
+    from localizer.train import init_weights
+
+    torch.manual_seed(0)
+    model = SeedModel(cfg.model)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    init_weights(model, KendallWeights(), cfg.train.init_from, cfg.train.init_fresh)
+    return model.state_dict(), before, load_checkpoint(cfg.train.init_from)["model"]
+
+
 def test_a_run_with_fresh_optimizers_starts_from_the_base_checkpoint_for_everything_else():
     """localizer/configs/seed-prior.toml: the pose optimizer takes two more input channels than the base's, so it
     starts afresh (``init_fresh``); every other weight is the base checkpoint's. Without ``init_fresh`` the same
@@ -553,12 +574,8 @@ def test_a_run_with_fresh_optimizers_starts_from_the_base_checkpoint_for_everyth
 
     cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior.toml"))
     assert cfg.model.tile_frame == "prior" and cfg.train.init_fresh == ("optimizers.",)
-    torch.manual_seed(0)
-    model = SeedModel(cfg.model)
-    before = {k: v.clone() for k, v in model.state_dict().items()}
-    init_weights(model, KendallWeights(), cfg.train.init_from, cfg.train.init_fresh)
-    base = load_checkpoint(cfg.train.init_from)["model"]
-    for k, v in model.state_dict().items():
+    state, before, base = _started_from_its_base(cfg)
+    for k, v in state.items():
         assert torch.equal(v, before[k] if k.startswith("optimizers.") else base[k]), k
     with pytest.raises(CvloopError, match="does not fit"):
         init_weights(SeedModel(cfg.model), KendallWeights(), cfg.train.init_from)
@@ -587,8 +604,27 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
 
 
+def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_first_rows():
+    """localizer/configs/seed-prior-readout-img.toml is seed-prior-readout.toml with ``image_weight`` 0.5; from the
+    base checkpoint (no image channels) each learned feature head keeps its first rows, all else is the base's."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    cfg = load_config(str(configs / "seed-prior-readout-img.toml"))
+    ro = load_config(str(configs / "seed-prior-readout.toml"))
+    assert cfg.train == ro.train and cfg.model == dataclasses.replace(ro.model, image_weight=0.5)
+    state, before, base = _started_from_its_base(cfg)
+    for k, v in state.items():
+        want = before[k] if k.startswith("optimizers.") else base[k][: v.shape[0]] if ".out." in k else base[k]
+        assert torch.equal(v, want), k
+    assert state["ground_net.out.2.weight"].shape[0] == base["ground_net.out.2.weight"].shape[0] - 3
+
+
 @pytest.mark.parametrize("name", ["seed-prior", "seed-prior-gp", "seed-prior-nounc", "seed-prior-readout",
-                                  "seed-prior-readout-gp"])
+                                  "seed-prior-readout-gp", "seed-prior-readout-nounc"])
 def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] fields named here alone (trained alike: the ablations, and the optimizer's
@@ -603,7 +639,8 @@ def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name)
     ablated = {"seed-prior": {}, "seed-prior-gp": {"use_transformer": False},
                "seed-prior-nounc": {"use_uncertainty": False},
                "seed-prior-readout": {"optimizer_start": "readout"},
-               "seed-prior-readout-gp": {"optimizer_start": "readout", "use_transformer": False}}[name]
+               "seed-prior-readout-gp": {"optimizer_start": "readout", "use_transformer": False},
+               "seed-prior-readout-nounc": {"optimizer_start": "readout", "use_uncertainty": False}}[name]
     assert cfg.train == full.train and cfg.model == dataclasses.replace(full.model, **ablated)
     assert cfg.model.tile_frame == "prior" and cfg.model.yaw_search() is None
     ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
