@@ -604,18 +604,30 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
 
 
-def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_first_rows():
-    """localizer/configs/seed-prior-readout-img.toml is seed-prior-readout.toml with ``image_weight`` 0.5; from the
-    base checkpoint (no image channels) each learned feature head keeps its first rows, all else is the base's."""
+@pytest.mark.parametrize("name, fields", [("seed-prior-readout-img", {"image_weight": 0.5}),
+                                          ("seed-prior-readout-g2s", {"optimizer_input": "g2s"})])
+def test_the_measured_readout_recipes_differ_from_it_in_their_model_line_alone(name, fields):
+    """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
+    [model] field named here alone."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR
     from localizer.train import load_config
 
     configs = CHECKPOINT_DIR.parent / "configs"
-    cfg = load_config(str(configs / "seed-prior-readout-img.toml"))
-    ro = load_config(str(configs / "seed-prior-readout.toml"))
-    assert cfg.train == ro.train and cfg.model == dataclasses.replace(ro.model, image_weight=0.5)
+    cfg, ro = load_config(str(configs / f"{name}.toml")), load_config(str(configs / "seed-prior-readout.toml"))
+    assert cfg.train == ro.train and cfg.model == dataclasses.replace(ro.model, **fields)
+    assert not (CHECKPOINT_DIR / f"{name}.pt").exists()
+
+
+def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_first_rows():
+    """localizer/configs/seed-prior-readout-img.toml (``image_weight`` 0.5), from the base checkpoint (no image
+    channels): each learned feature head keeps the base's first rows, the pose optimizers start fresh, all else is
+    the base's."""
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior-readout-img.toml"))
     state, before, base = _started_from_its_base(cfg)
     for k, v in state.items():
         want = before[k] if k.startswith("optimizers.") else base[k][: v.shape[0]] if ".out." in k else base[k]
