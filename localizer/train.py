@@ -200,11 +200,11 @@ def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path, fr
     ckpt = load_checkpoint(path)
     state = {k: v for k, v in ckpt["model"].items() if not k.startswith(tuple(fresh))}
     own = {k: v for k, v in model.state_dict().items() if not k.startswith(tuple(fresh))}
-    for k in own:
-        if (k in state and k.split(".")[0] in ("ground_net", "sat_net") and k.split(".")[1] == "out"
-                and state[k].shape[0] == own[k].shape[0] + IMAGE_CHANNELS and state[k].shape[1:] == own[k].shape[1:]
-                and model.cfg.image_weight > 0):
-            state[k] = state[k][: own[k].shape[0]]
+    if model.cfg.image_weight > 0:
+        for k in own:
+            head = k.split(".")[:2] in (["ground_net", "out"], ["sat_net", "out"])
+            if head and k in state and state[k].shape[0] == own[k].shape[0] + IMAGE_CHANNELS:
+                state[k] = state[k][: own[k].shape[0]]  # any other difference of shape is the error below
     ablatable = ("attention.",)
     left_over = sorted(k for k in state if k not in own)
     missing = sorted(k for k in own if k not in state)
