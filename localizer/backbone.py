@@ -52,6 +52,15 @@ def image_channels(img: torch.Tensor, sigma_px: float = 6.0) -> torch.Tensor:
     return torch.cat([n, gu, gv], dim=1)
 
 
+def beside_image_channels(feats: list[torch.Tensor], img: torch.Tensor, beta: float) -> list[torch.Tensor]:
+    """Unit-length feature maps [B, C, h, w] of ``img`` [B, 3, H, W] (any levels) -> [B, C + 3, h, w]: each
+    beside :func:`image_channels` average-pooled to its level, the parts weighted sqrt(1 - ``beta``) /
+    sqrt(``beta``), so that the result is unit length and a cosine of two mixes their parts' cosines."""
+    fixed = image_channels(img)
+    return [torch.cat([math.sqrt(1.0 - beta) * f, math.sqrt(beta) * F.normalize(
+        F.avg_pool2d(fixed, img.shape[-1] // f.shape[-1]), dim=1)], dim=1) for f in feats]
+
+
 class VGGUNet(nn.Module):
     """Images [B, 3, H, W] (0..1) -> features per level [(B, 4w, H/8, W/8), (B, 2w, H/4, W/4), (B, w, H/2, W/2)]
     (and, with uncertainty, U [B, 1, H/2, W/2])."""
@@ -87,10 +96,7 @@ class VGGUNet(nn.Module):
         levels = [b, d1, d2]
         feats = [F.normalize(head(x), dim=1) for head, x in zip(self.out, levels)]
         if self.image_weight > 0:
-            fixed = image_channels(img)
-            b = self.image_weight
-            feats = [torch.cat([math.sqrt(1.0 - b) * f, math.sqrt(b) * F.normalize(
-                F.avg_pool2d(fixed, img.shape[-1] // f.shape[-1]), dim=1)], dim=1) for f in feats]
+            feats = beside_image_channels(feats, img, self.image_weight)
         if self.unc is None:
             return feats
         return feats, torch.sigmoid(self.unc(d2))

@@ -62,15 +62,16 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
     S = sat.shape[-1]
     t_readout = model.readout_translation(model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, None, S)[LEVELS[-1]])
     starts = {"truth": t_true, "prior": torch.zeros_like(t_true), "readout": t_readout}
+    fg_o, fs_o = model.optimizer_inputs(fg, fs, ground, sat)
     img_g, img_s = image_channels(ground), image_channels(sat)
     out = {}
     for lv in LEVELS:
-        s = fs[LEVELS.index(lv)]
+        s, s_o = fs[LEVELS.index(lv)], fs_o[LEVELS.index(lv)]
         for name, t in starts.items():
             cos = []
             for o in OFFSETS:
-                f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t, lv, S)
-                cos.append(mean_cosine(f, s, m))
+                f, m = model.optimizer_view(fg_o, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t, lv, S)
+                cos.append(mean_cosine(f, s_o, m))
             out[(lv, "view_" + name)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
         g_lv, s_lv = F.avg_pool2d(img_g, lv), F.avg_pool2d(img_s, lv)
         for name, t in starts.items():

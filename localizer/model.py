@@ -25,7 +25,7 @@ from torch import nn
 
 from errors import CvloopError
 from localizer.attention import GeometryGuidedCrossAttention
-from localizer.backbone import VGGUNet
+from localizer.backbone import IMAGE_CHANNELS, VGGUNet, beside_image_channels
 from localizer.correlation import masked_ncc, probability, subpixel_argmax, uncertainty_guided
 from localizer.pose_optimizer import NeuralPoseOptimizer
 from localizer.projection import overhead_grid, project_cells, sample_cells, scale_intrinsics
@@ -93,6 +93,13 @@ class SeedConfig:
     # Weight beta of three fixed image channels beside the learned features at every level, in both
     # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
     image_weight: float = 0.0
+    # Weight beta of the three fixed image channels beside the pose optimizer's view and the satellite features
+    # it compares them with (``localizer.backbone.beside_image_channels``), and nowhere else: the read-out and the
+    # optimizer's start keep the learned features alone. 0 = off. Needs ``optimizer_input = "gp"`` (the
+    # transformer takes the learned channels only) and ``image_weight = 0``.
+    optimizer_image: float = 0.0
+    # The levels ``optimizer_image`` applies at (the others' optimizers compare the learned features alone).
+    optimizer_image_levels: tuple[int, ...] = (8, 4, 2)
     # The frame of the model's tile (``localizer.inputs.tile_turn``): "world", north-up, the model taking and giving
     # world yaws; "prior", turned so that the prior's heading points up the tile, as the public code's loader
     # rotates the satellite image to the vehicle's heading, so that every query reaches the model in the same
@@ -122,6 +129,13 @@ class SeedConfig:
             raise CvloopError(f"optimizer_heading_profile {self.optimizer_heading_profile!r}: an integer >= 0")
         if not 0.0 <= self.image_weight < 1.0:
             raise CvloopError(f"image_weight {self.image_weight}: 0 <= beta < 1")
+        if not 0.0 <= self.optimizer_image < 1.0:
+            raise CvloopError(f"optimizer_image {self.optimizer_image}: 0 <= beta < 1")
+        if not self.optimizer_image_levels or not set(self.optimizer_image_levels) <= set(LEVELS):
+            raise CvloopError(f"optimizer_image_levels {list(self.optimizer_image_levels)}: some of {list(LEVELS)}")
+        if self.optimizer_image > 0 and (self.optimizer_input != "gp" or self.image_weight > 0):
+            raise CvloopError(f"optimizer_image {self.optimizer_image}: needs optimizer_input 'gp' and "
+                              f"image_weight 0 (here {self.optimizer_input!r}, {self.image_weight})")
         if self.tile_frame not in ("world", "prior"):
             raise CvloopError(f"tile_frame {self.tile_frame!r}: 'world' or 'prior'")
         if self.optimizer_start not in ("prior", "readout"):
@@ -208,7 +222,8 @@ class SeedModel(nn.Module):
         self.optimizers = nn.ModuleDict(
             {
                 str(lv): NeuralPoseOptimizer(
-                    chans[lv] * (2 if cfg.optimizer_features else 1) + (2 if cfg.optimizer_coords else 0)
+                    (chans[lv] + (IMAGE_CHANNELS if self._imaged(lv) else 0)) * (2 if cfg.optimizer_features else 1)
+                    + (2 if cfg.optimizer_coords else 0)
                     + (2 if cfg.optimizer_gradient else 0)
                     + (2 * cfg.optimizer_heading_profile + 1 if cfg.optimizer_heading_profile else 0),
                     cfg.optimizer_dim,
@@ -288,6 +303,21 @@ class SeedModel(nn.Module):
         best = subpixel_argmax(scores.detach())  # (du, dv) px
         mpp = self.cfg.sat_m_per_px * LEVELS[-1]
         return torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
+
+    def _imaged(self, level: int) -> bool:
+        """Whether the pose optimizer at ``level`` reads the fixed image channels (``cfg.optimizer_image``)."""
+        return self.cfg.optimizer_image > 0 and level in self.cfg.optimizer_image_levels
+
+    def optimizer_inputs(self, fg, fs, ground, sat):
+        """The ground and satellite feature levels the pose optimizer reads (``cfg.optimizer_image``): ``fg``,
+        ``fs`` themselves, each level of ``cfg.optimizer_image_levels`` beside the fixed image channels of
+        ``ground`` / ``sat``."""
+        b = self.cfg.optimizer_image
+        if b <= 0:
+            return fg, fs
+        mixed = beside_image_channels(fg, ground, b), beside_image_channels(fs, sat, b)
+        return tuple([m if self._imaged(lv) else f for lv, f, m in zip(LEVELS, plain, mix)]
+                     for plain, mix in zip((fg, fs), mixed))
 
     def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None):
         """The pose optimizer's updates from (yaw0 [B], ``t0`` [B, 2] [m]; None: 0, the prior), coarse to fine over
@@ -384,7 +414,8 @@ class SeedModel(nn.Module):
         fs, us = self.sat_net(sat)
         S = sat.shape[-1]
         t0 = self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, S)
-        yaw, poses = self.optimize_pose(fg, fs, K, R_cv, t_vc, yaw0, S, t0)
+        fg_o, fs_o = self.optimizer_inputs(fg, fs, ground, sat)
+        yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0)
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         level_scores = self.level_scores(
@@ -403,7 +434,7 @@ class SeedModel(nn.Module):
         if probe is not None:
             out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
         if basin is not None:
-            out["basin"] = self.basin_cosine(fg, fs, K, R_cv, t_vc, basin[0], basin[1], S)
+            out["basin"] = self.basin_cosine(fg_o, fs_o, K, R_cv, t_vc, basin[0], basin[1], S)
         return out
 
     def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,

@@ -271,6 +271,49 @@ def test_the_optimizer_starts_at_the_read_outs_translation_when_told():
         dataclasses.replace(model.cfg, optimizer_start="truth")
 
 
+def test_the_optimizer_image_channels_reach_the_pose_optimizer_and_not_the_read_out():
+    """optimizer_image: the optimizer's ground and satellite levels are the learned ones (weighted sqrt(1 - beta))
+    beside three fixed image channels (beta of the squared length), its first convolution takes them; the start
+    and the read-out are those of the same weights without them; with a non-zero head the updates move with
+    the image channels' weights; ``optimizer_image_levels`` limits them to its levels; a transformer view, image
+    channels in the backbone as well or a level the model has not are refused."""
+    import dataclasses
+
+    from errors import CvloopError
+
+    ground, sat, yaw0 = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), torch.tensor([0.3, -1.1])
+    plain, K, R_cv, t_vc = _tiny_gp_model(optimizer_start="readout")
+    img, _, _, _ = _tiny_gp_model(optimizer_start="readout", optimizer_image=0.25)
+    shared = {k: v for k, v in plain.state_dict().items() if not k.startswith("optimizers.")}
+    img.load_state_dict(shared, strict=False)
+    K = K.repeat(2, 1, 1)
+    with torch.no_grad():
+        fg, (fs, _) = img.ground_net(ground), img.sat_net(sat)
+        fg_o, fs_o = img.optimizer_inputs(fg, fs, ground, sat)
+        for f, f_o in zip(fg + fs, fg_o + fs_o):
+            assert f_o.shape[1] == f.shape[1] + 3
+            assert torch.allclose(f_o[:, :-3], 0.75 ** 0.5 * f)
+            assert torch.allclose(f_o[:, -3:].pow(2).sum(1), torch.full_like(f[:, 0], 0.25), atol=1e-5)
+        assert img.optimizers["4"].embed.in_channels == plain.optimizers["4"].embed.in_channels + 3
+        a, b = plain(ground, sat, K, R_cv, t_vc, yaw0), img(ground, sat, K, R_cv, t_vc, yaw0)
+        assert torch.equal(a["scores"], b["scores"]) and torch.equal(a["poses"][-1], b["poses"][-1])
+        opt = img.optimizers["4"]
+        torch.nn.init.normal_(opt.head[-1].weight, std=0.1)  # a head that answers
+        with_image = img(ground, sat, K, R_cv, t_vc, yaw0)["poses"][1]
+        c = fg[1].shape[1]  # the learned channels at 1/4; the residual's next three are the image channels'
+        opt.embed.weight[:, c:c + 3] = 0.0
+        without = img(ground, sat, K, R_cv, t_vc, yaw0)["poses"][1]
+        assert not torch.allclose(with_image, without)
+    fine, _, _, _ = _tiny_gp_model(optimizer_image=0.25, optimizer_image_levels=(2,))  # at the finest level alone
+    fg_o, fs_o = fine.optimizer_inputs(fg, fs, ground, sat)
+    assert all(a is b for a, b in zip(fg_o[:2] + fs_o[:2], fg[:2] + fs[:2]))
+    assert fg_o[2].shape[1] == fg[2].shape[1] + 3 and fs_o[2].shape[1] == fs[2].shape[1] + 3
+    assert [fine.optimizers[k].embed.in_channels - plain.optimizers[k].embed.in_channels for k in "842"] == [0, 0, 3]
+    for bad in ({"optimizer_input": "g2s"}, {"image_weight": 0.5}, {"optimizer_image_levels": (16,)}):
+        with pytest.raises(CvloopError, match="optimizer_image"):
+            dataclasses.replace(img.cfg, **bad)
+
+
 def test_a_device_name_is_a_torch_device_or_a_clear_error(monkeypatch):
     from errors import CvloopError
     from localizer.model import torch_device
