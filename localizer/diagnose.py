@@ -16,6 +16,9 @@ is visible from where the optimizer starts. ``image_view_yaw_peak_at_truth``: th
 the level, compared by masked normalised cross-correlation): how much heading the data and the geometry
 projection carry from each translation before anything is learned; learned features below it have lost signal
 that the pixels hold.
+``*view_yaw_uphill``: of the same two landscapes, per distance o from the true heading (2 .. 10 deg), the share of
+(pair, +-o) where one 2 deg step towards the truth raises the match: whether a local reading of the view leads to
+the truth from there (0.5: no slope); a view may peak at the truth and give no slope from a few degrees off.
 ``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
 translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
 steps on the residual energy of the unit-length image channels (the derivative by central difference over
@@ -53,8 +56,20 @@ def masked_ncc_cells(a: torch.Tensor, b: torch.Tensor, m: torch.Tensor) -> torch
     return (da * db).sum((1, 2, 3)) / (da.pow(2).sum((1, 2, 3)).sqrt() * db.pow(2).sum((1, 2, 3)).sqrt() + 1e-9)
 
 
+def uphill(curves: np.ndarray) -> dict:
+    """Landscapes [N, len(OFFSETS)] over ``OFFSETS`` -> {o: the share of (pair, +-o) whose match rises one step
+    towards offset 0} for o = 2, 4, .. (see the module doc)."""
+    out = {}
+    for o in OFFSETS[OFFSETS > 0]:
+        i, j = np.flatnonzero(np.isclose(OFFSETS, o))[0], np.flatnonzero(np.isclose(OFFSETS, -o))[0]
+        ups = np.concatenate([curves[:, i - 1] > curves[:, i], curves[:, j + 1] > curves[:, j]])
+        out[f"{o:g}"] = float(np.mean(ups))
+    return out
+
+
 def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) -> dict:
-    """Best offset per pair: {(level, "yaw" | "east"): [B] offsets} (see the module doc)."""
+    """Best offset per pair: {(level, "yaw" | "east" | "view_*" | "image_view_*"): [B] offsets}, and the views'
+    landscapes {(level, "curve_view_*" | "curve_image_view_*"): [B, len(OFFSETS)]} (see the module doc)."""
     fg = model.ground_net(ground)
     fs, us = model.sat_net(sat)
     yaw_true = yaw0 + torch.deg2rad(target[:, 0])
@@ -72,7 +87,8 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
             for o in OFFSETS:
                 f, m = model.optimizer_view(fg_o, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t, lv, S)
                 cos.append(mean_cosine(f, s_o, m))
-            out[(lv, "view_" + name)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
+            out[(lv, "curve_view_" + name)] = torch.stack(cos, 1).numpy()
+            out[(lv, "view_" + name)] = OFFSETS[out[(lv, "curve_view_" + name)].argmax(1)]
         g_lv, s_lv = F.avg_pool2d(img_g, lv), F.avg_pool2d(img_s, lv)
         for name, t in starts.items():
             ncc = []
@@ -81,7 +97,8 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
                                         model._grid(lv, ground.device, sat.shape[-1]))
                 g, m = sample_cells(g_lv, u, v, z)
                 ncc.append(masked_ncc_cells(g, s_lv, m))
-            out[(lv, "image_view_" + name)] = OFFSETS[torch.stack(ncc, 1).argmax(1).numpy()]
+            out[(lv, "curve_image_view_" + name)] = torch.stack(ncc, 1).numpy()
+            out[(lv, "image_view_" + name)] = OFFSETS[out[(lv, "curve_image_view_" + name)].argmax(1)]
         for kind in ("yaw", "east"):
             cos = []
             for o in OFFSETS:
@@ -150,12 +167,16 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     share_at_truth = lambda key: float(np.mean(np.concatenate(peaks[key]) == 0.0))  # noqa: E731
     gn = {f"+-{r:g}deg": {"prior_within_1deg": within((0, r)), **{f"level_{lv}_within_1deg": within((lv, r))
                                                                    for lv in LEVELS}} for r in BASIN_RANGES_DEG}
-    return {"n": int(len(t)), "image_gauss_newton": gn,
-            "levels": {str(lv): {**{f"{kind}_peak_at_truth": share_at_truth((lv, kind)) for kind in ("yaw", "east")},
-                                 **{f"{view}yaw_peak_at_truth": {name: share_at_truth((lv, view + name))
-                                                                 for name in ("truth", "prior", "readout")}
-                                    for view in ("view_", "image_view_")}}
-                       for lv in LEVELS},
+    levels = {}
+    for lv in LEVELS:
+        row = {f"{kind}_peak_at_truth": share_at_truth((lv, kind)) for kind in ("yaw", "east")}
+        for view in ("view_", "image_view_"):
+            starts = ("truth", "prior", "readout")
+            row[f"{view}yaw_peak_at_truth"] = {name: share_at_truth((lv, view + name)) for name in starts}
+            row[f"{view}yaw_uphill"] = {name: uphill(np.concatenate(peaks[(lv, "curve_" + view + name)]))
+                                        for name in starts}
+        levels[str(lv)] = row
+    return {"n": int(len(t)), "image_gauss_newton": gn, "levels": levels,
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
                           "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),
                           "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0))}}

@@ -75,6 +75,9 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert all(0.0 <= v <= 1.0 for v in view.values())
     # The fixed image features find the heading at the fine level whatever the model (they are not learned).
     assert good["levels"]["2"]["image_view_yaw_peak_at_truth"]["truth"] == 1.0
+    # Their landscape at the truth rises towards it from 2 deg off; the slopes' distances are 2 .. 10 deg.
+    up = good["levels"]["2"]["image_view_yaw_uphill"]["truth"]
+    assert set(up) == {"2", "4", "6", "8", "10"} and up["2"] == 1.0
     # An untrained optimizer outputs zero: its heading is the prior's.
     assert good["optimizer"]["heading_within_1deg"] == good["optimizer"]["prior_heading_within_1deg"]
     # Gauss-Newton on those fixed features, from priors near the truth (both over 1 deg off with this seed),
@@ -106,3 +109,17 @@ def test_a_bad_checkpoint_is_a_one_line_error(tmp_path, capsys):
     bad.write_bytes(b"not a checkpoint")
     assert main([str(bad)]) == 2
     assert capsys.readouterr().out.startswith("error: checkpoint")
+
+
+def test_uphill_is_the_share_of_steps_towards_the_truth_that_raise_the_match():
+    """A landscape peaked at offset 0 rises towards it from everywhere (1.0); one that rises with the offset does
+    so on one side only (0.5); a step is counted on each side."""
+    import numpy as np
+
+    from localizer.diagnose import OFFSETS, uphill
+
+    peaked, sloped = -np.abs(OFFSETS)[None], OFFSETS[None].astype(float)
+    assert set(uphill(peaked)) == {"2", "4", "6", "8", "10"}
+    assert all(v == 1.0 for v in uphill(peaked).values()) and all(v == 0.5 for v in uphill(sloped).values())
+    mixed = np.concatenate([peaked, -peaked])  # one pair peaked, one with its trough at the truth
+    assert uphill(mixed)["4"] == 0.5
