@@ -606,7 +606,9 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
 
 @pytest.mark.parametrize("name, fields", [("seed-prior-readout-img", {"image_weight": 0.5}),
                                           ("seed-prior-readout-g2s", {"optimizer_input": "g2s"}),
-                                          ("seed-prior-readout-optimg", {"optimizer_image": 0.5})])
+                                          ("seed-prior-readout-optimg", {"optimizer_image": 0.5}),
+                                          ("seed-prior-readout-optimg2", {"optimizer_image": 0.5,
+                                                                          "optimizer_image_levels": (2,)})])
 def test_the_measured_readout_recipes_differ_from_it_in_their_model_lines_alone(name, fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
     [model] fields named here alone."""
