@@ -315,9 +315,12 @@ class SeedModel(nn.Module):
         b = self.cfg.optimizer_image
         if b <= 0:
             return fg, fs
-        mixed = beside_image_channels(fg, ground, b), beside_image_channels(fs, sat, b)
-        return tuple([m if self._imaged(lv) else f for lv, f, m in zip(LEVELS, plain, mix)]
-                     for plain, mix in zip((fg, fs), mixed))
+        idx = [i for i, lv in enumerate(LEVELS) if self._imaged(lv)]
+        out = []
+        for feats, img in ((fg, ground), (fs, sat)):
+            mixed = dict(zip(idx, beside_image_channels([feats[i] for i in idx], img, b)))
+            out.append([mixed.get(i, f) for i, f in enumerate(feats)])
+        return tuple(out)
 
     def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None):
         """The pose optimizer's updates from (yaw0 [B], ``t0`` [B, 2] [m]; None: 0, the prior), coarse to fine over
