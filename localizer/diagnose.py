@@ -1,8 +1,9 @@
 """Training health of a seed checkpoint: do its features and its pose optimizer point at the truth?
 
-``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--out FILE.json]``
+``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--split NAME] [--out FILE.json]``
 
-On pairs drawn like training pairs (the train split's worlds and capture times, another seed), per
+On pairs drawn like training pairs (the train split's worlds and capture times, another seed; or, with
+``--split``, ``--n`` queries of a stored split, as training's validation renders them), per
 feature level: the ground features are synthesised at the true pose moved by -10 .. +10 (degrees of
 heading, or metres east) and compared with the satellite features (the mean cosine over the seen
 cells); ``*_peak_at_truth`` is the share of pairs whose best offset is the true one (0). With 11
@@ -19,6 +20,9 @@ that the pixels hold.
 ``*view_yaw_uphill``: of the same two landscapes, per distance o from the true heading (2 .. 10 deg), the share of
 (pair, +-o) where one 2 deg step towards the truth raises the match: whether a local reading of the view leads to
 the truth from there (0.5: no slope); a view may peak at the truth and give no slope from a few degrees off.
+``heading_*_after_update``: the share of headings within 1 deg (and the median error) after each of the pose
+optimizer's updates (coarse to fine, ``SeedConfig.iterations`` rounds); ``heading_within_1deg_without_level``: the
+final share with one level's optimizer making no update: which levels move the heading.
 ``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
 translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
 steps on the residual energy of the unit-length image channels (the derivative by central difference over
@@ -152,16 +156,21 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     peaks: dict = {}
     basin: dict = {}
-    pred, tgt = [], []
+    pred, tgt, without = [], [], {}
     rng = np.random.default_rng(seed)
     for ground, sat, K, yaw0, target in batches:
         for k, v in landscape_peaks(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
             peaks.setdefault(k, []).append(v)
         for k, v in image_gauss_newton(model, ground, sat, K, yaw0, target, R_cv, t_vc, rng).items():
             basin.setdefault(k, []).append(v)
-        pred.append(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"][-1])
+        pred.append(torch.stack(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"], 1))
+        for lv in LEVELS:
+            without.setdefault(lv, []).append(poses_without_level(model, lv, ground, sat, K, yaw0, R_cv, t_vc)[-1])
         tgt.append(target)
-    p, t = torch.cat(pred).numpy(), torch.cat(tgt).numpy()
+    updates, t = torch.cat(pred).numpy(), torch.cat(tgt).numpy()  # [N, updates, 3], [N, 3]
+    p = updates[:, -1]
+    head = np.abs(updates[..., 0] - t[:, None, 0])  # [N, updates] heading errors [deg]
+    head_without = {lv: np.abs(torch.cat(v).numpy()[:, 0] - t[:, 0]) for lv, v in without.items()}
     corr = [float(np.corrcoef(p[:, i], t[:, i])[0, 1]) if p[:, i].std() > 0 else 0.0 for i in range(3)]
     within = lambda key: float(np.mean(np.concatenate(basin[key]) < 1.0))  # noqa: E731
     share_at_truth = lambda key: float(np.mean(np.concatenate(peaks[key]) == 0.0))  # noqa: E731
@@ -179,30 +188,51 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     return {"n": int(len(t)), "image_gauss_newton": gn, "levels": levels,
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
                           "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),
-                          "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0))}}
+                          "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0)),
+                          "heading_within_1deg_after_update": [float(v) for v in np.mean(head < 1.0, axis=0)],
+                          "heading_median_deg_after_update": [float(v) for v in np.median(head, axis=0)],
+                          "heading_within_1deg_without_level": {str(lv): float(np.mean(e < 1.0))
+                                                                for lv, e in head_without.items()}}}
+
+
+def poses_without_level(model: SeedModel, level: int, ground, sat, K, yaw0, R_cv, t_vc) -> list:
+    """The model's poses (``SeedModel.forward``'s ``poses``) with the pose optimizer of ``level`` making no update
+    (its output zeroed by a forward hook; the other levels' optimizers run as trained): what that level adds."""
+    handle = model.optimizers[str(level)].register_forward_hook(lambda mod, args, out: torch.zeros_like(out))
+    try:
+        return model(ground, sat, K, R_cv, t_vc, yaw0)["poses"]
+    finally:
+        handle.remove()
 
 
 def main(argv=None) -> int:
     from errors import CvloopError
     from localizer.checkpoint import model_from_checkpoint
-    from localizer.data import PairGenerator
-    from localizer.query_splits import SPLIT_WORLDS
+    from localizer.data import PairGenerator, split_pairs
+    from localizer.query_splits import SPLIT_WORLDS, load_split
 
     ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint")
     ap.add_argument("--n", type=int, default=48, help="pairs (in batches of 8)")
     ap.add_argument("--seed", type=int, default=4242)
+    ap.add_argument("--split", help="the pairs of this stored split (e.g. val: worlds training never saw), spread "
+                                    "over its worlds, instead of training-like ones")
     ap.add_argument("--out", help="also write the result as JSON here")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     try:
         model = model_from_checkpoint(args.checkpoint)
+        if args.split:
+            pairs = split_pairs(model.cfg, load_split(args.split), max(1, args.n))
+            batches = [(pairs.ground[i:i + 8], pairs.sat[i:i + 8], pairs.K[i:i + 8], pairs.yaw0[i:i + 8],
+                        pairs.target[i:i + 8]) for i in range(0, len(pairs.yaw0), 8)]
     except CvloopError as exc:
         print(f"error: {exc}")
         return 2
-    # The first four training worlds (test1's list), those the shipped checkpoints were trained on.
-    gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["test1"]), seed=args.seed, run=8)
-    batches = [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in (gen.batch(8) for _ in range(max(1, args.n // 8)))]
+    if not args.split:
+        # The first four training worlds (test1's list), those the shipped checkpoints were trained on.
+        gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["test1"]), seed=args.seed, run=8)
+        batches = [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in (gen.batch(8) for _ in range(max(1, args.n // 8)))]
     res = diagnose(model, batches, args.seed)
     text = json.dumps(res, indent=2)
     print(text)

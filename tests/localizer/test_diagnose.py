@@ -6,6 +6,7 @@ import math
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 import frames
@@ -123,3 +124,53 @@ def test_uphill_is_the_share_of_steps_towards_the_truth_that_raise_the_match():
     assert all(v == 1.0 for v in uphill(peaked).values()) and all(v == 0.5 for v in uphill(sloped).values())
     mixed = np.concatenate([peaked, -peaked])  # one pair peaked, one with its trough at the truth
     assert uphill(mixed)["4"] == 0.5
+
+
+class Push(torch.nn.Module):
+    """Stands in for a pose optimizer that turns the heading by ``deg`` at every update and leaves the translation."""
+
+    def __init__(self, deg: float) -> None:
+        super().__init__()
+        self.deg = deg
+
+    def forward(self, residual, mask=None):
+        out = residual.new_zeros(residual.shape[0], 3)
+        out[:, 0] = self.deg
+        return out
+
+
+def test_the_heading_is_followed_update_by_update_and_each_levels_share_is_taken_out(flat_pair):
+    """With every level's optimizer turning the heading by 0.75 deg an update, the heading error after update k is
+    |0.75 k - d_yaw|; without one level's updates the last estimate is 0.75 x 4 deg off the prior."""
+    b = _batch(flat_pair, CPU)  # true heading corrections -4 and +3 deg
+    model = _matched()
+    model.optimizers = torch.nn.ModuleDict({str(lv): Push(0.75) for lv in (8, 4, 2)})
+    opt = diagnose(model, [b], seed=3)["optimizer"]
+    k = np.arange(1, 2 * len((8, 4, 2)) + 1)
+    want = np.abs(0.75 * k[None] - np.array([-4.0, 3.0])[:, None])
+    assert opt["heading_median_deg_after_update"] == pytest.approx(list(np.median(want, axis=0)), abs=1e-4)
+    assert opt["heading_within_1deg_after_update"] == list(np.mean(want < 1.0, axis=0))
+    assert opt["heading_within_1deg_after_update"][-1] == 0.0  # 4.5 deg: past the +3 deg pair
+    # Four updates of 0.75 deg land on the +3 deg pair exactly, whichever level stands still.
+    assert opt["heading_within_1deg_without_level"] == {"8": 0.5, "4": 0.5, "2": 0.5}
+    assert opt["heading_within_1deg"] == 0.0 and opt["prior_heading_within_1deg"] == 0.0
+    # The hook is gone afterwards: the model's own poses are the six pushes again.
+    assert not any(m._forward_hooks for m in model.optimizers.values())
+
+
+def test_a_stored_splits_pairs_are_diagnosed_and_a_missing_split_is_a_one_line_error(tmp_path, capsys):
+    """``--split FILE --n 2``: two of a stored split's queries, rendered as training's validation renders them."""
+    import json
+
+    from localizer.query_splits import make_split, save_split
+    from localizer.registry import CHECKPOINT_DIR
+    from tests.worlds import SMALL
+
+    ckpt = str(CHECKPOINT_DIR / "seed-cpu.pt")
+    assert main([ckpt, "--split", "no-such-split"]) == 2
+    assert capsys.readouterr().out.startswith("error: split file not found")
+    split = save_split(tmp_path / "s.json", "val", make_split("val", 2, seed=9, worlds=[SMALL]), "test", 9, 20.0, 10.0)
+    out = tmp_path / "d.json"
+    assert main([ckpt, "--split", str(split), "--n", "2", "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["n"] == 2 and len(res["optimizer"]["heading_within_1deg_after_update"]) == 6
