@@ -22,7 +22,9 @@ that the pixels hold.
 the truth from there (0.5: no slope); a view may peak at the truth and give no slope from a few degrees off.
 ``heading_*_after_update``: the share of headings within 1 deg (and the median error) after each of the pose
 optimizer's updates (coarse to fine, ``SeedConfig.iterations`` rounds); ``heading_within_1deg_without_level``: the
-final share with one level's optimizer making no update: which levels move the heading.
+final share with one level's optimizer making no update: which levels move the heading;
+``heading_*_from_true_translation``: the same with the optimizer started at the true translation (its heading
+once the translation is right).
 ``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
 translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
 steps on the residual energy of the unit-length image channels (the derivative by central difference over
@@ -156,7 +158,7 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     peaks: dict = {}
     basin: dict = {}
-    pred, tgt, without = [], [], {}
+    pred, tgt, without, from_truth = [], [], {}, []
     rng = np.random.default_rng(seed)
     for ground, sat, K, yaw0, target in batches:
         for k, v in landscape_peaks(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
@@ -166,11 +168,13 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
         pred.append(torch.stack(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"], 1))
         for lv in LEVELS:
             without.setdefault(lv, []).append(poses_without_level(model, lv, ground, sat, K, yaw0, R_cv, t_vc)[-1])
+        from_truth.append(poses_from(model, target[:, 1:], ground, sat, K, yaw0, R_cv, t_vc)[-1])
         tgt.append(target)
     updates, t = torch.cat(pred).numpy(), torch.cat(tgt).numpy()  # [N, updates, 3], [N, 3]
     p = updates[:, -1]
     head = np.abs(updates[..., 0] - t[:, None, 0])  # [N, updates] heading errors [deg]
     head_without = {lv: np.abs(torch.cat(v).numpy()[:, 0] - t[:, 0]) for lv, v in without.items()}
+    head_from_truth = np.abs(torch.cat(from_truth).numpy()[:, 0] - t[:, 0])
     corr = [float(np.corrcoef(p[:, i], t[:, i])[0, 1]) if p[:, i].std() > 0 else 0.0 for i in range(3)]
     within = lambda key: float(np.mean(np.concatenate(basin[key]) < 1.0))  # noqa: E731
     share_at_truth = lambda key: float(np.mean(np.concatenate(peaks[key]) == 0.0))  # noqa: E731
@@ -192,7 +196,19 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
                           "heading_within_1deg_after_update": [float(v) for v in np.mean(head < 1.0, axis=0)],
                           "heading_median_deg_after_update": [float(v) for v in np.median(head, axis=0)],
                           "heading_within_1deg_without_level": {str(lv): float(np.mean(e < 1.0))
-                                                                for lv, e in head_without.items()}}}
+                                                                for lv, e in head_without.items()},
+                          "heading_within_1deg_from_true_translation": float(np.mean(head_from_truth < 1.0)),
+                          "heading_median_deg_from_true_translation": float(np.median(head_from_truth))}}
+
+
+def poses_from(model: SeedModel, t0: torch.Tensor, ground, sat, K, yaw0, R_cv, t_vc) -> list:
+    """The pose optimizer's poses (as ``SeedModel.forward``'s) started at translation ``t0`` [B, 2] [m] instead of
+    where ``cfg.optimizer_start`` puts it: started at the truth's, what its heading is worth once the translation
+    is right."""
+    fg = model.ground_net(ground)
+    fs, _ = model.sat_net(sat)
+    fg_o, fs_o = model.optimizer_inputs(fg, fs, ground, sat)
+    return model.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, sat.shape[-1], t0)[1]
 
 
 def poses_without_level(model: SeedModel, level: int, ground, sat, K, yaw0, R_cv, t_vc) -> list:

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 import frames
-from localizer.diagnose import diagnose, main
+from localizer.diagnose import diagnose, main, poses_from
 from localizer.model import CPU, SeedModel
-from localizer.projection import scale_intrinsics
+from localizer.projection import camera_matrices, scale_intrinsics
 from tests.localizer.test_lm import Pyramid
 
 
@@ -156,6 +156,11 @@ def test_the_heading_is_followed_update_by_update_and_each_levels_share_is_taken
     assert opt["heading_within_1deg"] == 0.0 and opt["prior_heading_within_1deg"] == 0.0
     # The hook is gone afterwards: the model's own poses are the six pushes again.
     assert not any(m._forward_hooks for m in model.optimizers.values())
+    # Started at the true translation the pushes are the same (they do not read it); the start is that translation.
+    assert opt["heading_within_1deg_from_true_translation"] == opt["heading_within_1deg"]
+    ground, sat, K, yaw0, target = b
+    poses = poses_from(_matched(), target[:, 1:], ground, sat, K, yaw0, *camera_matrices(frames.CameraMount()))
+    assert len(poses) == 6 and all(torch.equal(p[:, 1:], target[:, 1:]) and not p[:, 0].any() for p in poses)
 
 
 def test_a_stored_splits_pairs_are_diagnosed_and_a_missing_split_is_a_one_line_error(tmp_path, capsys):

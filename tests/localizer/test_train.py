@@ -604,14 +604,17 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
 
 
-@pytest.mark.parametrize("name, fields", [("seed-prior-readout-img", {"image_weight": 0.5}),
-                                          ("seed-prior-readout-g2s", {"optimizer_input": "g2s"}),
-                                          ("seed-prior-readout-optimg", {"optimizer_image": 0.5}),
-                                          ("seed-prior-readout-optimg2", {"optimizer_image": 0.5,
-                                                                          "optimizer_image_levels": (2,)})])
-def test_the_measured_readout_recipes_differ_from_it_in_their_model_lines_alone(name, fields):
+@pytest.mark.parametrize("name, fields, train_fields", [
+    ("seed-prior-readout-img", {"image_weight": 0.5}, {}),
+    ("seed-prior-readout-g2s", {"optimizer_input": "g2s"}, {}),
+    ("seed-prior-readout-optimg", {"optimizer_image": 0.5}, {}),
+    ("seed-prior-readout-optimg2", {"optimizer_image": 0.5, "optimizer_image_levels": (2,)}, {}),
+    ("seed-prior-readout-basin", {}, {"heading_basin": 2}),
+    ("seed-prior-readout-basin-gn", {"optimizer_gradient": True}, {"heading_basin": 2}),
+])
+def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
-    [model] fields named here alone."""
+    [model] and [train] fields named here alone."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR
@@ -619,7 +622,8 @@ def test_the_measured_readout_recipes_differ_from_it_in_their_model_lines_alone(
 
     configs = CHECKPOINT_DIR.parent / "configs"
     cfg, ro = load_config(str(configs / f"{name}.toml")), load_config(str(configs / "seed-prior-readout.toml"))
-    assert cfg.train == ro.train and cfg.model == dataclasses.replace(ro.model, **fields)
+    assert cfg.model == dataclasses.replace(ro.model, **fields)
+    assert cfg.train == dataclasses.replace(ro.train, **train_fields)
     assert not (CHECKPOINT_DIR / f"{name}.pt").exists()
 
 
