@@ -225,6 +225,7 @@ def main(argv=None) -> int:
     from errors import CvloopError
     from localizer.checkpoint import model_from_checkpoint
     from localizer.data import PairGenerator, split_pairs
+    from localizer.overfit import subset
     from localizer.query_splits import SPLIT_WORLDS, load_split
 
     ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
@@ -240,16 +241,15 @@ def main(argv=None) -> int:
         model = model_from_checkpoint(args.checkpoint)
         if args.split:
             pairs = split_pairs(model.cfg, load_split(args.split), max(1, args.n))
-            batches = [(pairs.ground[i:i + 8], pairs.sat[i:i + 8], pairs.K[i:i + 8], pairs.yaw0[i:i + 8],
-                        pairs.target[i:i + 8]) for i in range(0, len(pairs.yaw0), 8)]
+            batches = [subset(pairs, slice(i, i + 8)) for i in range(0, len(pairs.yaw0), 8)]
     except CvloopError as exc:
         print(f"error: {exc}")
         return 2
     if not args.split:
         # The first four training worlds (test1's list), those the shipped checkpoints were trained on.
         gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["test1"]), seed=args.seed, run=8)
-        batches = [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in (gen.batch(8) for _ in range(max(1, args.n // 8)))]
-    res = diagnose(model, batches, args.seed)
+        batches = [gen.batch(8) for _ in range(max(1, args.n // 8))]
+    res = diagnose(model, [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in batches], args.seed)
     text = json.dumps(res, indent=2)
     print(text)
     if args.out:
