@@ -410,8 +410,8 @@ class SeedModel(nn.Module):
         instead of the optimizer's estimate. ``probe`` (training only, ``TrainConfig.rotation_negatives``):
         (yaws [B, P], t [B, 2]); adds ``probe`` (level -> [B, P]), the mean cosine of the features
         synthesised at each (yaw, t) with the satellite features (see ``aligned_cosine``); ``basin`` (training
-        only, ``TrainConfig.heading_basin``): (yaws [B, P], t [B, 2]); adds ``basin`` (level -> [B, P]), the same
-        of what the pose optimizer compares (see ``basin_cosine``). ``yaw_search``
+        only, ``TrainConfig.heading_basin``): (yaws [B, P], t [B, 2], levels); adds ``basin`` (level -> [B, P] for
+        those levels), the same of what the pose optimizer compares (see ``basin_cosine``). ``yaw_search``
         (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`."""
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
@@ -437,7 +437,7 @@ class SeedModel(nn.Module):
         if probe is not None:
             out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
         if basin is not None:
-            out["basin"] = self.basin_cosine(fg_o, fs_o, K, R_cv, t_vc, basin[0], basin[1], S)
+            out["basin"] = self.basin_cosine(fg_o, fs_o, K, R_cv, t_vc, basin[0], basin[1], S, basin[2])
         return out
 
     def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,
@@ -485,10 +485,11 @@ class SeedModel(nn.Module):
             out[lv] = mean_cosine(f, rep(fs[LEVELS.index(lv)]), m).reshape(B, P)
         return out
 
-    def basin_cosine(self, fg, fs, K, R_cv, t_vc, yaws, t, sat_px: int | None = None) -> dict:
+    def basin_cosine(self, fg, fs, K, R_cv, t_vc, yaws, t, sat_px: int | None = None,
+                     levels: tuple[int, ...] = LEVELS) -> dict:
         """Mean cosine over the seen cells between what the pose optimizer compares at each pose (``yaws``
-        [B, P] with ``t`` [B, 2]; :meth:`optimizer_view`) and the satellite features, per level: level ->
-        [B, P]."""
+        [B, P] with ``t`` [B, 2]; :meth:`optimizer_view`) and the satellite features, per level in ``levels``:
+        level -> [B, P]."""
         B, P = yaws.shape
 
         def rep(x):
@@ -496,7 +497,7 @@ class SeedModel(nn.Module):
 
         fgr, Kr, tr = [rep(f) for f in fg], rep(K), rep(t)
         out = {}
-        for lv in LEVELS:
+        for lv in levels:
             f, m = self.optimizer_view(fgr, Kr, R_cv, t_vc, yaws.reshape(-1), tr, lv, sat_px)
             out[lv] = mean_cosine(f, rep(fs[LEVELS.index(lv)]), m).reshape(B, P)
         return out

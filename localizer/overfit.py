@@ -121,7 +121,8 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
             pg["lr"] = learning_rate(tc, min(step, steps_planned - 1)) * pg.get("scale", 1.0)
         b = subset(pairs, idx).to(dev)
         probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g) if tc.rotation_negatives else None
-        basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g) if tc.heading_basin else None
+        basin = (basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g, tc.heading_basin_levels)
+                 if tc.heading_basin else None)
         lt = optimise(model, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin)[0]
         loss = float(lt.detach())
         if not math.isfinite(loss):

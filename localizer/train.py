@@ -87,6 +87,9 @@ class TrainConfig:
     # optimizer compares (``SeedModel.basin_cosine``). It asks for features whose match improves all the way in
     # to the true heading, so that the residual's local slope points at it from anywhere in the prior's range.
     heading_basin: int = 0
+    # The levels the basin term is taken at (a subset of LEVELS). The finest level's features are also the
+    # read-out's correlation features; leaving it out keeps the term off what the translation uses.
+    heading_basin_levels: tuple[int, ...] = LEVELS
     # A 2-DoF warm-up (not in the paper; 0 = off): for the first this many steps every prior has the true heading
     # (the translation prior as usual), as the public code's own 2-DoF trainer; from then on +-10 deg. The
     # nearest thing here to the ImageNet start the paper had: the features learn to match before the heading moves.
@@ -128,6 +131,10 @@ class TrainConfig:
             raise CvloopError(
                 f"rotation_negatives {self.rotation_negatives} / heading_basin {self.heading_basin} / "
                 f"rotation_negative_deg {list(self.rotation_negative_deg)}: counts >= 0 and 0 < min <= max [deg]"
+            )
+        if not self.heading_basin_levels or any(lv not in LEVELS for lv in self.heading_basin_levels):
+            raise CvloopError(
+                f"heading_basin_levels {list(self.heading_basin_levels)}: one or more of the levels {list(LEVELS)}"
             )
         if not 0.0 <= self.truth_lateral_m <= 5.0:
             raise CvloopError(f"truth_lateral_m {self.truth_lateral_m}: 0..5 m off the lane centreline")
@@ -357,12 +364,12 @@ class _StopBetweenSteps:
         return False
 
 
-def basin_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) -> tuple:
+def basin_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator, levels: tuple[int, ...] = LEVELS) -> tuple:
     """(yaws [B, 2 n]: ``n`` wrong headings, then each one's half-way to the true heading, t [B, 2] the true
-    translation); see ``TrainConfig.heading_basin``."""
+    translation, the ``levels`` the term is taken at); see ``TrainConfig.heading_basin``."""
     yaw_true = b.yaw0 + torch.deg2rad(b.target[:, 0])
     off = torch.deg2rad(_heading_offsets(yaw_true.shape[0], n, deg, gen)).to(yaw_true.device)
-    return torch.cat([yaw_true[:, None] + off, yaw_true[:, None] + 0.5 * off], dim=1), b.target[:, 1:]
+    return torch.cat([yaw_true[:, None] + off, yaw_true[:, None] + 0.5 * off], dim=1), b.target[:, 1:], levels
 
 
 def _heading_offsets(B: int, n: int, deg: tuple[float, float], gen: torch.Generator) -> torch.Tensor:
@@ -516,7 +523,7 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     basin = None
     if tc.heading_basin:
         g = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + 32 + rank)
-        basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g)
+        basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g, tc.heading_basin_levels)
     loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe,
                                        basin)
     step += 1

@@ -183,10 +183,11 @@ def test_the_basin_term_compares_each_wrong_heading_with_the_one_half_way_in_and
 
     cfg = dataclasses.replace(tiny_config(), optimizer_input="gp")
     batch = PairGenerator(cfg, [SMALL], seed=0, run=4).batch(2)
-    yaws, t = basin_probe(batch, 2, (2.0, 6.0), torch.Generator().manual_seed(0))
+    yaws, t, levels = basin_probe(batch, 2, (2.0, 6.0), torch.Generator().manual_seed(0))
     true = batch.yaw0 + torch.deg2rad(batch.target[:, 0])
     far, near = yaws[:, :2] - true[:, None], yaws[:, 2:] - true[:, None]
     assert yaws.shape == (2, 4) and torch.allclose(near, 0.5 * far) and torch.equal(t, batch.target[:, 1:])
+    assert levels == (8, 4, 2)
     assert bool(((torch.rad2deg(far).abs() >= 2.0 - 1e-4) & (torch.rad2deg(far).abs() <= 6.0 + 1e-4)).all())
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     torch.manual_seed(0)
@@ -198,13 +199,17 @@ def test_the_basin_term_compares_each_wrong_heading_with_the_one_half_way_in_and
         ref = ((f * fs[1]).sum(1, keepdim=True) * m).sum((1, 2, 3)) / m.sum((1, 2, 3))
     assert torch.allclose(cos[4][:, 1], ref, atol=1e-5)
     optim = torch.optim.SGD(list(model.parameters()) + list(kendall.parameters()), lr=0.0)
-    _, _, lt, per = optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth", None, (yaws, t))
-    want = torch.stack([torch.nn.functional.softplus(10.0 * (c[:, :2] - c[:, 2:])).mean() for c in cos.values()])
-    assert torch.isclose(per["basin"], want.mean(), atol=1e-5) and torch.isclose(lt, per[2] + per["basin"])
+    _, _, lt, per = optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth", None, (yaws, t, levels))
+    term = {lv: torch.nn.functional.softplus(10.0 * (c[:, :2] - c[:, 2:])).mean() for lv, c in cos.items()}
+    assert torch.isclose(per["basin"], torch.stack(list(term.values())).mean(), atol=1e-5)
+    assert torch.isclose(lt, per[2] + per["basin"])
     with_basin = model.ground_net.out[1].weight.grad.clone()
     optim.zero_grad()
     optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth")
     assert not torch.allclose(with_basin, model.ground_net.out[1].weight.grad)  # the term reaches the features
+    optim.zero_grad()
+    _, _, _, coarse = optimise(model, kendall, optim, batch, R_cv, t_vc, (2,), "truth", None, (yaws, t, (8, 4)))
+    assert torch.isclose(coarse["basin"], (term[8] + term[4]) / 2, atol=1e-5)  # the levels named alone
 
 
 def test_bad_triplet_levels_are_clear_errors(tmp_path):
@@ -216,6 +221,8 @@ def test_bad_triplet_levels_are_clear_errors(tmp_path):
         TrainConfig(triplet_levels=(16, 2))
     with pytest.raises(CvloopError, match="rotation_negatives"):
         TrainConfig(rotation_negatives=2, rotation_negative_deg=(5.0, 1.0))
+    with pytest.raises(CvloopError, match="heading_basin_levels"):
+        TrainConfig(heading_basin=2, heading_basin_levels=(8, 3))
 
 
 def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
@@ -604,6 +611,9 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
 
 
+COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
+
+
 @pytest.mark.parametrize("name, fields, train_fields", [
     ("seed-prior-readout-img", {"image_weight": 0.5}, {}),
     ("seed-prior-readout-g2s", {"optimizer_input": "g2s"}, {}),
@@ -611,6 +621,7 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     ("seed-prior-readout-optimg2", {"optimizer_image": 0.5, "optimizer_image_levels": (2,)}, {}),
     ("seed-prior-readout-basin", {}, {"heading_basin": 2}),
     ("seed-prior-readout-basin-gn", {"optimizer_gradient": True}, {"heading_basin": 2}),
+    ("seed-prior-readout-basin-coarse-dim64", {"optimizer_dim": 64}, COARSE_BASIN),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
@@ -642,12 +653,19 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
     assert state["ground_net.out.2.weight"].shape[0] == base["ground_net.out.2.weight"].shape[0] - 3
 
 
-@pytest.mark.parametrize("name", ["seed-prior", "seed-prior-gp", "seed-prior-nounc", "seed-prior-readout",
-                                  "seed-prior-readout-gp", "seed-prior-readout-nounc"])
-def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name):
+@pytest.mark.parametrize("name, fields, train_fields", [
+    ("seed-prior", {}, {}),
+    ("seed-prior-gp", {"use_transformer": False}, {}),
+    ("seed-prior-nounc", {"use_uncertainty": False}, {}),
+    ("seed-prior-readout", {"optimizer_start": "readout"}, {}),
+    ("seed-prior-readout-gp", {"optimizer_start": "readout", "use_transformer": False}, {}),
+    ("seed-prior-readout-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, {}),
+    ("seed-prior-readout-basin-coarse", {"optimizer_start": "readout"}, COARSE_BASIN),
+])
+def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
-    seed-prior.toml in the [model] fields named here alone (trained alike: the ablations, and the optimizer's
-    start), served with the paper's pipeline."""
+    seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
+    optimizer's start; the coarse heading basin), served with the paper's pipeline."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -655,12 +673,8 @@ def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name)
 
     configs = CHECKPOINT_DIR.parent / "configs"
     cfg, full = load_config(str(configs / f"{name}.toml")), load_config(str(configs / "seed-prior.toml"))
-    ablated = {"seed-prior": {}, "seed-prior-gp": {"use_transformer": False},
-               "seed-prior-nounc": {"use_uncertainty": False},
-               "seed-prior-readout": {"optimizer_start": "readout"},
-               "seed-prior-readout-gp": {"optimizer_start": "readout", "use_transformer": False},
-               "seed-prior-readout-nounc": {"optimizer_start": "readout", "use_uncertainty": False}}[name]
-    assert cfg.train == full.train and cfg.model == dataclasses.replace(full.model, **ablated)
+    assert cfg.train == dataclasses.replace(full.train, **train_fields)
+    assert cfg.model == dataclasses.replace(full.model, **fields)
     assert cfg.model.tile_frame == "prior" and cfg.model.yaw_search() is None
     ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
     assert "optim" not in ckpt and 0 < ckpt["step"] <= cfg.train.steps and ckpt["step"] % cfg.train.val_every == 0
