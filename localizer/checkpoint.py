@@ -78,7 +78,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     ckpt = load_checkpoint(src)
     ckpt.pop("optim", None)
     if model_set:
-        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level"}
+        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels"}
         bad = sorted(set(model_set) - serving)
         if bad:
             raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
@@ -108,16 +108,20 @@ if __name__ == "__main__":
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="a serving field of the model configuration, e.g. yaw_search_deg=5 (repeatable)",
+        help="a serving field of the model configuration, e.g. yaw_search_deg=5 or optimizer_levels=8,4 "
+        "(repeatable)",
     )
     a = ap.parse_args()
     sets = {}
     for kv in a.set:
         k, _, v = kv.partition("=")
         try:
-            sets[k] = int(v) if k == "yaw_search_level" else float(v)
+            if k == "optimizer_levels":
+                sets[k] = tuple(int(x) for x in v.split(","))
+            else:
+                sets[k] = int(v) if k == "yaw_search_level" else float(v)
         except ValueError:
-            ap.error(f"--set {kv}: FIELD=NUMBER")
+            ap.error(f"--set {kv}: FIELD=NUMBER (optimizer_levels: LEVEL,LEVEL,...)")
     try:
         print(f"wrote {export_checkpoint(a.src, a.dst, sets)}")
     except CvloopError as exc:

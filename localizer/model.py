@@ -111,6 +111,10 @@ class SeedConfig:
     yaw_search_deg: float = 0.0
     yaw_search_step_deg: float = 1.0
     yaw_search_level: int = 4
+    # The levels whose pose optimizers make their updates, coarse to fine in each round (the others' are skipped,
+    # their cost with them; their weights stay in the model, so an export may change it with ``--set``). All of
+    # ``LEVELS``: every update.
+    optimizer_levels: tuple[int, ...] = (8, 4, 2)
 
     def __post_init__(self) -> None:
         h, w = self.ground_hw
@@ -136,6 +140,8 @@ class SeedConfig:
         if self.optimizer_image > 0 and (self.optimizer_input != "gp" or self.image_weight > 0):
             raise CvloopError(f"optimizer_image {self.optimizer_image}: needs optimizer_input 'gp' and "
                               f"image_weight 0 (here {self.optimizer_input!r}, {self.image_weight})")
+        if not self.optimizer_levels or not set(self.optimizer_levels) <= set(LEVELS):
+            raise CvloopError(f"optimizer_levels {list(self.optimizer_levels)}: some of {list(LEVELS)}")
         if self.tile_frame not in ("world", "prior"):
             raise CvloopError(f"tile_frame {self.tile_frame!r}: 'world' or 'prior'")
         if self.optimizer_start not in ("prior", "readout"):
@@ -324,14 +330,14 @@ class SeedModel(nn.Module):
 
     def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None):
         """The pose optimizer's updates from (yaw0 [B], ``t0`` [B, 2] [m]; None: 0, the prior), coarse to fine over
-        the levels for ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] = (yaw - yaw0 [deg], tx, ty
-        [m]) after each update)."""
+        the levels of ``cfg.optimizer_levels`` for ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] =
+        (yaw - yaw0 [deg], tx, ty [m]) after each update)."""
         cfg = self.cfg
         yaw = yaw0.clone()
         t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device) if t0 is None else t0.clone()
         poses = []
         for _ in range(cfg.iterations):
-            for lv in LEVELS:
+            for lv in (lv for lv in LEVELS if lv in cfg.optimizer_levels):
                 f, m = self.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv, sat_px)
                 r = (f - fs[LEVELS.index(lv)]) * m
                 extra = [f] if cfg.optimizer_features else []

@@ -271,6 +271,37 @@ def test_the_optimizer_starts_at_the_read_outs_translation_when_told():
         dataclasses.replace(model.cfg, optimizer_start="truth")
 
 
+def test_serving_with_fewer_optimizer_levels_skips_those_updates_and_keeps_the_others():
+    """optimizer_levels (8, 2): the updates of the 1/4 optimizer are not made (two a round fewer poses), and the
+    remaining ones are what the full model gives with that optimizer's output zeroed
+    (``localizer.diagnose.poses_without_level``); the same weights load into both; a level outside LEVELS is
+    refused."""
+    import dataclasses
+
+    from errors import CvloopError
+    from localizer.diagnose import poses_without_level
+    from localizer.model import SeedModel
+
+    full, K, R_cv, t_vc = _tiny_gp_model(optimizer_start="readout")
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in full.optimizers.parameters():  # an untrained optimizer's updates are zero
+            p.add_(0.05 * torch.randn_like(p))
+    part = SeedModel(dataclasses.replace(full.cfg, optimizer_levels=(8, 2))).eval()
+    part.load_state_dict(full.state_dict(), strict=True)
+    ground, sat, yaw0 = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), torch.tensor([0.3, -1.1])
+    K = K.repeat(2, 1, 1)
+    with torch.no_grad():
+        skipped = poses_without_level(full, 4, ground, sat, K, yaw0, R_cv, t_vc)
+        made = part(ground, sat, K, R_cv, t_vc, yaw0)["poses"]
+    assert len(skipped) == 3 * full.cfg.iterations and len(made) == 2 * full.cfg.iterations
+    kept = [i for i in range(len(skipped)) if i % 3 != 1]  # each round: 1/8, 1/4, 1/2
+    assert all(torch.allclose(made[j], skipped[i], atol=1e-5) for j, i in enumerate(kept))
+    assert float((made[-1] - made[0]).abs().max()) > 1e-3  # the updates moved the pose
+    with pytest.raises(CvloopError, match="optimizer_levels"):
+        dataclasses.replace(full.cfg, optimizer_levels=(16,))
+
+
 def test_the_optimizer_image_channels_reach_the_pose_optimizer_and_not_the_read_out():
     """optimizer_image: the optimizer's ground and satellite levels are the learned ones (weighted sqrt(1 - beta))
     beside three fixed image channels (beta of the squared length), its first convolution takes them; the start
