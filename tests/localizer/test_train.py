@@ -622,6 +622,7 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin", {}, {"heading_basin": 2}),
     ("seed-prior-readout-basin-gn", {"optimizer_gradient": True}, {"heading_basin": 2}),
     ("seed-prior-readout-basin-coarse-dim64", {"optimizer_dim": 64}, COARSE_BASIN),
+    ("seed-prior-readout-basin-eighth", {}, {"heading_basin": 2, "heading_basin_levels": (8,)}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
@@ -653,19 +654,23 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
     assert state["ground_net.out.2.weight"].shape[0] == base["ground_net.out.2.weight"].shape[0] - 3
 
 
-@pytest.mark.parametrize("name, fields, train_fields", [
-    ("seed-prior", {}, {}),
-    ("seed-prior-gp", {"use_transformer": False}, {}),
-    ("seed-prior-nounc", {"use_uncertainty": False}, {}),
-    ("seed-prior-readout", {"optimizer_start": "readout"}, {}),
-    ("seed-prior-readout-gp", {"optimizer_start": "readout", "use_transformer": False}, {}),
-    ("seed-prior-readout-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, {}),
-    ("seed-prior-readout-basin-coarse", {"optimizer_start": "readout"}, COARSE_BASIN),
+@pytest.mark.parametrize("name, fields, train_fields, serving", [
+    ("seed-prior", {}, {}, {}),
+    ("seed-prior-gp", {"use_transformer": False}, {}, {}),
+    ("seed-prior-nounc", {"use_uncertainty": False}, {}, {}),
+    ("seed-prior-readout", {"optimizer_start": "readout"}, {}, {}),
+    ("seed-prior-readout-gp", {"optimizer_start": "readout", "use_transformer": False}, {}, {}),
+    ("seed-prior-readout-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, {}, {}),
+    ("seed-prior-readout-basin-coarse", {"optimizer_start": "readout"}, COARSE_BASIN, {"optimizer_levels": (8, 4)}),
+    ("seed-prior-readout-basin-coarse-gp", {"optimizer_start": "readout", "use_transformer": False}, COARSE_BASIN, {}),
+    ("seed-prior-readout-basin-coarse-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, COARSE_BASIN,
+     {}),
 ])
-def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields):
+def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields, serving):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
-    optimizer's start; the coarse heading basin), served with the paper's pipeline."""
+    optimizer's start; the coarse heading basin), served with the paper's pipeline and the serving fields named
+    (set on export, chosen on val: the coarse-basin candidate without its 1/2 optimizer's updates)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -680,5 +685,5 @@ def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name,
     assert "optim" not in ckpt and 0 < ckpt["step"] <= cfg.train.steps and ckpt["step"] % cfg.train.val_every == 0
     assert ckpt["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
     assert ckpt["config"]["train"]["steps"] == cfg.train.steps and ckpt["config"]["train"]["seed"] == cfg.train.seed
-    assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == cfg.model
+    assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == dataclasses.replace(cfg.model, **serving)
     assert f"{name}.pt" not in SHIPPED.values()  # candidates, not the default (docs/findings.md)
