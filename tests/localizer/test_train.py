@@ -623,6 +623,7 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-gn", {"optimizer_gradient": True}, {"heading_basin": 2}),
     ("seed-prior-readout-basin-coarse-dim64", {"optimizer_dim": 64}, COARSE_BASIN),
     ("seed-prior-readout-basin-eighth", {}, {"heading_basin": 2, "heading_basin_levels": (8,)}),
+    ("seed-prior-readout-basin-coarse-l84", {"optimizer_levels": (8, 4)}, COARSE_BASIN),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
