@@ -336,8 +336,9 @@ class SeedModel(nn.Module):
         yaw = yaw0.clone()
         t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device) if t0 is None else t0.clone()
         poses = []
+        levels = [lv for lv in LEVELS if lv in cfg.optimizer_levels]  # coarse to fine
         for _ in range(cfg.iterations):
-            for lv in (lv for lv in LEVELS if lv in cfg.optimizer_levels):
+            for lv in levels:
                 f, m = self.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv, sat_px)
                 r = (f - fs[LEVELS.index(lv)]) * m
                 extra = [f] if cfg.optimizer_features else []
