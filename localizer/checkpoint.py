@@ -78,7 +78,8 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     ckpt = load_checkpoint(src)
     ckpt.pop("optim", None)
     if model_set:
-        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels"}
+        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels",
+                   "heading_within_prior"}
         bad = sorted(set(model_set) - serving)
         if bad:
             raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
@@ -108,8 +109,8 @@ if __name__ == "__main__":
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="a serving field of the model configuration, e.g. yaw_search_deg=5 or optimizer_levels=8,4 "
-        "(repeatable)",
+        help="a serving field of the model configuration, e.g. yaw_search_deg=5, optimizer_levels=8,4 or "
+        "heading_within_prior=true (repeatable)",
     )
     a = ap.parse_args()
     sets = {}
@@ -118,10 +119,12 @@ if __name__ == "__main__":
         try:
             if k == "optimizer_levels":
                 sets[k] = tuple(int(x) for x in v.split(","))
+            elif k == "heading_within_prior":
+                sets[k] = {"true": True, "false": False}[v.lower()]
             else:
                 sets[k] = int(v) if k == "yaw_search_level" else float(v)
-        except ValueError:
-            ap.error(f"--set {kv}: FIELD=NUMBER (optimizer_levels: LEVEL,LEVEL,...)")
+        except (ValueError, KeyError):
+            ap.error(f"--set {kv}: FIELD=NUMBER (optimizer_levels: LEVEL,LEVEL,...; heading_within_prior: true|false)")
     try:
         print(f"wrote {export_checkpoint(a.src, a.dst, sets)}")
     except CvloopError as exc:

@@ -115,6 +115,11 @@ class SeedConfig:
     # their cost with them; their weights stay in the model, so an export may change it with ``--set``). All of
     # ``LEVELS``: every update.
     optimizer_levels: tuple[int, ...] = (8, 4, 2)
+    # Serving: the final heading kept within the query's stated heading range (the prior's +- half of it) before
+    # the translation read-out (``SeedModel.forward``'s ``yaw_range_deg``). Off: the optimizer's heading, wherever
+    # its updates went. Which checkpoints it suits, with figures: docs/findings.md ("The heading kept within the
+    # stated range").
+    heading_within_prior: bool = False
 
     def __post_init__(self) -> None:
         h, w = self.ground_hw
@@ -405,6 +410,7 @@ class SeedModel(nn.Module):
         probe: tuple | None = None,
         yaw_search: tuple | None = None,
         basin: tuple | None = None,
+        yaw_range_deg: float | None = None,
     ):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
@@ -419,7 +425,10 @@ class SeedModel(nn.Module):
         synthesised at each (yaw, t) with the satellite features (see ``aligned_cosine``); ``basin`` (training
         only, ``TrainConfig.heading_basin``): (yaws [B, P], t [B, 2], levels); adds ``basin`` (level -> [B, P] for
         those levels), the same of what the pose optimizer compares (see ``basin_cosine``). ``yaw_search``
-        (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`."""
+        (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`.
+        ``yaw_range_deg`` (serving: half the query's stated heading range): the final heading is kept within
+        ``yaw0`` +- that before the translation read-out, since the query says the truth lies there; a fix told
+        its heading to +-1 deg then correlates within 1 deg of it, wherever the optimizer's updates went."""
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
         S = sat.shape[-1]
@@ -428,6 +437,9 @@ class SeedModel(nn.Module):
         yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0)
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
+        if yaw_range_deg is not None:
+            bound = math.radians(yaw_range_deg)
+            yaw = yaw0 + (yaw - yaw0).clamp(-bound, bound)
         level_scores = self.level_scores(
             fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S, (*aux_levels, LEVELS[-1])
         )

@@ -65,7 +65,8 @@ class SeedLocalizer:
         ground, sat, K, turn, yaw0 = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount, device=self.device)
         out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([yaw0], dtype=torch.float32, device=self.device),
-                         search_m=0.5 * q.search_range_m, yaw_search=self.yaw_search_for(q.rotation_range_deg))
+                         search_m=0.5 * q.search_range_m, yaw_search=self.yaw_search_for(q.rotation_range_deg),
+                         yaw_range_deg=0.5 * q.rotation_range_deg if self.model.cfg.heading_within_prior else None)
         out = {k: out[k].cpu() for k in ("t", "prob", "yaw")}
         yaw, t = to_world_frame(turn, float(out["yaw"][0]), out["t"][0].numpy().astype(float))
         xy = np.asarray(q.tile_geo.center_xy, float) + t

@@ -302,6 +302,30 @@ def test_serving_with_fewer_optimizer_levels_skips_those_updates_and_keeps_the_o
         dataclasses.replace(full.cfg, optimizer_levels=(16,))
 
 
+def test_the_heading_is_kept_within_the_stated_range_before_the_read_out():
+    """yaw_range_deg: the optimizer's heading clamped to yaw0 +- the range (a query told its heading to +-1 deg),
+    the translation read out at the clamped heading; a range wider than the moves leaves the answer as it was."""
+    full, K, R_cv, t_vc = _tiny_gp_model(optimizer_start="readout")
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in full.optimizers.parameters():  # an untrained optimizer's updates are zero
+            p.add_(0.05 * torch.randn_like(p))
+    ground, sat, yaw0 = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), torch.tensor([0.3, -1.1])
+    K = K.repeat(2, 1, 1)
+    with torch.no_grad():
+        free = full(ground, sat, K, R_cv, t_vc, yaw0)
+        moved = torch.rad2deg(free["yaw"] - yaw0)
+        bound = 0.5 * float(moved.abs().min())
+        assert bound > 1e-3  # both headings moved, by more than the bound
+        held = full(ground, sat, K, R_cv, t_vc, yaw0, yaw_range_deg=bound)
+        wide = full(ground, sat, K, R_cv, t_vc, yaw0, yaw_range_deg=2.0 * float(moved.abs().max()))
+        fg, (fs, us) = full.ground_net(ground), full.sat_net(sat)
+        at = full.level_scores(fg, fs, us, K, R_cv, t_vc, held["yaw"], None, 128, (2,))[2]
+    assert torch.allclose(torch.rad2deg(held["yaw"] - yaw0), bound * torch.sign(moved), atol=1e-4)
+    assert torch.allclose(held["scores"], at, atol=1e-5)
+    assert torch.equal(wide["yaw"], free["yaw"]) and torch.equal(wide["t"], free["t"])
+
+
 def test_the_optimizer_image_channels_reach_the_pose_optimizer_and_not_the_read_out():
     """optimizer_image: the optimizer's ground and satellite levels are the learned ones (weighted sqrt(1 - beta))
     beside three fixed image channels (beta of the squared length), its first convolution takes them; the start

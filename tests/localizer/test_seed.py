@@ -117,3 +117,27 @@ def test_a_prior_frame_model_s_answer_comes_back_in_the_world(monkeypatch):
     peak = np.unravel_index(int(np.argmax(fix.prob)), fix.prob.shape)
     assert np.allclose(q.tile_geo.xy_from_uv(np.array(peak[::-1], float)), fix.xy, atol=0.15)
     assert tile_turn(cfg, q.prior_yaw_rad) == pytest.approx(q.prior_yaw_rad - math.pi / 2)
+
+
+def test_a_checkpoint_served_with_its_heading_within_the_prior_keeps_the_stated_range():
+    """SeedConfig.heading_within_prior: the fix's heading lies within the query's stated range of the prior's
+    (+-1 deg, a filtered fix's), the model's own heading otherwise (the forward without the bound)."""
+    import dataclasses
+    import math
+
+    from localizer.checkpoint import model_from_checkpoint
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.seed import SeedLocalizer
+
+    q = dataclasses.replace(_query(), rotation_range_deg=2.0)
+    shipped = model_from_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse.pt")
+    assert shipped.cfg.heading_within_prior
+    fixes = []
+    for bound in (False, True):
+        model = type(shipped)(dataclasses.replace(shipped.cfg, heading_within_prior=bound))
+        model.load_state_dict(shipped.state_dict(), strict=True)
+        fixes.append(SeedLocalizer(model).localize(q))
+    free, held = fixes
+    moved, kept = (abs(math.degrees(math.remainder(f.yaw_rad - q.prior_yaw_rad, math.tau))) for f in (free, held))
+    assert moved > 1.0  # this query's optimizer turns the heading past the stated range ...
+    assert kept == pytest.approx(1.0, abs=1e-4)  # ... and the bound keeps it at its edge
