@@ -662,7 +662,8 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
     ("seed-prior-readout", {"optimizer_start": "readout"}, {}, {}),
     ("seed-prior-readout-gp", {"optimizer_start": "readout", "use_transformer": False}, {}, {}),
     ("seed-prior-readout-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, {}, {}),
-    ("seed-prior-readout-basin-coarse", {"optimizer_start": "readout"}, COARSE_BASIN, {"optimizer_levels": (8, 4)}),
+    ("seed-prior-readout-basin-coarse", {"optimizer_start": "readout"}, COARSE_BASIN,
+     {"optimizer_levels": (8, 4), "heading_within_prior": True}),
     ("seed-prior-readout-basin-coarse-gp", {"optimizer_start": "readout", "use_transformer": False}, COARSE_BASIN, {}),
     ("seed-prior-readout-basin-coarse-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, COARSE_BASIN,
      {}),
@@ -671,7 +672,8 @@ def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name,
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
     optimizer's start; the coarse heading basin), served with the paper's pipeline and the serving fields named
-    (set on export, chosen on val: the coarse-basin candidate without its 1/2 optimizer's updates)."""
+    (set on export: the coarse-basin candidate without its 1/2 optimizer's updates, chosen on val, and with its
+    heading kept within the stated range, chosen on val's narrow priors and in closed control)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
