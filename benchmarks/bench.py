@@ -3,9 +3,10 @@
 Medians over repeated calls in one process, on ``--threads`` threads (numba, OpenCV and torch;
 default 1, one core). ``env_steps_per_s`` renders the ground image and the tile at every step;
 ``localizer_ms`` covers the baselines and every model localizer with a shipped checkpoint (and
-``lm``); ``train_samples_per_s`` is the default CPU configuration's training throughput; ``model_query``
-is the serving time by part and the peak memory of the seed model in the configuration ``--config``
-(``cpu``, ``paper`` or a TOML file), random weights (``--model-only``: that alone).
+``lm``); ``train_samples_per_s`` is the training throughput of the recipe ``--config`` (``cpu``, ``paper`` or a
+training TOML file; default ``cpu``, the default CPU configuration); ``model_query`` is the serving time by part
+and the peak memory of the seed model in that configuration, random weights (``--model-only``: those two
+alone).
 """
 
 from __future__ import annotations
@@ -87,30 +88,32 @@ def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, f
     return out
 
 
-def train_samples_per_s(threads: int, steps: int = 6) -> float:
-    """Training throughput of the default CPU configuration: pair generation (rendering) plus forward
-    and backward, batch 4, on a small world (its build and the first step excluded)."""
+def train_samples_per_s(threads: int, config: str = "cpu", steps: int = 6) -> float:
+    """Training throughput [samples/s] of the recipe ``config`` (``cpu``, ``paper`` or a training TOML file):
+    pair generation (rendering) plus the recipe's whole step (:func:`localizer.train.recipe_step`: its triplet
+    levels and heading, its rotation-negative and heading-basin terms, Adam at its rate groups) at its batch
+    size, random weights, on a small world (its build and the first step excluded)."""
     import torch
 
     import frames
     from localizer.data import PairGenerator
-    from localizer.losses import KendallWeights
-    from localizer.model import CPU, SeedModel
     from localizer.projection import camera_matrices
-    from localizer.train import optimise
+    from localizer.train import load_config, recipe_step, trainable
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    model, kendall = SeedModel(CPU), KendallWeights()
-    optim = torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=1e-4)
-    gen = PairGenerator(CPU, [MODEL_WORLD], seed=0, run=1000)
+    cfg = load_config(config)
+    tc = cfg.train
+    model, kendall, optim = trainable(cfg, torch.device("cpu"), init=False)
+    gen = PairGenerator(cfg.model, [MODEL_WORLD], seed=0, run=1000)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
+    g = torch.Generator().manual_seed(0)
 
-    optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)  # the training's default levels
+    recipe_step(model, kendall, optim, gen.batch(tc.batch), R_cv, t_vc, tc, g, g)
     t0 = time.perf_counter()
     for _ in range(steps):
-        optimise(model, kendall, optim, gen.batch(4), R_cv, t_vc)
-    return 4 * steps / (time.perf_counter() - t0)
+        recipe_step(model, kendall, optim, gen.batch(tc.batch), R_cv, t_vc, tc, g, g)
+    return tc.batch * steps / (time.perf_counter() - t0)
 
 
 def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
@@ -180,7 +183,8 @@ def bench_command(args) -> int:
     _set_threads(args.threads)
     profile = model_query_profile(args.config, args.threads, args.queries)
     if args.model_only:
-        result = {"cpu": machine()["cpu"], "threads": args.threads, "machine": machine(), "model_query": profile}
+        result = {"cpu": machine()["cpu"], "threads": args.threads, "machine": machine(), "model_query": profile,
+                  "train_samples_per_s": round(train_samples_per_s(args.threads, args.config), 2)}
         return _write(out, result, [], args)
     sensors = bench_sensors(args.world or "grid:seed=1", args.n)
     result = {
@@ -190,7 +194,7 @@ def bench_command(args) -> int:
         "sumo_steps_per_s": sensors["sumo_steps_per_s_with_traffic"],
         "env_steps_per_s": round(env_steps_per_s(args.scenario, args.world, args.n * 3), 1),
         "localizer_ms": localizer_ms(args.scenario, args.world, [*NAMES, *_model_localizers()], max(10, args.n // 5)),
-        "train_samples_per_s": round(train_samples_per_s(args.threads), 2),
+        "train_samples_per_s": round(train_samples_per_s(args.threads, args.config), 2),
         "model_query": profile,
     }
     return _write(out, result, list(result["localizer_ms"]), args)

@@ -267,9 +267,11 @@ def _bench_parser(sub) -> None:
     b.add_argument("--world", default=None)
     b.add_argument("--threads", type=COUNT, default=1, help="numba, OpenCV and torch threads (default 1: one core)")
     b.add_argument("--n", type=COUNT, default=100, help="repetitions per timing")
-    b.add_argument("--config", default="cpu", help="seed model configuration of model_query: cpu | paper | a TOML file")
+    b.add_argument("--config", default="cpu",
+                   help="seed model configuration (model_query) and training recipe (train_samples_per_s): "
+                   "cpu | paper | a TOML file")
     b.add_argument("--queries", type=COUNT, default=3, help="queries timed in model_query (after one warm-up)")
-    b.add_argument("--model-only", action="store_true", help="measure model_query alone")
+    b.add_argument("--model-only", action="store_true", help="measure model_query and train_samples_per_s alone")
     b.set_defaults(func=_bench)
 
 

@@ -86,7 +86,7 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
     ``shift_m = 0`` isolates the heading) for at most ``minutes`` on ``device`` (a ``torch_device`` name);
     returns the last evaluation (with ``step``, ``wall_s`` and ``reached``: heading < 1 deg and lateral < 1 m on
     ``target_share`` % or more)."""
-    from localizer.train import basin_probe, learning_rate, optimise, rotation_probe, trainable
+    from localizer.train import learning_rate, recipe_step, trainable
 
     tc = cfg.train
     torch.manual_seed(tc.seed)
@@ -120,10 +120,7 @@ def overfit(cfg, n: int, out: Path, minutes: float = 30.0, eval_every: int = 50,
         for pg in optim.param_groups:
             pg["lr"] = learning_rate(tc, min(step, steps_planned - 1)) * pg.get("scale", 1.0)
         b = subset(pairs, idx).to(dev)
-        probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g) if tc.rotation_negatives else None
-        basin = (basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g, tc.heading_basin_levels)
-                 if tc.heading_basin else None)
-        lt = optimise(model, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin)[0]
+        lt = recipe_step(model, kendall, optim, b, R_cv, t_vc, tc, g, g)[0]  # both terms drawn from g, in turn
         loss = float(lt.detach())
         if not math.isfinite(loss):
             break

@@ -422,6 +422,17 @@ class Validation:
         return r
 
 
+def recipe_step(net, kendall, optim, b, R_cv, t_vc, tc: TrainConfig, g_rot: torch.Generator,
+                g_basin: torch.Generator):
+    """One optimisation step of the recipe ``tc`` on batch ``b``: its rotation-negative and heading-basin inputs
+    (where it has them) drawn from ``g_rot`` and ``g_basin``, then :func:`optimise` with its triplet levels and
+    heading; returns what that returns. Training, the overfit check and ``cvloop bench`` all step through it."""
+    probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g_rot) if tc.rotation_negatives else None
+    basin = (basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g_basin, tc.heading_basin_levels)
+             if tc.heading_basin else None)
+    return optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin)
+
+
 def optimise(
     net,
     kendall,
@@ -515,17 +526,10 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     lr = learning_rate(tc, step)
     for g in optim.param_groups:
         g["lr"] = lr * g.get("scale", 1.0)
-    probe = None
-    if tc.rotation_negatives:
-        # Drawn from (seed, step, rank) alone: a resumed run draws what an uninterrupted one would.
-        g = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + rank)
-        probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g)
-    basin = None
-    if tc.heading_basin:
-        g = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + 32 + rank)
-        basin = basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g, tc.heading_basin_levels)
-    loss, lp, lt, per_level = optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe,
-                                       basin)
+    # The terms' headings drawn from (seed, step, rank) alone: a resumed run draws what an uninterrupted one would.
+    g_rot = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + rank)
+    g_basin = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + 32 + rank)
+    loss, lp, lt, per_level = recipe_step(net, kendall, optim, b, R_cv, t_vc, tc, g_rot, g_basin)
     step += 1
     n_seen += tc.batch
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):

@@ -18,7 +18,8 @@ def test_the_bench_steps_every_fusion_mode_of_the_scenarios():
 
 def test_the_model_query_profile_times_its_parts_in_a_fresh_process(tmp_path):
     """`cvloop bench --config C --model-only`: the seed model of C on one real query, its parts adding up to the
-    whole query, the peak memory that of the process that ran it; a config that is not there says so."""
+    whole query, the peak memory that of the process that ran it, and C's training throughput; a config that is
+    not there says so."""
     import json
 
     from benchmarks.cli import main
@@ -26,13 +27,14 @@ def test_the_model_query_profile_times_its_parts_in_a_fresh_process(tmp_path):
 
     cfg = tmp_path / "tiny.toml"
     cfg.write_text('[model]\nground_hw = [32, 128]\nsat_px = 128\nsat_m_per_px = 0.8\nwidth = 8\n'
-                   'optimizer_dim = 16\nwindow = 4\nsearch_m = 16.0\n')
+                   'optimizer_dim = 16\nwindow = 4\nsearch_m = 16.0\n[train]\nbatch = 2\nheading_basin = 1\n')
     assert main(["bench", "--config", str(cfg), "--model-only", "--queries", "2", "--out", str(tmp_path / "b")]) == 0
     q = json.loads((tmp_path / "b" / "speed.json").read_text())["model_query"]
     parts = q["backbones_ms"] + q["pose_optimizer_ms"] + q["readout_ms"]
     assert q["queries"] == 2 and min(q["backbones_ms"], q["pose_optimizer_ms"], q["readout_ms"]) > 0
     assert 0.8 * q["query_ms"] <= parts <= 1.25 * q["query_ms"]  # medians of parts against the median whole
     assert 100 < q["peak_rss_mb"] < 4000  # torch and a tiny model
+    assert json.loads((tmp_path / "b" / "speed.json").read_text())["train_samples_per_s"] > 0
     with pytest.raises(CvloopError, match="not found"):
         from benchmarks.bench import model_query_profile
 
