@@ -31,6 +31,9 @@ from localizer.query_splits import load_split
 DEFAULT_VALUES = {"rotation": [20, 40, 60, 80, 100, 120, 140, 160, 180], "range": [10, 20, 40, 60, 80, 100]}
 BASE = {"rotation": 40.0, "range": 20.0}  # the other prior's full width, held fixed (paper)
 KEYS = ("lateral_m", "longitudinal_m", "heading_deg")
+# The splits the paper's numbers stand beside (its same-area and cross-area tests, in that order); a sweep on any
+# other split (val, test2-junction, a split file) has no paper row to show.
+PAPER_SPLITS = ("test1", "test2")
 
 
 def prior_widths(kind: str, value: float) -> tuple[float, float]:
@@ -157,8 +160,9 @@ def table_md(kind: str, rows: list[dict]) -> str:
                 cells += _cells(m)
             lines.append(f"| {v:g} | {loc} | sim | " + " | ".join(cells) + " |")
             ref = paper.get(loc, {}).get(str(int(v)))
-            if ref is not None:
-                cells = [c for i, s in enumerate(splits) for c in paper_cells(ref, ["test1", "test2"].index(s))]
+            if ref is not None and set(splits) & set(PAPER_SPLITS):
+                cells = [c for s in splits for c in paper_cells(ref if s in PAPER_SPLITS else None,
+                                                                PAPER_SPLITS.index(s) if s in PAPER_SPLITS else 0)]
                 lines.append(f"| {v:g} | {loc} | paper | " + " | ".join(cells) + " |")
     n = sorted({r["n"] for r in rows})
     lines += ["", f"Queries per point: {', '.join(map(str, n))}."]
@@ -188,8 +192,8 @@ def plot(path: Path, kind: str, rows: list[dict]) -> None:
                     continue
                 (line,) = ax.plot(*zip(*pts), "o-", label=f"{loc} (sim)")
                 ref = paper.get(loc)
-                if ref:
-                    idx = ["test1", "test2"].index(s) * 9 + col[k] * 3
+                if ref and s in PAPER_SPLITS:
+                    idx = PAPER_SPLITS.index(s) * 9 + col[k] * 3
                     pv = sorted((float(v), vals[idx]) for v, vals in ref.items())
                     ax.plot(*zip(*pv), "--", color=line.get_color(), alpha=0.7, label=f"{loc} (paper, KITTI)")
             ax.set_title(f"{s}: {k.split('_')[0]} within 1 {'deg' if k == 'heading_deg' else 'm'}")

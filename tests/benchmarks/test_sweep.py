@@ -58,6 +58,23 @@ def test_sweep_writes_tables_and_plots_and_the_odometry_error_follows_the_prior(
     assert (out / "recall_rotation.png").stat().st_size > 10_000
 
 
+def test_a_sweep_on_a_split_the_paper_has_no_numbers_for_shows_dashes_beside_the_paper_rows(tmp_path):
+    """The paper's rows stand beside test1 and test2 only: on val (or a junction split, or a file) their cells are
+    dashes in the table (no paper row where no split has them) and no line in the plot."""
+    from benchmarks.sweep import plot, table_md
+
+    block = {"mean": 1.0, "median": 1.0, "within": {"1": 50.0, "3": 80.0, "5": 90.0}}
+    rows = [{"value": 20.0, "localizer_arg": "seed", "split": s, "n": 4, "lateral_m": block, "longitudinal_m": block,
+             "heading_deg": block} for s in ("val", "test2")]
+    md = table_md("rotation", rows)
+    paper_row = next(line for line in md.splitlines() if line.startswith("| 20 | seed | paper |"))
+    cells = [c.strip() for c in paper_row.strip("|").split("|")][3:]
+    assert "-" not in cells[:9] and cells[9:] == ["-"] * 9  # the splits in sorted order: test2, then val
+    assert "| paper |" not in table_md("rotation", rows[:1])  # val alone: no paper row
+    plot(tmp_path / "recall.png", "rotation", rows)
+    assert (tmp_path / "recall.png").stat().st_size > 10_000
+
+
 def test_sweep_rejects_bad_values(tmp_path, capsys):
     rc = main(["sweep", "--kind", "range", "--localizers", "odometry", "--values", "-5", "--out", str(tmp_path)])
     assert rc == 2
