@@ -161,8 +161,8 @@ def table_md(kind: str, rows: list[dict]) -> str:
             lines.append(f"| {v:g} | {loc} | sim | " + " | ".join(cells) + " |")
             ref = paper.get(loc, {}).get(str(int(v)))
             if ref is not None and set(splits) & set(PAPER_SPLITS):
-                cells = [c for s in splits for c in paper_cells(ref if s in PAPER_SPLITS else None,
-                                                                PAPER_SPLITS.index(s) if s in PAPER_SPLITS else 0)]
+                cells = [c for s in splits
+                         for c in (paper_cells(ref, PAPER_SPLITS.index(s)) if s in PAPER_SPLITS else ["-"] * 9)]
                 lines.append(f"| {v:g} | {loc} | paper | " + " | ".join(cells) + " |")
     n = sorted({r["n"] for r in rows})
     lines += ["", f"Queries per point: {', '.join(map(str, n))}."]
