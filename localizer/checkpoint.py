@@ -9,6 +9,7 @@ checkpoints through this module alone, not through training.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import torch
@@ -98,6 +99,18 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     return dst
 
 
+def set_value(field: str, text: str):
+    """The value of an export's ``--set FIELD=TEXT``, of the type of that SeedConfig field's default: true / false
+    for a flag, comma-separated integers for a tuple (``optimizer_levels=8,4``), else an int or a float (a name
+    that is no field is read as a float; :func:`export_checkpoint` refuses it)."""
+    default = {f.name: f.default for f in dataclasses.fields(SeedConfig)}.get(field, 0.0)
+    if isinstance(default, bool):
+        return {"true": True, "false": False}[text.lower()]
+    if isinstance(default, tuple):
+        return tuple(int(x) for x in text.split(","))
+    return type(default)(text)
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -117,12 +130,7 @@ if __name__ == "__main__":
     for kv in a.set:
         k, _, v = kv.partition("=")
         try:
-            if k == "optimizer_levels":
-                sets[k] = tuple(int(x) for x in v.split(","))
-            elif k == "heading_within_prior":
-                sets[k] = {"true": True, "false": False}[v.lower()]
-            else:
-                sets[k] = int(v) if k == "yaw_search_level" else float(v)
+            sets[k] = set_value(k, v)
         except (ValueError, KeyError):
             ap.error(f"--set {kv}: FIELD=NUMBER (optimizer_levels: LEVEL,LEVEL,...; heading_within_prior: true|false)")
     try:
