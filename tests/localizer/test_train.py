@@ -624,10 +624,11 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-dim64", {"optimizer_dim": 64}, COARSE_BASIN),
     ("seed-prior-readout-basin-eighth", {}, {"heading_basin": 2, "heading_basin_levels": (8,)}),
     ("seed-prior-readout-basin-coarse-l84", {"optimizer_levels": (8, 4)}, COARSE_BASIN),
+    ("seed-prior-readout-basin-coarse-9000", {}, {**COARSE_BASIN, "steps": 9000, "val_every": 500}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
-    """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
-    [model] and [train] fields named here alone."""
+    """The recipes measured (or, the 9000-step one, being trained) against seed-prior-readout.toml (docs/findings.md,
+    not shipped) are that file with the [model] and [train] fields named here alone."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR
@@ -664,6 +665,9 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
     ("seed-prior-readout-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, {}, {}),
     ("seed-prior-readout-basin-coarse", {"optimizer_start": "readout"}, COARSE_BASIN,
      {"optimizer_levels": (8, 4), "heading_within_prior": True}),
+    ("seed-prior-readout-basin-coarse-long", {"optimizer_start": "readout"}, {**COARSE_BASIN, "steps": 3000,
+                                                                              "val_every": 250},
+     {"optimizer_levels": (8, 4), "heading_within_prior": True}),
     ("seed-prior-readout-basin-coarse-gp", {"optimizer_start": "readout", "use_transformer": False}, COARSE_BASIN, {}),
     ("seed-prior-readout-basin-coarse-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, COARSE_BASIN,
      {}),
@@ -671,9 +675,10 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
 def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields, serving):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
-    optimizer's start; the coarse heading basin), served with the paper's pipeline and the serving fields named
-    (set on export: the coarse-basin candidate without its 1/2 optimizer's updates, chosen on val, and with its
-    heading kept within the stated range, chosen on val's narrow priors and in closed control)."""
+    optimizer's start; the coarse heading basin; its run four times as long), served with the paper's pipeline and
+    the serving fields named (set on export: the coarse-basin candidates without their 1/2 optimizer's updates,
+    chosen on val, and with their heading kept within the stated range, chosen on val's narrow priors and in closed
+    control)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
