@@ -624,10 +624,11 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-dim64", {"optimizer_dim": 64}, COARSE_BASIN),
     ("seed-prior-readout-basin-eighth", {}, {"heading_basin": 2, "heading_basin_levels": (8,)}),
     ("seed-prior-readout-basin-coarse-l84", {"optimizer_levels": (8, 4)}, COARSE_BASIN),
-    ("seed-prior-readout-basin-coarse-9000", {}, {**COARSE_BASIN, "steps": 9000, "val_every": 500}),
+    ("seed-prior-readout-basin-coarse-long-junction", {}, {**COARSE_BASIN, "steps": 3000, "val_every": 250,
+                                                          "near_junction_share": 0.5}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
-    """The recipes measured (or, the 9000-step one, being trained) against seed-prior-readout.toml (docs/findings.md,
+    """The recipes measured (or, the junction one, being trained) against seed-prior-readout.toml (docs/findings.md,
     not shipped) are that file with the [model] and [train] fields named here alone."""
     import dataclasses
 
