@@ -63,6 +63,8 @@ def run_task(t: dict) -> dict:
             "lateral_p95_m": e["lateral_m"]["p95"], "heading_median_deg": e["heading_deg"]["median"],
             "odometry_position_final_m": s["baseline_odometry"]["position_m"]["final"],
             "drift_reduction": s["drift_reduction"], "fixes": s["fixes"],
+            **{f"single_fix_lateral_p95_{where}_m": s[f"single_fix_{where}"]["lateral_m"]["p95"]
+               for where in ("near_turns", "elsewhere") if f"single_fix_{where}" in s},
             "control": s.get("control"), "timing": s["timing"]}
 
 

@@ -31,6 +31,7 @@ def summarise(sc, localizer, seed, rows: list[StepInfo], counts, loc_ms, step_ms
     odo = np.array([r.odometry_errors for r in rows], float).reshape(-1, 3)
     errors = error_block(est[:, 0], est[:, 1], est[:, 2])
     fe = np.array([r.fix_error for r in rows if r.fix_error is not None], float).reshape(-1, 3)
+    near = np.array([bool(r.fix_near_turn) for r in rows if r.fix_error is not None], bool)
     base = error_block(odo[:, 0], odo[:, 1], odo[:, 2])
     final_loc = errors["position_m"]["final"]
     final_odo = base["position_m"]["final"]
@@ -52,6 +53,10 @@ def summarise(sc, localizer, seed, rows: list[StepInfo], counts, loc_ms, step_ms
         "baseline_odometry": base,
         # What the fixes alone were worth (each against the truth at its query; "final" = the last fix).
         **({"single_fix": error_block(fe[:, 0], fe[:, 1], fe[:, 2])} if len(fe) else {}),
+        # The same split by where the truth lay: near a turn of the route (localization.turn_within_m of a
+        # turning junction) or elsewhere, with how many fixes each has; a part without fixes is left out.
+        **{key: {"fixes": int(sel.sum()), **error_block(fe[sel, 0], fe[sel, 1], fe[sel, 2])}
+           for key, sel in (("single_fix_near_turns", near), ("single_fix_elsewhere", ~near)) if sel.any()},
         # Over the whole route: APE RMSE of odometry alone / APE RMSE with the localizer; the ratio of the two
         # final-sample errors beside it (it says where the last step happened to land).
         "drift_reduction": drift_reduction(
@@ -200,6 +205,10 @@ def table(summary: dict) -> str:
     tracks = [(summary["localizer"], summary["errors"]), ("odometry only", summary["baseline_odometry"])]
     if "single_fix" in summary:
         tracks.insert(1, (f"{summary['localizer']}, single fixes", summary["single_fix"]))
+        for key, where in (("single_fix_near_turns", "near turns"), ("single_fix_elsewhere", "elsewhere")):
+            if key in summary:
+                tracks.insert(len(tracks) - 1, (f"{summary['localizer']}, single fixes {where} "
+                                                f"({summary[key]['fixes']})", summary[key]))
     for key in ("lateral_m", "longitudinal_m", "heading_deg", "position_m"):
         for track, block in tracks:
             s = block[key]

@@ -69,6 +69,9 @@ class StepInfo:
     # The answered fix's own error (longitudinal m, lateral m, heading deg) against the truth when it was
     # asked for, before fusion; None on steps without a fix.
     fix_error: tuple[float, float, float] | None = None
+    # Whether that truth lay near a turn of the route (within ``localization.turn_within_m`` of a junction
+    # interior that turns by ``turn_min_deg`` or more); None on steps without a fix.
+    fix_near_turn: bool | None = None
 
     @property
     def position_error_m(self) -> float:
@@ -84,7 +87,8 @@ class StepInfo:
                 "position_m": self.position_error_m, "odometry_longitudinal_m": blon, "odometry_lateral_m": blat,
                 "odometry_heading_deg": bhead, "fix_applied": self.fix_applied,
                 **({"control": self.control} if self.control is not None else {}),
-                **({"fix_error": self.fix_error} if self.fix_error is not None else {})}
+                **({"fix_error": self.fix_error, "fix_near_turn": self.fix_near_turn}
+                   if self.fix_error is not None else {})}
 
 
 class LoopObserver:
@@ -160,13 +164,11 @@ class LoopCore:
         self.closed = sc.control.mode is ControlMode.CLOSED
         self.follower, self.events, self._departed, self._colliding = None, None, False, False
         loc = sc.localization
-        if self.closed or loc.turn_every_m > 0:
-            from sim.control import route_lane_pieces, route_turn_points
+        from sim.control import route_lane_pieces, route_turn_points
 
-            pieces, internal, width = route_lane_pieces(self.world.network, self.route)
-        # The places where fixes come every turn_every_m (see step); none when that is off.
-        self._turn_xy = route_turn_points(pieces, internal, loc.turn_min_deg) if loc.turn_every_m > 0 \
-            else np.zeros((0, 2))
+        pieces, internal, width = route_lane_pieces(self.world.network, self.route)
+        # The route's turns: where fixes come every turn_every_m (see step) and what a fix is counted near.
+        self._turn_xy = route_turn_points(pieces, internal, loc.turn_min_deg)
         if self.closed:
             from sim.control import ControlEvents, RouteFollower
 
@@ -212,10 +214,11 @@ class LoopCore:
         Returns (observation, info, done); done once the ego has reached the end of its route (or, in
         closed control, has left the road).
         """
-        applied = fix_error = None
+        applied = fix_error = near_turn = None
         if self.fix_due and fix is not None:
             ego = self._ego  # the truth when the fix was asked for
             fix_error = tuple(float(e) for e in frames.pose_errors(fix.xy, fix.yaw_rad, ego.xy, ego.yaw_rad))
+            near_turn = self._near_turn(ego.xy)
             self.counts.attempted += 1
             # Replace gates on the confidence; the filter weighs every fix by its map (a map that is long
             # along the road carries the lateral position even when its peak is weak; see sim.fusion).
@@ -238,7 +241,8 @@ class LoopCore:
         ego, done = self._drive(prev) if self.closed else self._follow_sumo()
         if ego is None:
             self.fix_due = False
-            return self._observe(OdometryStep(0.0, 0.0, 0.0), render=False), self._info(applied, fix_error), True
+            return (self._observe(OdometryStep(0.0, 0.0, 0.0), render=False),
+                    self._info(applied, fix_error, near_turn), True)
         self._ego = ego
         v, w = true_motion(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s)
         side = true_sideslip_mps(prev.xy, prev.yaw_rad, ego.xy, ego.yaw_rad, self.dt_s) if self.closed else 0.0
@@ -254,7 +258,7 @@ class LoopCore:
         every_m, every_s = self._fix_spacing_m(), self.scenario.localization.every_s
         self.fix_due = (every_m > 0 and self._since_fix_m >= every_m) or \
                        (every_s > 0 and self._since_fix_s >= every_s - 1e-9)
-        return self._observe(inc), self._info(applied, fix_error), done
+        return self._observe(inc), self._info(applied, fix_error, near_turn), done
 
     def _fix_spacing_m(self) -> float:
         """The odometry distance between fixes here (0: none by distance): ``every_m``, or ``turn_every_m``
@@ -263,11 +267,16 @@ class LoopCore:
         new lane, which the controller then drives; more fixes there give more chances to catch it, though
         the fixes inside the arc itself are the least accurate across the road (docs/findings.md)."""
         loc = self.scenario.localization
-        if loc.turn_every_m > 0 and len(self._turn_xy):
-            d2 = np.min(np.sum((self._turn_xy - self.estimate.xy) ** 2, axis=1))
-            if d2 <= loc.turn_within_m ** 2:
-                return min(loc.every_m, loc.turn_every_m) if loc.every_m > 0 else loc.turn_every_m
+        if loc.turn_every_m > 0 and self._near_turn(self.estimate.xy):
+            return min(loc.every_m, loc.turn_every_m) if loc.every_m > 0 else loc.turn_every_m
         return loc.every_m
+
+    def _near_turn(self, xy: np.ndarray) -> bool:
+        """Whether ``xy`` [m] lies within ``localization.turn_within_m`` of one of the route's turns."""
+        if not len(self._turn_xy):
+            return False
+        d2 = float(np.min(np.sum((self._turn_xy - xy) ** 2, axis=1)))
+        return d2 <= self.scenario.localization.turn_within_m ** 2
 
     def _follow_sumo(self) -> tuple[EgoState | None, bool]:
         """Open control: SUMO drives the ego along its route."""
@@ -328,7 +337,7 @@ class LoopCore:
             self._tile_geo = geo
         return Observation(ground, tile, geo, self.estimate.copy(), inc, self.fix_due, float(self._ego.time_s))
 
-    def _info(self, applied, fix_error=None) -> StepInfo:
+    def _info(self, applied, fix_error=None, near_turn=None) -> StepInfo:
         ego = self._ego
         truth = Pose(ego.xy.copy(), ego.yaw_rad)
         err = frames.pose_errors(self.estimate.xy, self.estimate.yaw_rad, truth.xy, truth.yaw_rad)
@@ -344,4 +353,5 @@ class LoopCore:
             applied,
             self._control if self.closed else None,
             fix_error,
+            near_turn,
         )

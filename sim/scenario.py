@@ -71,7 +71,8 @@ class LocalizationConfig:
     every_s: float = 0.0  # ... or every this many seconds (0: off)
     # Near a turn of the route (the estimate within turn_within_m of a junction interior whose heading
     # changes by turn_min_deg or more) a fix every turn_every_m metres instead (0: off). In a turn the
-    # estimate's along-road error becomes an error across the new lane (see LoopCore._fix_spacing_m).
+    # estimate's along-road error becomes an error across the new lane (see LoopCore._fix_spacing_m). The
+    # same turn_within_m and turn_min_deg say which single fixes the summary counts as near a turn.
     turn_every_m: float = 0.0
     turn_within_m: float = 10.0
     turn_min_deg: float = 30.0

@@ -45,6 +45,44 @@ def test_a_pure_lateral_offset_is_lateral_in_the_summary(tmp_path):
     assert "single fixes" in (tmp_path / "report.md").read_text()
 
 
+class LeftOfTruthRecorded(LeftOfTruth):
+    """LeftOfTruth that keeps each query's truth position."""
+
+    def __init__(self):
+        self.truths = []
+
+    def localize_with_truth(self, q: Query, truth) -> Fix:
+        self.truths.append(np.array(truth.xy, float))
+        return super().localize_with_truth(q, truth)
+
+
+def test_the_single_fixes_are_split_by_whether_their_truth_lay_near_a_turn(tmp_path):
+    """``single_fix_near_turns`` / ``single_fix_elsewhere``: the fixes whose truth lay within
+    ``localization.turn_within_m`` of a turn of the route (recomputed here from the route the summary names), and
+    the rest; together the single fixes; each with the fixes' own errors."""
+    from sim.control import route_lane_pieces, route_turn_points
+    from sim.scene import world
+    from sim.traffic import route_from_edges
+
+    sc = small(route={"length_m": 400.0}, odometry={"preset": "perfect"}, traffic={"density_per_lane_km": 0.0},
+               localization={"every_m": 3.0, "fusion": "replace", "turn_within_m": 12.0})
+    loc = LeftOfTruthRecorded()
+    run_episode(sc, loc, seed=4, out=tmp_path, progress=False)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    net = world(SMALL).network
+    route = route_from_edges(net, saved["provenance"]["route"]["edges"])
+    pieces, internal, _ = route_lane_pieces(net, route)
+    turns = route_turn_points(pieces, internal, sc.localization.turn_min_deg)
+    near = [bool(np.min(np.linalg.norm(turns - xy, axis=1)) <= 12.0) for xy in loc.truths]
+    got_near, got_else = saved["single_fix_near_turns"], saved["single_fix_elsewhere"]
+    assert got_near["fixes"] == sum(near) > 3 and got_else["fixes"] == len(near) - sum(near) > 3
+    assert got_near["fixes"] + got_else["fixes"] == saved["fixes"]["attempted"]
+    for part in (got_near, got_else):
+        assert part["lateral_m"]["median"] == pytest.approx(2.0, abs=1e-3)
+    report = (tmp_path / "report.md").read_text()
+    assert f"single fixes near turns ({sum(near)})" in report and "single fixes elsewhere" in report
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
