@@ -253,8 +253,8 @@ def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, u
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     log = out / "train_log.csv"
     if rank == 0:
-        _open_log(log, _log_columns(tc))
-    val = Validation(cfg, out) if tc.val_every and rank == 0 else None
+        _open_log(log, _log_columns(tc), step)
+    val = Validation(cfg, out, step) if tc.val_every and rank == 0 else None
     bar = tqdm(total=tc.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step")
     row = {}
     t0 = time.perf_counter()
@@ -389,12 +389,13 @@ def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) ->
 class Validation:
     """Model selection on a stored split (``TrainConfig.val_every``): the split's pairs rendered once, each
     evaluation appended to ``val_log.csv``, the best weights so far in ``best.pt`` (``best.json``: its step,
-    score and figures; read back on ``--resume``)."""
+    score and figures; read back on ``--resume``). A run resumed at ``step`` drops the rows of evaluations after
+    it (an interrupted run's, which the resumed run evaluates again)."""
 
     COLUMNS = ("step", "score", "heading_within_1deg", "lateral_within_1m", "longitudinal_within_1m",
                "heading_median_deg", "lateral_median_m", "longitudinal_median_m")
 
-    def __init__(self, cfg: Config, out: Path) -> None:
+    def __init__(self, cfg: Config, out: Path, step: int = 0) -> None:
         from localizer.data import split_pairs
         from localizer.query_splits import load_split
 
@@ -403,8 +404,9 @@ class Validation:
         self.log = out / "val_log.csv"
         if not self.log.exists():
             self.log.write_text(",".join(self.COLUMNS) + "\n")
+        _drop_rows_after(self.log, step)
         best = out / "best.json"
-        self.best = json.loads(best.read_text())["score"] if best.exists() else float("-inf")
+        self.best = json.loads(best.read_text())["score"] if best.exists() and step > 0 else float("-inf")
 
     def run(self, model, step: int, R_cv, t_vc, kendall, optim, gen) -> dict:
         from localizer.overfit import evaluate
@@ -502,19 +504,32 @@ def _log_columns(tc: TrainConfig) -> list[str]:
     ]
 
 
-def _open_log(log: Path, columns: list[str]) -> None:
-    """Start ``log`` with a header, or keep appending to it when its header is the same; a log with other
-    columns (an older run's, resumed with another configuration) is kept beside as ``train_log.<k>.csv``."""
+def _open_log(log: Path, columns: list[str], step: int = 0) -> None:
+    """Start ``log`` with a header, or keep appending to it when its header is the same, its rows after ``step``
+    (the step a run resumes at; an interrupted run's rows past its last checkpoint) dropped so that no step is
+    logged twice; a log with other columns (an older run's, resumed with another configuration) is kept beside as
+    ``train_log.<k>.csv``."""
     header = ",".join(columns)
     if log.exists():
         first = log.read_text().split("\n", 1)[0]
         if first == header:
+            _drop_rows_after(log, step)
             return
         k = 1
         while log.with_name(f"train_log.{k}.csv").exists():
             k += 1
         log.replace(log.with_name(f"train_log.{k}.csv"))
     log.write_text(header + "\n")
+
+
+def _drop_rows_after(log: Path, step: int) -> None:
+    """Rewrite the CSV ``log`` (first column the step) without its rows of steps after ``step``, atomically."""
+    lines = log.read_text().splitlines()
+    keep = lines[:1] + [ln for ln in lines[1:] if ln and int(float(ln.split(",", 1)[0])) <= step]
+    if len(keep) != len(lines):
+        tmp = log.with_suffix(".tmp")
+        tmp.write_text("\n".join(keep) + "\n")
+        tmp.replace(log)
 
 
 def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, rank, log, ckpt_path, t0, n_seen, row):

@@ -233,9 +233,9 @@ def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
     _open_log(log, ["step", "loss", "triplet_8"])
     assert log.read_text() == "step,loss,triplet_8\n"
     assert (tmp_path / "train_log.1.csv").read_text().startswith("step,loss,pose_l1")
-    log.write_text("step,loss,triplet_8\n5,1,1\n")
-    _open_log(log, ["step", "loss", "triplet_8"])  # same columns: keep appending
-    assert log.read_text().endswith("5,1,1\n")
+    log.write_text("step,loss,triplet_8\n5,1,1\n6,1,1\n")
+    _open_log(log, ["step", "loss", "triplet_8"], 5)  # same columns: keep appending after the step resumed at
+    assert log.read_text() == "step,loss,triplet_8\n5,1,1\n"
 
 
 def _ddp_worker(rank, world_size, port, cfg_path, out):
@@ -554,6 +554,27 @@ def test_validation_keeps_the_best_weights_by_their_val_score(tmp_path):
         from localizer.train import TrainConfig
 
         TrainConfig(val_every=-1)
+
+
+def test_a_run_resumed_after_an_interruption_logs_each_step_once(tmp_path):
+    """An interrupted run's rows past its last checkpoint (train and val) are dropped on ``--resume``, which logs
+    those steps again: each step once, in order."""
+    from localizer.query_splits import make_split, save_split
+
+    queries = make_split("val", 4, seed=9, worlds=[SMALL])
+    split = save_split(tmp_path / "val.json", "val", queries, "make_split(val, 4)", 9, 20.0, 10.0)
+    cfg = tmp_path / "val.toml"
+    cfg.write_text(TINY.replace("STEPS", "4") + f'val_every = 2\nval_n = 3\nval_split = "{split.as_posix()}"\n')
+    out = tmp_path / "r"
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--quiet", "--until", "2"]) == 0
+    train_log, val_log = out / "train_log.csv", out / "val_log.csv"
+    last = train_log.read_text().splitlines()[-1]
+    # what a run killed after step 3 (its checkpoint still at 2) leaves behind
+    train_log.write_text(train_log.read_text() + "3" + last[last.index(","):] + "\n")
+    val_log.write_text(val_log.read_text() + "3" + val_log.read_text().splitlines()[-1][1:] + "\n")
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--quiet", "--resume"]) == 0
+    assert [r.split(",")[0] for r in train_log.read_text().splitlines()[1:]] == ["1", "2", "3", "4"]
+    assert [r.split(",")[0] for r in val_log.read_text().splitlines()[1:]] == ["2", "4"]
 
 
 def _started_from_its_base(cfg):
