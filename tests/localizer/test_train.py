@@ -647,6 +647,9 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-l84", {"optimizer_levels": (8, 4)}, COARSE_BASIN),
     ("seed-prior-readout-basin-coarse-long-junction", {}, {**COARSE_BASIN, "steps": 3000, "val_every": 250,
                                                           "near_junction_share": 0.5}),
+    ("seed-prior-readout-basin-coarse-long-more", {}, {**COARSE_BASIN, "steps": 1500, "val_every": 250, "seed": 8,
+                                                      "init_from": "seed-prior-readout-basin-coarse-long.pt",
+                                                      "init_fresh": ()}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md,
@@ -658,6 +661,9 @@ def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(n
 
     configs = CHECKPOINT_DIR.parent / "configs"
     cfg, ro = load_config(str(configs / f"{name}.toml")), load_config(str(configs / "seed-prior-readout.toml"))
+    if "init_from" in train_fields:  # a checkpoint named by its file in localizer/checkpoints/
+        train_fields = {**train_fields, "init_from": str((CHECKPOINT_DIR / train_fields["init_from"]).resolve())}
+        assert Path(train_fields["init_from"]).exists()
     assert cfg.model == dataclasses.replace(ro.model, **fields)
     assert cfg.train == dataclasses.replace(ro.train, **train_fields)
     assert not (CHECKPOINT_DIR / f"{name}.pt").exists()
