@@ -652,8 +652,8 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
                                                       "init_fresh": ()}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
-    """The recipes measured against seed-prior-readout.toml (docs/findings.md,
-    not shipped) are that file with the [model] and [train] fields named here alone."""
+    """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
+    [model] and [train] fields named here alone."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR
