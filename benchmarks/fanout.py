@@ -85,6 +85,14 @@ def _init_worker(threads: int) -> None:
     os.environ["OMP_NUM_THREADS"] = str(threads)
     if "torch" in sys.modules:  # imported before the environment was set (by the module of the task function)
         sys.modules["torch"].set_num_threads(threads)
+    if "numba" in sys.modules:  # likewise (sim imports it)
+        import numba
+        from numba.core import config
+
+        # Its config read again now (its compiler would at its first compile, and fail once the pool is up);
+        # the pool's size was fixed at its import, the threads a kernel uses are set here.
+        config.reload_config()
+        numba.set_num_threads(min(threads, config.NUMBA_NUM_THREADS))
     from benchmarks.machine import pin_allocator
 
     pin_allocator()

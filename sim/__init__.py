@@ -9,13 +9,17 @@ OSM, highway-env -> SUMO networks), :mod:`sim.world` (the world builder), :mod:`
 
 import os as _os
 
-import gymnasium as _gym
-import numba as _numba
-
 # numba's fork-safe threading layer (unless the user chose one): gymnasium's async vector env and
-# process pools fork after the parent has rendered, and GNU OpenMP aborts on such a fork.
-if "NUMBA_THREADING_LAYER" not in _os.environ:
-    _numba.config.THREADING_LAYER = "workqueue"
+# process pools fork after the parent has rendered, and GNU OpenMP aborts on such a fork. It is chosen in
+# the environment, not in numba.config alone: numba's compiler reads its whole config from the environment
+# again whenever a NUMBA_ variable changed (a benchmark worker sets NUMBA_NUM_THREADS), which would put the
+# default layer back, GNU OpenMP, whose runtime is torch's own and whose thread count it then sets for torch.
+_os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
+
+import gymnasium as _gym  # noqa: E402
+import numba as _numba  # noqa: E402
+
+_numba.config.THREADING_LAYER = _os.environ["NUMBA_THREADING_LAYER"]  # where numba was imported before sim
 
 if "CrossViewLoop-v0" not in _gym.registry:
     _gym.register(id="CrossViewLoop-v0", entry_point="sim.env:CrossViewLoopEnv")

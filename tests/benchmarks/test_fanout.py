@@ -45,6 +45,17 @@ def test_a_worker_runs_one_thread_and_imports_torch_only_when_its_task_does():
     assert fan_out(torch_threads, [{}, {}], workers=2, progress=False) == [{"had_torch": False, "threads": 1}] * 2
 
 
+def test_a_worker_that_compiles_numba_kernels_keeps_one_thread_and_the_fork_safe_layer(monkeypatch):
+    # The task's module imports sim (numba) before the worker sets its thread counts, as cvloop drift's does; a
+    # compile then rereads numba's config from the environment. A shell without NUMBA_ variables, as a user's.
+    from tests.benchmarks.numba_worker import compile_and_report
+
+    for var in ("NUMBA_NUM_THREADS", "NUMBA_THREADING_LAYER", "OMP_NUM_THREADS"):
+        monkeypatch.delenv(var, raising=False)
+    want = {"layer": "workqueue", "numba_threads": 1, "torch_threads": 1}
+    assert fan_out(compile_and_report, [{}, {}], workers=2, progress=False) == [want] * 2
+
+
 def test_a_task_that_raises_is_a_failed_result_or_an_error_naming_it():
     tasks = [{"x": 1}, {"x": 2, "fail": True}, {"x": 3}]
     for workers in (1, 2):
