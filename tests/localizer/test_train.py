@@ -650,6 +650,7 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-long-more", {}, {**COARSE_BASIN, "steps": 1500, "val_every": 250, "seed": 8,
                                                       "init_from": "seed-prior-readout-basin-coarse-long.pt",
                                                       "init_fresh": ()}),
+    ("seed-prior-readout-basin-coarse-6000", {}, {**COARSE_BASIN, "steps": 6000, "val_every": 250}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
