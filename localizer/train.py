@@ -478,6 +478,13 @@ def optimise(
     loss = kendall(lp, lt)
     optim.zero_grad()
     loss.backward()
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        # DDP averages the model's gradients alone; the Kendall weights' are averaged here, so that every rank
+        # keeps the same weights and the step is the one of the ranks' batches taken together.
+        for p in kendall.parameters():
+            if p.grad is not None:
+                torch.distributed.all_reduce(p.grad)
+                p.grad /= torch.distributed.get_world_size()
     optim.step()
     return loss, lp, lt, per_level
 

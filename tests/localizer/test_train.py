@@ -240,13 +240,19 @@ def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
 
 def _ddp_worker(rank, world_size, port, cfg_path, out):
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world_size))
+    import localizer.train
     from localizer.train import load_config, train
 
+    made = []  # the rank's Kendall weights, which train() does not return
+    trainable = localizer.train.trainable
+    localizer.train.trainable = lambda *a, **k: made.append(trainable(*a, **k)) or made[-1]
     torch.distributed.init_process_group("gloo", rank=rank, world_size=world_size)
     from pathlib import Path
 
     _, model = train(load_config(cfg_path), Path(out), progress=False)
-    torch.save(model.state_dict(), Path(out) / f"weights-rank{rank}.pt")  # for the test to compare ranks
+    # for the test to compare ranks
+    torch.save({**model.state_dict(), **{f"kendall.{k}": v for k, v in made[0][1].state_dict().items()}},
+               Path(out) / f"weights-rank{rank}.pt")
     torch.distributed.barrier()
     torch.distributed.destroy_process_group()
 
@@ -254,6 +260,8 @@ def _ddp_worker(rank, world_size, port, cfg_path, out):
 @pytest.mark.slow  # DDP on two processes
 def test_ddp_two_cpu_processes_on_gloo(tmp_path):
     import torch.multiprocessing as mp
+
+    from localizer.losses import KendallWeights
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -264,9 +272,12 @@ def test_ddp_two_cpu_processes_on_gloo(tmp_path):
     assert ckpt["step"] == 2
     w0 = torch.load(out / "weights-rank0.pt", weights_only=True)
     w1 = torch.load(out / "weights-rank1.pt", weights_only=True)
-    # Each rank drew its own samples; with the gradients averaged their weights stay identical.
+    # Each rank drew its own samples; with the gradients averaged their weights stay identical, the Kendall
+    # weights' too, and moved from their start.
     assert all(torch.equal(w0[k], w1[k]) for k in w0)
-    assert all(torch.equal(w0[k], ckpt["model"][k]) for k in w0)
+    assert all(torch.equal(w0[k], ckpt["model"][k]) for k in w0 if not k.startswith("kendall."))
+    assert torch.equal(w0["kendall.log_var"], ckpt["kendall"]["log_var"])
+    assert not torch.equal(w0["kendall.log_var"], KendallWeights().log_var.detach())
 
 
 def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
