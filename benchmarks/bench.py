@@ -4,13 +4,15 @@ Medians over repeated calls in one process, on ``--threads`` threads (numba, Ope
 default 1, one core). ``env_steps_per_s`` renders the ground image and the tile at every step;
 ``localizer_ms`` covers the baselines and every model localizer with a shipped checkpoint (and
 ``lm``); ``train_samples_per_s`` is the training throughput of the recipe ``--config`` (``cpu``, ``paper`` or a
-training TOML file; default ``cpu``, the default CPU configuration); ``model_query`` is the serving time by part
+training TOML file; default ``cpu``, the default CPU configuration; ``--train-procs`` N: N DDP processes sharing its
+batch and the threads); ``model_query`` is the serving time by part
 and the peak memory of the seed model in that configuration, random weights (``--model-only``: those two
 alone).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -88,32 +90,79 @@ def localizer_ms(scenario: str, world: str | None, names, n: int) -> dict[str, f
     return out
 
 
-def train_samples_per_s(threads: int, config: str = "cpu", steps: int = 6) -> float:
+def train_samples_per_s(threads: int, config: str = "cpu", steps: int = 6, procs: int = 1) -> float:
     """Training throughput [samples/s] of the recipe ``config`` (``cpu``, ``paper`` or a training TOML file):
     pair generation (rendering) plus the recipe's whole step (:func:`localizer.train.recipe_step`: its triplet
     levels and heading, its rotation-negative and heading-basin terms, Adam at its rate groups) at its batch
-    size, random weights, on a small world (its build and the first step excluded)."""
+    size, random weights, on a small world (its build and the first step excluded). ``procs`` > 1: as many DDP
+    processes on gloo sharing the batch and the ``threads`` (:func:`localizer.train.rank_share`)."""
+    if procs <= 1:
+        return _train_rate(0, 1, threads, config, steps)
+    from localizer.train import load_config, rank_share
+
+    rank_share(load_config(config).train, procs, procs)  # a batch the processes cannot share: said here, not in each
+    import socket
+    import tempfile
+    from pathlib import Path
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rate.json"
+        mp.spawn(_train_rank, args=(procs, port, threads, config, steps, str(path)), nprocs=procs, join=True)
+        return float(json.loads(path.read_text()))
+
+
+def _train_rank(rank: int, procs: int, port: int, threads: int, config: str, steps: int, path: str) -> None:
+    """One DDP rank of :func:`train_samples_per_s`; rank 0 writes the rate to ``path``."""
+    import os
+
+    import torch
+
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.distributed.init_process_group("gloo", rank=rank, world_size=procs)
+    try:
+        rate = _train_rate(rank, procs, threads, config, steps)
+        if rank == 0:
+            with open(path, "w") as fh:
+                json.dump(rate, fh)
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+def _train_rate(rank: int, procs: int, threads: int, config: str, steps: int) -> float:
+    import numba
     import torch
 
     import frames
     from localizer.data import PairGenerator
     from localizer.projection import camera_matrices
-    from localizer.train import load_config, recipe_step, trainable
+    from localizer.train import load_config, rank_share, recipe_step, trainable
 
-    torch.set_num_threads(threads)
-    torch.manual_seed(0)
     cfg = load_config(config)
     tc = cfg.train
+    n, per_rank = rank_share(dataclasses.replace(tc, threads=threads), procs, procs)
+    torch.set_num_threads(per_rank)
+    numba.set_num_threads(min(per_rank, numba.config.NUMBA_NUM_THREADS))
+    torch.manual_seed(0)
     model, kendall, optim = trainable(cfg, torch.device("cpu"), init=False)
-    gen = PairGenerator(cfg.model, [MODEL_WORLD], seed=0, run=1000)
+    net = torch.nn.parallel.DistributedDataParallel(model) if procs > 1 else model
+    gen = PairGenerator(cfg.model, [MODEL_WORLD], seed=rank, run=1000)
     R_cv, t_vc = camera_matrices(frames.CameraMount())
-    g = torch.Generator().manual_seed(0)
+    g = torch.Generator().manual_seed(rank)
 
-    recipe_step(model, kendall, optim, gen.batch(tc.batch), R_cv, t_vc, tc, g, g)
+    recipe_step(net, kendall, optim, gen.batch(n), R_cv, t_vc, tc, g, g)
+    if procs > 1:
+        torch.distributed.barrier()
     t0 = time.perf_counter()
     for _ in range(steps):
-        recipe_step(model, kendall, optim, gen.batch(tc.batch), R_cv, t_vc, tc, g, g)
-    return tc.batch * steps / (time.perf_counter() - t0)
+        recipe_step(net, kendall, optim, gen.batch(n), R_cv, t_vc, tc, g, g)
+    if procs > 1:
+        torch.distributed.barrier()
+    return n * procs * steps / (time.perf_counter() - t0)
 
 
 def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
@@ -184,7 +233,8 @@ def bench_command(args) -> int:
     profile = model_query_profile(args.config, args.threads, args.queries)
     if args.model_only:
         result = {"cpu": machine()["cpu"], "threads": args.threads, "machine": machine(), "model_query": profile,
-                  "train_samples_per_s": round(train_samples_per_s(args.threads, args.config), 2)}
+                  "train_samples_per_s": round(train_samples_per_s(args.threads, args.config, args.train_steps,
+                                                                    args.train_procs), 2)}
         return _write(out, result, [], args)
     sensors = bench_sensors(args.world or "grid:seed=1", args.n)
     result = {
@@ -194,7 +244,8 @@ def bench_command(args) -> int:
         "sumo_steps_per_s": sensors["sumo_steps_per_s_with_traffic"],
         "env_steps_per_s": round(env_steps_per_s(args.scenario, args.world, args.n * 3), 1),
         "localizer_ms": localizer_ms(args.scenario, args.world, [*NAMES, *_model_localizers()], max(10, args.n // 5)),
-        "train_samples_per_s": round(train_samples_per_s(args.threads, args.config), 2),
+        "train_samples_per_s": round(train_samples_per_s(args.threads, args.config, args.train_steps,
+                                                         args.train_procs), 2),
         "model_query": profile,
     }
     return _write(out, result, list(result["localizer_ms"]), args)

@@ -272,6 +272,9 @@ def _bench_parser(sub) -> None:
                    "cpu | paper | a TOML file")
     b.add_argument("--queries", type=COUNT, default=3, help="queries timed in model_query (after one warm-up)")
     b.add_argument("--model-only", action="store_true", help="measure model_query and train_samples_per_s alone")
+    b.add_argument("--train-steps", type=COUNT, default=6, help="training steps timed in train_samples_per_s")
+    b.add_argument("--train-procs", type=COUNT, default=1,
+                   help="DDP processes (gloo) sharing the batch and --threads in train_samples_per_s (default 1)")
     b.set_defaults(func=_bench)
 
 

@@ -37,7 +37,7 @@ PRIOR_ROT_DEG = 10.0  # the heading prior of training pairs, +- [deg] (the paper
 @dataclass(frozen=True)
 class TrainConfig:
     steps: int = 20000
-    batch: int = 4
+    batch: int = 4  # samples a step, over all DDP ranks together (``rank_share``)
     lr: float = 1e-4  # to lr_end over the run, by lr_schedule
     lr_end: float = 1e-5
     # "linear": from lr to lr_end over ``steps``; "step": lr for the first ``lr_drop_frac`` of the steps,
@@ -47,7 +47,7 @@ class TrainConfig:
     checkpoint_every: int = 200
     log_every: int = 10
     seed: int = 0
-    threads: int = 2
+    threads: int = 2  # torch threads of the machine, shared by its DDP ranks (``rank_share``)
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
     run: int = 32  # samples drawn per (world, capture time) before it is replaced by a new draw
     # (world, capture time) pairs held at once, each sample drawn from one of them at random: a batch mixes
@@ -226,6 +226,16 @@ def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path, fr
     return left_over
 
 
+def rank_share(tc: TrainConfig, world_size: int, local_world_size: int) -> tuple[int, int]:
+    """(samples a step, torch threads) of one of ``world_size`` DDP ranks, ``local_world_size`` of them on its
+    machine: ``batch`` is the step's over all ranks and ``threads`` the machine's, so that a recipe takes the same
+    steps on one process or several (two single-thread processes train faster than one of two threads on two
+    cores, docs/findings.md)."""
+    if tc.batch % world_size:
+        raise CvloopError(f"batch {tc.batch}: not a multiple of the {world_size} DDP ranks")
+    return tc.batch // world_size, max(1, tc.threads // max(1, local_world_size))
+
+
 def train(cfg: Config, out: Path, resume: bool = False, progress: bool = True, until: int | None = None,
           device: str | None = None):
     """Train (up to step ``until`` if given, e.g. to time-box a session) on ``device`` (``torch_device``'s name;
@@ -306,7 +316,12 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
 
     tc = cfg.train
     torch.manual_seed(tc.seed)
-    torch.set_num_threads(tc.threads)
+    _, threads = rank_share(tc, world_size, int(os.environ.get("LOCAL_WORLD_SIZE", world_size)))
+    torch.set_num_threads(threads)
+    if world_size > 1:  # the renderer's (pair generation) threads shared alike
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     model, kendall, optim = trainable(cfg, dev, init=not resume)
     step = 0
     gen = PairGenerator(
@@ -544,7 +559,8 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     tc = cfg.train
     # The same draws with a prior heading of 0 or not: a resumed run draws what an uninterrupted one would.
     gen.rot_deg = 0.0 if step < tc.warmup_2dof_steps else PRIOR_ROT_DEG
-    b = gen.batch(tc.batch).to(kendall.log_var.device)
+    n, _ = rank_share(tc, world_size, 1)
+    b = gen.batch(n).to(kendall.log_var.device)
     lr = learning_rate(tc, step)
     for g in optim.param_groups:
         g["lr"] = lr * g.get("scale", 1.0)
@@ -553,7 +569,7 @@ def _step(net, model, kendall, optim, gen, cfg, step, R_cv, t_vc, world_size, ra
     g_basin = torch.Generator().manual_seed((tc.seed * 1_000_003 + step) * 64 + 32 + rank)
     loss, lp, lt, per_level = recipe_step(net, kendall, optim, b, R_cv, t_vc, tc, g_rot, g_basin)
     step += 1
-    n_seen += tc.batch
+    n_seen += n
     if rank == 0 and (step % tc.log_every == 0 or step == tc.steps):
         el = time.perf_counter() - t0
         row = {

@@ -39,3 +39,19 @@ def test_the_model_query_profile_times_its_parts_in_a_fresh_process(tmp_path):
         from benchmarks.bench import model_query_profile
 
         model_query_profile(str(tmp_path / "missing.toml"), 1)
+
+
+@pytest.mark.slow  # DDP on two processes
+def test_the_training_throughput_of_two_ddp_processes(tmp_path):
+    """``--train-procs 2``: two gloo processes share the recipe's batch; a batch they cannot share says so."""
+    from benchmarks.bench import train_samples_per_s
+    from errors import CvloopError
+
+    cfg = tmp_path / "tiny.toml"
+    body = ('[model]\nground_hw = [32, 128]\nsat_px = 128\nsat_m_per_px = 0.8\nwidth = 8\n'
+            'optimizer_dim = 16\nwindow = 4\nsearch_m = 16.0\n[train]\nheading_basin = 1\n')
+    cfg.write_text(body + "batch = 2\n")
+    assert train_samples_per_s(2, str(cfg), steps=2, procs=2) > 0
+    cfg.write_text(body + "batch = 3\n")
+    with pytest.raises(CvloopError, match="batch 3: not a multiple of the 2 DDP ranks"):
+        train_samples_per_s(2, str(cfg), steps=2, procs=2)

@@ -257,6 +257,18 @@ def _ddp_worker(rank, world_size, port, cfg_path, out):
     torch.distributed.destroy_process_group()
 
 
+def test_a_recipes_batch_and_threads_are_shared_by_its_ddp_ranks():
+    from localizer.train import TrainConfig, rank_share
+
+    tc = TrainConfig(batch=4, threads=2)
+    assert rank_share(tc, 1, 1) == (4, 2)
+    assert rank_share(tc, 2, 2) == (2, 1)  # two processes on one machine
+    assert rank_share(tc, 4, 1) == (1, 2)  # one process on each of four machines
+    assert rank_share(TrainConfig(batch=4, threads=1), 2, 2) == (2, 1)
+    with pytest.raises(CvloopError, match="batch 4: not a multiple of the 3 DDP ranks"):
+        rank_share(tc, 3, 3)
+
+
 @pytest.mark.slow  # DDP on two processes
 def test_ddp_two_cpu_processes_on_gloo(tmp_path):
     import torch.multiprocessing as mp
