@@ -229,8 +229,7 @@ def init_weights(model: SeedModel, kendall: KendallWeights, path: str | Path, fr
 def rank_share(tc: TrainConfig, world_size: int, local_world_size: int) -> tuple[int, int]:
     """(samples a step, torch threads) of one of ``world_size`` DDP ranks, ``local_world_size`` of them on its
     machine: ``batch`` is the step's over all ranks and ``threads`` the machine's, so that a recipe takes the same
-    steps on one process or several (two single-thread processes train faster than one of two threads on two
-    cores, docs/findings.md)."""
+    steps on one process or several (docs/findings.md, "Two DDP processes on the two cores")."""
     if tc.batch % world_size:
         raise CvloopError(f"batch {tc.batch}: not a multiple of the {world_size} DDP ranks")
     return tc.batch // world_size, max(1, tc.threads // max(1, local_world_size))
