@@ -134,7 +134,6 @@ def _train_rank(rank: int, procs: int, port: int, threads: int, config: str, ste
 
 
 def _train_rate(rank: int, procs: int, threads: int, config: str, steps: int) -> float:
-    import numba
     import torch
 
     import frames
@@ -145,8 +144,7 @@ def _train_rate(rank: int, procs: int, threads: int, config: str, steps: int) ->
     cfg = load_config(config)
     tc = cfg.train
     n, per_rank = rank_share(dataclasses.replace(tc, threads=threads), procs, procs)
-    torch.set_num_threads(per_rank)
-    numba.set_num_threads(min(per_rank, numba.config.NUMBA_NUM_THREADS))
+    _set_threads(per_rank)
     torch.manual_seed(0)
     model, kendall, optim = trainable(cfg, torch.device("cpu"), init=False)
     net = torch.nn.parallel.DistributedDataParallel(model) if procs > 1 else model
