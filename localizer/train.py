@@ -6,7 +6,8 @@
 Kendall weights, step, generator state) is written atomically every ``checkpoint_every`` steps and
 at the end. ``--resume`` continues from it. Under ``torchrun`` (WORLD_SIZE > 1) every rank draws its
 own samples (seed + rank), gradients are averaged by DDP (gloo on CPU), rank 0 writes. An interrupt or SIGTERM
-stops after the step in flight and writes its checkpoint.
+stops after the step in flight and writes its checkpoint. A run that validates (``val_every``) also keeps
+``val_log.csv``, ``best.pt`` / ``best.json`` and ``curves.png`` (:class:`Validation`).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import frames
 from errors import CvloopError
 from localizer.backbone import IMAGE_CHANNELS
 from localizer.checkpoint import load_checkpoint, save_checkpoint
+from localizer.curves import plot_runs
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel, torch_device
 from localizer.projection import camera_matrices
@@ -403,8 +405,9 @@ def rotation_probe(b, n: int, deg: tuple[float, float], gen: torch.Generator) ->
 class Validation:
     """Model selection on a stored split (``TrainConfig.val_every``): the split's pairs rendered once, each
     evaluation appended to ``val_log.csv``, the best weights so far in ``best.pt`` (``best.json``: its step,
-    score and figures; read back on ``--resume``). A run resumed at ``step`` drops the rows of evaluations after
-    it (an interrupted run's, which the resumed run evaluates again)."""
+    score and figures; read back on ``--resume``) and the run's ``curves.png`` (:mod:`localizer.curves`)
+    redrawn. A run resumed at ``step`` drops the rows of evaluations after it (an interrupted run's, which the
+    resumed run evaluates again)."""
 
     COLUMNS = ("step", "score", "heading_within_1deg", "lateral_within_1m", "longitudinal_within_1m",
                "heading_median_deg", "lateral_median_m", "longitudinal_median_m")
@@ -435,6 +438,7 @@ class Validation:
             save_checkpoint(self.out / "best.pt", model, kendall, optim, step, self.cfg, gen.state())
             (self.out / "best.json").write_text(json.dumps({**r, "n": len(self.pairs.yaw0),
                                                             "split": self.cfg.train.val_split}, indent=2))
+        plot_runs([self.out], self.out / "curves.png")
         return r
 
 

@@ -573,6 +573,7 @@ def test_validation_keeps_the_best_weights_by_their_val_score(tmp_path):
     assert best["n"] == 3 and best["score"] == pytest.approx(max(scores.values()), abs=1e-4)
     assert best["step"] == min(s for s, v in scores.items() if v == max(scores.values()))  # the first best
     assert load_checkpoint(out / "best.pt")["step"] == best["step"]
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # redrawn at each evaluation
     with pytest.raises(CvloopError, match="val_every"):
         from localizer.train import TrainConfig
 
