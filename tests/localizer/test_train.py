@@ -674,7 +674,6 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-long-more", {}, {**COARSE_BASIN, "steps": 1500, "val_every": 250, "seed": 8,
                                                       "init_from": "seed-prior-readout-basin-coarse-long.pt",
                                                       "init_fresh": ()}),
-    ("seed-prior-readout-basin-coarse-6000", {}, {**COARSE_BASIN, "steps": 6000, "val_every": 250}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
@@ -721,6 +720,9 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
     ("seed-prior-readout-basin-coarse-long", {"optimizer_start": "readout"}, {**COARSE_BASIN, "steps": 3000,
                                                                               "val_every": 250},
      {"optimizer_levels": (8, 4), "heading_within_prior": True}),
+    ("seed-prior-readout-basin-coarse-6000", {"optimizer_start": "readout"}, {**COARSE_BASIN, "steps": 6000,
+                                                                              "val_every": 250},
+     {"optimizer_levels": (8, 4), "heading_within_prior": True}),
     ("seed-prior-readout-basin-coarse-gp", {"optimizer_start": "readout", "use_transformer": False}, COARSE_BASIN, {}),
     ("seed-prior-readout-basin-coarse-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, COARSE_BASIN,
      {}),
@@ -728,7 +730,7 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
 def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields, serving):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
-    optimizer's start; the coarse heading basin; its run four times as long), served with the paper's pipeline and
+    optimizer's start; the coarse heading basin; its run four and eight times as long), served with the paper's pipeline and
     the serving fields named (set on export: the coarse-basin candidates without their 1/2 optimizer's updates,
     chosen on val, and with their heading kept within the stated range, chosen on val's narrow priors and in closed
     control)."""
