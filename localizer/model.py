@@ -120,6 +120,10 @@ class SeedConfig:
     # its updates went. Which checkpoints it suits, with figures: docs/findings.md ("The heading kept within the
     # stated range").
     heading_within_prior: bool = False
+    # Serving, with ``heading_within_prior``: a query whose stated heading range is within +- this [deg] keeps its
+    # prior's heading (the optimizer's heading is dropped, the translation read out at the prior's), for a model
+    # whose heading is coarser than such a prior, as the filter's +-1 deg. 0: off.
+    heading_kept_within_deg: float = 0.0
 
     def __post_init__(self) -> None:
         h, w = self.ground_hw
@@ -156,6 +160,9 @@ class SeedConfig:
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
             raise CvloopError(f"yaw search {self.yaw_search_deg} deg in {self.yaw_search_step_deg} deg steps at level "
                               f"{self.yaw_search_level}: a half range >= 0, a step > 0, a level of {list(LEVELS)}")
+        if self.heading_kept_within_deg < 0 or (self.heading_kept_within_deg > 0 and not self.heading_within_prior):
+            raise CvloopError(f"heading_kept_within_deg {self.heading_kept_within_deg}: >= 0, and above 0 only with "
+                              "heading_within_prior")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -428,7 +435,8 @@ class SeedModel(nn.Module):
         (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`.
         ``yaw_range_deg`` (serving: half the query's stated heading range): the final heading is kept within
         ``yaw0`` +- that before the translation read-out, since the query says the truth lies there; a fix told
-        its heading to +-1 deg then correlates within 1 deg of it, wherever the optimizer's updates went."""
+        its heading to +-1 deg then correlates within 1 deg of it, wherever the optimizer's updates went; at or
+        below ``cfg.heading_kept_within_deg`` the heading stays ``yaw0``."""
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
         S = sat.shape[-1]
@@ -438,7 +446,7 @@ class SeedModel(nn.Module):
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         if yaw_range_deg is not None:
-            bound = math.radians(yaw_range_deg)
+            bound = 0.0 if yaw_range_deg <= self.cfg.heading_kept_within_deg else math.radians(yaw_range_deg)
             yaw = yaw0 + (yaw - yaw0).clamp(-bound, bound)
         level_scores = self.level_scores(
             fg, fs, us, K, R_cv, t_vc, yaw if score_yaw is None else score_yaw, search_m, S, (*aux_levels, LEVELS[-1])

@@ -326,6 +326,38 @@ def test_the_heading_is_kept_within_the_stated_range_before_the_read_out():
     assert torch.equal(wide["yaw"], free["yaw"]) and torch.equal(wide["t"], free["t"])
 
 
+def test_a_prior_stated_within_heading_kept_within_deg_keeps_its_heading():
+    """heading_kept_within_deg: a query told its heading within +- that keeps the prior's heading, the translation
+    read out there; a wider stated range is clamped as before; the option needs heading_within_prior."""
+    import dataclasses
+
+    from errors import CvloopError
+
+    free_model, K, R_cv, t_vc = _tiny_gp_model(optimizer_start="readout")
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in free_model.optimizers.parameters():  # an untrained optimizer's updates are zero
+            p.add_(0.05 * torch.randn_like(p))
+    cfg = dataclasses.replace(free_model.cfg, heading_within_prior=True, heading_kept_within_deg=1.0)
+    model = type(free_model)(cfg)
+    model.load_state_dict(free_model.state_dict(), strict=True)
+    ground, sat, yaw0 = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), torch.tensor([0.3, -1.1])
+    K = K.repeat(2, 1, 1)
+    with torch.no_grad():
+        moved = torch.rad2deg(free_model(ground, sat, K, R_cv, t_vc, yaw0)["yaw"] - yaw0)
+        assert float(moved.abs().min()) > 1e-3  # the optimizer turns both headings
+        kept = model(ground, sat, K, R_cv, t_vc, yaw0, yaw_range_deg=1.0)
+        fg, (fs, us) = model.ground_net(ground), model.sat_net(sat)
+        at_prior = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, None, 128, (2,))[2]
+        bound = 1.0 + float(moved.abs().max())  # wider than the option and than the moves: the optimizer's own
+        wide = model(ground, sat, K, R_cv, t_vc, yaw0, yaw_range_deg=bound)
+        free = free_model(ground, sat, K, R_cv, t_vc, yaw0, yaw_range_deg=bound)
+    assert torch.equal(kept["yaw"], yaw0) and torch.allclose(kept["scores"], at_prior, atol=1e-5)
+    assert torch.equal(wide["yaw"], free["yaw"]) and torch.equal(wide["t"], free["t"])
+    with pytest.raises(CvloopError, match="heading_kept_within_deg"):
+        dataclasses.replace(free_model.cfg, heading_kept_within_deg=1.0)  # without heading_within_prior
+
+
 def test_the_optimizer_image_channels_reach_the_pose_optimizer_and_not_the_read_out():
     """optimizer_image: the optimizer's ground and satellite levels are the learned ones (weighted sqrt(1 - beta))
     beside three fixed image channels (beta of the squared length), its first convolution takes them; the start
