@@ -730,10 +730,10 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
 def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields, serving):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
-    optimizer's start; the coarse heading basin; its run four and eight times as long), served with the paper's pipeline and
-    the serving fields named (set on export: the coarse-basin candidates without their 1/2 optimizer's updates,
-    chosen on val, and with their heading kept within the stated range, chosen on val's narrow priors and in closed
-    control)."""
+    optimizer's start; the coarse heading basin; its runs four and eight times as long), served with the paper's
+    pipeline and the serving fields named (set on export: the coarse-basin candidates without their 1/2
+    optimizer's updates, chosen on val, and with their heading kept within the stated range, chosen on val's
+    narrow priors and in closed control)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
