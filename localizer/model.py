@@ -122,7 +122,8 @@ class SeedConfig:
     heading_within_prior: bool = False
     # Serving, with ``heading_within_prior``: a query whose stated heading range is within +- this [deg] keeps its
     # prior's heading (the optimizer's heading is dropped, the translation read out at the prior's), for a model
-    # whose heading is coarser than such a prior, as the filter's +-1 deg. 0: off.
+    # whose heading is coarser than such a prior, as the filter's +-1 deg. 0: off. Its closed-control figures:
+    # docs/findings.md ("The long recipe in one 6000-step run").
     heading_kept_within_deg: float = 0.0
 
     def __post_init__(self) -> None:
