@@ -28,7 +28,7 @@ def read_log(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         return {}
     with path.open(newline="") as fh:
-        rows = [r for r in csv.DictReader(fh) if r]
+        rows = list(csv.DictReader(fh))
     if not rows:
         return {}
     cols = {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows]) for k in rows[0]}
@@ -70,8 +70,8 @@ def plot_runs(runs: list[Path], path: Path, labels: list[str] | None = None, win
         if not train:
             raise CvloopError(f"{run}: no train_log.csv with rows (not a `cvloop train --out` folder?)")
         color = f"C{k}"
-        for ax in (ax_score, ax_share, ax_loss):
-            for s in rate_changes(train):
+        for s in rate_changes(train):
+            for ax in (ax_score, ax_share, ax_loss):
                 ax.axvline(s, color=color, ls=":", lw=0.8)
         if val:
             ax_score.plot(val["step"], val["score"], "o-", color=color, ms=3, lw=1.2, label=label)
