@@ -92,11 +92,12 @@ class SeedLocalizer:
 
 def make_seed(name_or_path: str) -> SeedLocalizer:
     """A shipped seed name's or a checkpoint file's localizer, on ``$CVLOOP_DEVICE`` (default the CPU; the
-    commands' ``--device`` sets it, and worker processes inherit it)."""
+    commands' ``--device`` sets it, and worker processes inherit it). It is named as it was asked for: the shipped
+    name, or the checkpoint's path as given (what a run's ``summary.json`` and plots label it with)."""
     from localizer.checkpoint import model_from_checkpoint
     from localizer.model import torch_device
     from localizer.registry import SHIPPED, shipped_checkpoint
 
     if name_or_path in SHIPPED:
         return SeedLocalizer(model_from_checkpoint(shipped_checkpoint(name_or_path)), name_or_path, torch_device())
-    return SeedLocalizer(model_from_checkpoint(name_or_path), "seed", torch_device())
+    return SeedLocalizer(model_from_checkpoint(name_or_path), str(name_or_path), torch_device())

@@ -12,6 +12,17 @@ def test_registry():
         make_localizer("telepathy")
 
 
+def test_a_seed_is_named_as_it_was_asked_for():
+    """A shipped name keeps its name; a checkpoint path is named by that path, in a map product as well (a run's
+    summary.json labels it so), not as the shipped seed it is not."""
+    from localizer.registry import CHECKPOINT_DIR
+
+    path = str(CHECKPOINT_DIR / "seed-prior.pt")
+    assert make_localizer("seed").name == "seed"
+    assert make_localizer(path).name == path
+    assert make_localizer(f"{path}+classical").name == f"{path}+classical"
+
+
 def test_a_name_is_checked_without_loading_a_model(tmp_path, monkeypatch):
     """check_localizer fails as make_localizer would on a bad name or a missing file, and loads no model."""
     import subprocess
