@@ -69,6 +69,11 @@ class TrainConfig:
     # for a model whose pose optimizer takes other inputs than the checkpoint's (``optimizer_coords``, another
     # ``tile_frame``), the rest of the checkpoint still starts the run.
     init_fresh: tuple[str, ...] = ()
+    # Module prefixes (e.g. "optimizers.2.") whose weights alone train; every other weight of the model and the
+    # Kendall weights stay as they start (from ``init_from``), and nothing is differentiated through them. Empty:
+    # all train. A stage that refines one part of a trained model leaves the rest's results as they were and
+    # costs a forward pass and the part's backward.
+    train_only: tuple[str, ...] = ()
     # The pose optimizers' learning rate as a multiple of the rest's (the schedule scales both): a fresh optimizer
     # beside features that start trained.
     optimizer_lr_scale: float = 1.0
@@ -299,14 +304,27 @@ def trainable(cfg: Config, dev: torch.device, init: bool = True):
         init_weights(model, kendall, cfg.train.init_from, cfg.train.init_fresh)
     model.to(dev)
     kendall.to(dev)
+    only = cfg.train.train_only
+    if only:
+        names = [n for n, _ in model.named_parameters()]
+        unmatched = [pre for pre in only if not any(n.startswith(pre) for n in names)]
+        if unmatched:
+            raise CvloopError(f"train_only {list(only)}: {unmatched} name no weights of this model "
+                              "(module prefixes such as 'optimizers.2.')")
+        for n, p in model.named_parameters():
+            p.requires_grad_(n.startswith(tuple(only)))
+        for p in kendall.parameters():
+            p.requires_grad_(False)
+    trains = lambda ps: [p for p in ps if p.requires_grad]  # noqa: E731
     scale = cfg.train.optimizer_lr_scale
     if scale == 1.0:  # one group (the layout of runs that predate the scale, so that they resume)
-        return model, kendall, torch.optim.Adam(list(model.parameters()) + list(kendall.parameters()), lr=cfg.train.lr)
+        return model, kendall, torch.optim.Adam(trains([*model.parameters(), *kendall.parameters()]), lr=cfg.train.lr)
     opt = list(model.optimizers.parameters())
     ids = {id(p) for p in opt}
     rest = [p for p in model.parameters() if id(p) not in ids] + list(kendall.parameters())
-    groups = [{"params": rest, "scale": 1.0}, {"params": opt, "scale": scale, "lr": cfg.train.lr * scale}]
-    return model, kendall, torch.optim.Adam(groups, lr=cfg.train.lr)
+    groups = [{"params": trains(rest), "scale": 1.0},
+              {"params": trains(opt), "scale": scale, "lr": cfg.train.lr * scale}]
+    return model, kendall, torch.optim.Adam([g for g in groups if g["params"]], lr=cfg.train.lr)
 
 
 def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: int, dev: torch.device):

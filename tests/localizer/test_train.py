@@ -656,6 +656,33 @@ def test_the_pose_optimizers_learn_at_their_own_rate_when_the_config_scales_it(t
     assert model_from_checkpoint(tmp_path / "run" / "checkpoint.pt").cfg.tile_frame == "prior"
 
 
+def test_a_run_that_trains_one_module_leaves_every_other_weight_as_it_started(tmp_path):
+    """``train_only``: after real steps from a checkpoint only the named module's weights have moved (the other
+    weights and the Kendall weights are the start's, bit for bit, and take no gradient); Adam holds the named ones
+    alone; a prefix that names no weight is a clear error."""
+    from localizer.train import load_config, trainable
+
+    base = tmp_path / "base"
+    assert main(["train", "--config", _config(tmp_path, 1), "--out", str(base), "--quiet"]) == 0
+    start = load_checkpoint(base / "checkpoint.pt")
+    cfg_path = tmp_path / "only.toml"
+    cfg_path.write_text(TINY.replace("STEPS", "3").replace(
+        "[train]", f'[train]\ninit_from = "{base / "checkpoint.pt"}"\ntrain_only = ["optimizers.2."]'))
+    model, kendall, optim = trainable(load_config(str(cfg_path)), torch.device("cpu"))
+    named = {id(p) for n, p in model.named_parameters() if n.startswith("optimizers.2.")}
+    assert {id(p) for g in optim.param_groups for p in g["params"]} == named
+    assert not any(p.requires_grad for p in kendall.parameters())
+    assert main(["train", "--config", str(cfg_path), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    after = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    moved = {k for k, v in after["model"].items() if not torch.equal(v, start["model"][k])}
+    assert moved and all(k.startswith("optimizers.2.") for k in moved), sorted(moved)[:3]
+    assert all(torch.equal(v, start["kendall"][k]) for k, v in after["kendall"].items())
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.replace("STEPS", "1").replace("[train]", '[train]\ntrain_only = ["optimisers."]'))
+    with pytest.raises(CvloopError, match="name no weights"):
+        trainable(load_config(str(bad)), torch.device("cpu"))
+
+
 COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
 
 
@@ -674,6 +701,10 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-long-more", {}, {**COARSE_BASIN, "steps": 1500, "val_every": 250, "seed": 8,
                                                       "init_from": "seed-prior-readout-basin-coarse-long.pt",
                                                       "init_fresh": ()}),
+    ("seed-prior-readout-basin-coarse-6000-fine2", {"optimizer_image": 0.5, "optimizer_image_levels": (2,)},
+     {"steps": 1000, "seed": 8, "val_every": 125, "triplet_levels": (2,),
+      "init_from": "seed-prior-readout-basin-coarse-6000.pt", "init_fresh": ("optimizers.2.",),
+      "train_only": ("optimizers.2.",)}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
