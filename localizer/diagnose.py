@@ -25,6 +25,13 @@ optimizer's updates (coarse to fine, ``SeedConfig.iterations`` rounds); ``headin
 final share with one level's optimizer making no update: which levels move the heading;
 ``heading_*_from_true_translation``: the same with the optimizer started at the true translation (its heading
 once the translation is right).
+``readout_at_true_heading``: along and across the road, the correlation read-out with the heading given (the truth's,
+t = 0), so that no heading error moves its peak: the model's own (``learned``: F_g2s with the uncertainty map, as
+served), the plain geometry-projected learned features of the read-out level without the transformer or the map
+(``learned_gp``), and the fixed image channels projected and pooled alike (``image``) or at the tile's own cells
+(``image_fine``, twice as fine); shares of pairs within 1 m
+longitudinally and laterally, and the medians. Learned features below the image channels along the road have lost
+signal that the pixels hold.
 ``image_gauss_newton``: how wide the basin of those fixed features' residual is along the heading. With the
 translation known, from priors within +-2 / +-5 / +-10 deg of the true heading, ``GN_STEPS`` Gauss-Newton
 steps on the residual energy of the unit-length image channels (the derivative by central difference over
@@ -44,6 +51,7 @@ import torch.nn.functional as F
 
 import frames
 from localizer.backbone import image_channels
+from localizer.correlation import masked_ncc, subpixel_argmax
 from localizer.model import LEVELS, SeedModel, mean_cosine
 from localizer.projection import camera_matrices, project_cells, sample_cells, scale_intrinsics
 
@@ -119,6 +127,44 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
     return out
 
 
+def readout_at_true_heading(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) -> dict:
+    """{"learned" | "learned_gp" | "image" | "image_fine": [B, 2] (longitudinal, lateral) errors [m] of the read-out
+    at the true heading} (see the module doc)."""
+    fg = model.ground_net(ground)
+    fs, us = model.sat_net(sat)
+    yaw_true = yaw0 + torch.deg2rad(target[:, 0])
+    S = sat.shape[-1]
+    zero = torch.zeros_like(target[:, 1:])
+    img_g, img_s = image_channels(ground), image_channels(sat)
+
+    def plain(g_lv, s_lv, lv):  # [B, 2] the peak of the masked NCC of a template projected at the true heading, t = 0
+        grid = model._grid(lv, sat.device, S)
+        u, v, z = project_cells(scale_intrinsics(K, 1.0 / lv), R_cv, t_vc, yaw_true, zero, grid)
+        f, m = sample_cells(g_lv, u, v, z)
+        f = F.normalize(f, dim=1) * m
+        radius = model.search_radius(lv)
+        n, h = f.shape[-1], f.shape[-1] - 2 * radius
+        c0 = (n - h) // 2
+        scores = masked_ncc(s_lv, f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h], radius)
+        best = subpixel_argmax(scores)
+        mpp = model.cfg.sat_m_per_px * lv
+        return torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
+
+    lv = LEVELS[-1]
+    pool = lambda x, k: F.avg_pool2d(x, k) if k > 1 else x  # noqa: E731
+    peaks = {
+        "learned": model.readout_translation(model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw_true, None, S)[lv]),
+        "learned_gp": plain(fg[LEVELS.index(lv)], fs[LEVELS.index(lv)], lv),
+        "image": plain(pool(img_g, lv), F.normalize(pool(img_s, lv), dim=1), lv),
+        "image_fine": plain(img_g, F.normalize(img_s, dim=1), 1),
+    }
+    out = {}
+    for name, t in peaks.items():
+        e = frames.pose_errors(t.numpy(), yaw_true.numpy(), target[:, 1:].numpy(), yaw_true.numpy())
+        out[name] = np.abs(np.stack([e[0], e[1]], 1))
+    return out
+
+
 def image_gauss_newton(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc, rng) -> dict:
     """Heading errors [deg] after Gauss-Newton on the fixed image channels (see the module doc):
     {(level, range_deg): [B] |error|, (0, range_deg): [B] |prior error|}."""
@@ -158,6 +204,7 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     peaks: dict = {}
     basin: dict = {}
+    readout: dict = {}
     pred, tgt, without, from_truth = [], [], {}, []
     rng = np.random.default_rng(seed)
     for ground, sat, K, yaw0, target in batches:
@@ -165,6 +212,8 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
             peaks.setdefault(k, []).append(v)
         for k, v in image_gauss_newton(model, ground, sat, K, yaw0, target, R_cv, t_vc, rng).items():
             basin.setdefault(k, []).append(v)
+        for k, v in readout_at_true_heading(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
+            readout.setdefault(k, []).append(v)
         pred.append(torch.stack(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"], 1))
         for lv in LEVELS:
             without.setdefault(lv, []).append(poses_without_level(model, lv, ground, sat, K, yaw0, R_cv, t_vc)[-1])
@@ -189,7 +238,14 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
             row[f"{view}yaw_uphill"] = {name: uphill(np.concatenate(peaks[(lv, "curve_" + view + name)]))
                                         for name in starts}
         levels[str(lv)] = row
-    return {"n": int(len(t)), "image_gauss_newton": gn, "levels": levels,
+    at_truth = {}
+    for name, v in readout.items():
+        e = np.concatenate(v)
+        at_truth[name] = {"longitudinal_within_1m": float(np.mean(e[:, 0] < 1.0)),
+                          "lateral_within_1m": float(np.mean(e[:, 1] < 1.0)),
+                          "longitudinal_median_m": float(np.median(e[:, 0])),
+                          "lateral_median_m": float(np.median(e[:, 1]))}
+    return {"n": int(len(t)), "image_gauss_newton": gn, "levels": levels, "readout_at_true_heading": at_truth,
             "optimizer": {"corr_dyaw": corr[0], "corr_deast": corr[1], "corr_dnorth": corr[2],
                           "heading_within_1deg": float(np.mean(np.abs(p[:, 0] - t[:, 0]) < 1.0)),
                           "prior_heading_within_1deg": float(np.mean(np.abs(t[:, 0]) < 1.0)),

@@ -87,6 +87,12 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert set(gn) == {"+-2deg", "+-5deg", "+-10deg"}
     assert gn["+-2deg"]["prior_within_1deg"] == 0.0 and gn["+-2deg"]["level_2_within_1deg"] == 1.0
     assert all(0.0 <= v <= 1.0 for r in gn.values() for v in r.values())
+    # With the heading given, the read-outs of matching features and of the image channels find the truth across
+    # this flat world's road (along it nothing pins them).
+    at = good["readout_at_true_heading"]
+    assert set(at) == {"learned", "learned_gp", "image", "image_fine"}
+    assert all(at[k]["lateral_within_1m"] == 1.0 for k in at), at
+    assert all(0.0 <= at[k]["longitudinal_within_1m"] <= 1.0 and at[k]["longitudinal_median_m"] >= 0.0 for k in at)
     random = diagnose(SeedModel(CPU).eval(), [b])
     assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
     assert random["levels"]["2"]["image_view_yaw_peak_at_truth"]["truth"] == 1.0
