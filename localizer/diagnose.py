@@ -1,6 +1,9 @@
 """Training health of a seed checkpoint: do its features and its pose optimizer point at the truth?
 
-``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--split NAME] [--out FILE.json]``
+``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--split NAME] [--out FILE.json]``; in place of a
+checkpoint, a training config (``cpu``, ``paper`` or a TOML file) with optional ``--set FIELD=VALUE`` changes to its
+model (e.g. ``ground_hw=128,512``): a random-weight model of that configuration, whose data-only rows (the image
+channels', which no weight enters) measure what inputs of that size hold.
 
 On pairs drawn like training pairs (the train split's worlds and capture times, another seed; or, with
 ``--split``, ``--n`` queries of a stored split, as training's validation renders them), per
@@ -277,15 +280,40 @@ def poses_without_level(model: SeedModel, level: int, ground, sat, K, yaw0, R_cv
         handle.remove()
 
 
+def _model(name: str, sets: list[str]) -> SeedModel:
+    """The checkpoint ``name``'s model, or a random-weight one (torch seed 0) of the config ``name``'s model with
+    ``sets`` (FIELD=VALUE) applied."""
+    import dataclasses
+
+    from errors import CvloopError
+    from localizer.checkpoint import model_from_checkpoint, set_value
+
+    if not (name in ("cpu", "paper") or name.endswith(".toml")):
+        if sets:
+            raise CvloopError("--set changes a config's model, not a checkpoint's")
+        return model_from_checkpoint(name)
+    from localizer.train import load_config
+
+    cfg = load_config(name).model
+    try:
+        cfg = dataclasses.replace(cfg, **{k: set_value(k, v) for k, _, v in (kv.partition("=") for kv in sets)})
+    except (TypeError, ValueError, KeyError) as exc:
+        raise CvloopError(f"--set {sets}: {exc}") from None
+    torch.manual_seed(0)
+    return SeedModel(cfg).eval()
+
+
 def main(argv=None) -> int:
     from errors import CvloopError
-    from localizer.checkpoint import model_from_checkpoint
     from localizer.data import PairGenerator, split_pairs
     from localizer.overfit import subset
     from localizer.query_splits import SPLIT_WORLDS, load_split
 
     ap = argparse.ArgumentParser(prog="python -m localizer.diagnose", description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoint")
+    ap.add_argument("checkpoint", help="a seed checkpoint, or a training config (cpu | paper | FILE.toml): random "
+                                       "weights of its model")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="with a config: a field of its model, e.g. ground_hw=128,512 or sat_m_per_px=0.2 (repeatable)")
     ap.add_argument("--n", type=int, default=48, help="pairs (in batches of 8)")
     ap.add_argument("--seed", type=int, default=4242)
     ap.add_argument("--split", help="the pairs of this stored split (e.g. val: worlds training never saw), spread "
@@ -294,7 +322,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     try:
-        model = model_from_checkpoint(args.checkpoint)
+        model = _model(args.checkpoint, args.set)
         if args.split:
             pairs = split_pairs(model.cfg, load_split(args.split), max(1, args.n))
             batches = [subset(pairs, slice(i, i + 8)) for i in range(0, len(pairs.yaw0), 8)]

@@ -185,3 +185,15 @@ def test_a_stored_splits_pairs_are_diagnosed_and_a_missing_split_is_a_one_line_e
     assert main([ckpt, "--split", str(split), "--n", "2", "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["n"] == 2 and len(res["optimizer"]["heading_within_1deg_after_update"]) == 6
+    # A config in place of the checkpoint: random weights of its model at the sizes --set gives, the same pairs
+    # rendered at those sizes; a --set that is no field, or one beside a checkpoint, is a one-line error.
+    sizes = ["ground_hw=32,128", "sat_px=128", "sat_m_per_px=0.8", "width=4", "search_m=16"]
+    small = ["cpu", *(a for kv in sizes for a in ("--set", kv)), "--split", str(split), "--n", "2"]
+    assert main([*small, "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["n"] == 2 and set(res["readout_at_true_heading"]) == {"learned", "learned_gp", "image", "image_fine"}
+    capsys.readouterr()
+    assert main(["cpu", "--set", "no_such_field=1", "--split", str(split)]) == 2
+    assert capsys.readouterr().out.startswith("error: --set")
+    assert main([ckpt, "--set", "width=4"]) == 2
+    assert capsys.readouterr().out.startswith("error: --set")
