@@ -315,7 +315,7 @@ def test_a_trained_checkpoint_localizes_through_eval(tmp_path):
         == 0
     )
     m = json.loads((ev / "metrics.json").read_text())
-    assert m["n"] == 2 and m["localizer"] == "seed"
+    assert m["n"] == 2 and m["localizer"] == str(out / "checkpoint.pt")  # named by its path, not as the shipped seed
 
 
 def test_ablation_without_a_shipped_checkpoint_says_so(tmp_path, capsys, monkeypatch):
