@@ -1,0 +1,106 @@
+"""Two evaluations of the same queries compared query by query: ``python -m benchmarks.paired A B``.
+
+A and B are ``cvloop eval`` folders of one localizer and split (or their ``queries.csv`` files). For each of
+lateral < 1 / 3 m, longitudinal < 1 / 3 m and heading < 1 / 3 deg: how many queries only A gets within it, how many
+only B, and the exact two-sided sign test's p on those discordant queries (McNemar's exact test): whether a gap
+between two shares is more than the queries' noise. Only the queries both logs hold are compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from benchmarks.eval import LOG_COLUMNS, QUERY_LOG
+from errors import CvloopError
+
+COLUMNS = {"lateral_m": "lateral", "longitudinal_m": "longitudinal", "heading_deg": "heading"}
+LIMITS = (1.0, 3.0)
+
+
+def read_errors(path: str | Path) -> tuple[dict, dict]:
+    """(request, {(set, job): {column: |error|}}) of an eval folder's or file's query log."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / QUERY_LOG
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        raise CvloopError(f"no query log at {path} (an eval folder of one localizer and split, or its {QUERY_LOG})")
+    if len(lines) < 2 or not lines[0].startswith("# request: ") or lines[1] != LOG_COLUMNS:
+        raise CvloopError(f"{path} is not a cvloop eval query log")
+    request = json.loads(lines[0][len("# request: "):])
+    names = LOG_COLUMNS.split(",")
+    errs = {}
+    for line in lines[2:]:
+        parts = line.split(",")
+        if len(parts) != len(names):
+            continue  # a line cut short by a kill
+        row = dict(zip(names, parts))
+        errs[(int(row["set"]), int(row["job"]))] = {c: abs(float(row[c])) for c in COLUMNS}
+    return request, errs
+
+
+def sign_test_p(only_a: int, only_b: int) -> float:
+    """Exact two-sided sign test on discordant pairs: the chance of a split at least this uneven if either side
+    were equally likely (1.0 with none)."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired(a: str | Path, b: str | Path) -> dict:
+    """The comparison of the module doc: {"n": common queries, "split": ..., "rows": [{"column", "limit", "a", "b",
+    "only_a", "only_b", "p"}]} (``a`` / ``b``: shares within the limit [%])."""
+    (ra, ea), (rb, eb) = read_errors(a), read_errors(b)
+    keep = ("split", "n", "world", "query_seed", "truth_lateral_m")
+    if any(ra.get(k) != rb.get(k) for k in keep):
+        raise CvloopError(f"{a} and {b} evaluated other queries: "
+                          f"{ {k: ra.get(k) for k in keep} } against { {k: rb.get(k) for k in keep} }")
+    keys = sorted(set(ea) & set(eb))
+    if not keys:
+        raise CvloopError(f"{a} and {b} hold no query in common")
+    rows = []
+    for col, label in COLUMNS.items():
+        for lim in LIMITS:
+            ina = [ea[k][col] < lim for k in keys]
+            inb = [eb[k][col] < lim for k in keys]
+            only_a = sum(x and not y for x, y in zip(ina, inb))
+            only_b = sum(y and not x for x, y in zip(ina, inb))
+            rows.append({"column": label, "limit": lim, "a": 100.0 * sum(ina) / len(keys),
+                         "b": 100.0 * sum(inb) / len(keys), "only_a": only_a, "only_b": only_b,
+                         "p": sign_test_p(only_a, only_b)})
+    return {"n": len(keys), "split": ra.get("split"), "rows": rows}
+
+
+def table(res: dict, a: str, b: str) -> str:
+    """The comparison as a markdown table."""
+    unit = {"lateral": "m", "longitudinal": "m", "heading": "deg"}
+    lines = [f"A = {a}, B = {b}; {res['n']} queries of {res['split']} in both", "",
+             "| within | A | B | only A | only B | sign test p |", "|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        lines.append(f"| {r['column']} < {r['limit']:g} {unit[r['column']]} | {r['a']:.1f} % | {r['b']:.1f} % | "
+                     f"{r['only_a']} | {r['only_b']} | {r['p']:.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.paired", description=__doc__.split("\n\n")[0])
+    ap.add_argument("a", help="an eval folder of one localizer and split, or its queries.csv")
+    ap.add_argument("b")
+    args = ap.parse_args(argv)
+    try:
+        print(table(paired(args.a, args.b), args.a, args.b))
+    except CvloopError as exc:
+        print(f"python -m benchmarks.paired: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,55 @@
+"""Two evaluations compared query by query (benchmarks.paired): discordant counts and the exact sign test."""
+
+import pytest
+
+from benchmarks.eval import open_query_log
+from benchmarks.paired import main, paired, sign_test_p
+from errors import CvloopError
+
+REQUEST = {"localizer": "x", "split": "val", "n": None, "world": None, "query_seed": 0, "truth_lateral_m": 0.0}
+
+
+def _log(path, rows, request=REQUEST):
+    """A query log as ``cvloop eval`` writes it: rows of (longitudinal, lateral, heading) errors, one job each."""
+    with open_query_log(path, request, append=False) as fh:
+        for j, (lon, lat, head) in enumerate(rows):
+            fh.write(f"0,{j},{lon},{lat},{head},10.0\n")
+        fh.write("0,99,1.0")  # a line cut short by a kill is not a query
+    return path
+
+
+def test_the_sign_test_is_exact_and_two_sided():
+    assert sign_test_p(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
+    assert sign_test_p(2, 8) == sign_test_p(8, 2)
+    assert sign_test_p(0, 0) == 1.0 and sign_test_p(5, 5) == 1.0
+    assert sign_test_p(10, 0) == pytest.approx(2 / 1024)
+
+
+def test_queries_within_a_limit_in_one_evaluation_only_are_counted(tmp_path, capsys):
+    # A: headings within 1 deg on queries 0-5, B on 4-9; laterals alike in both; signs do not matter.
+    a = _log(tmp_path / "a.csv", [(5.0, -0.2, 0.5 if j < 6 else -2.0) for j in range(10)])
+    b = _log(tmp_path / "b.csv", [(5.0, 0.2, -0.5 if j >= 4 else 2.0) for j in range(10)])
+    res = paired(a, b)
+    assert res["n"] == 10 and res["split"] == "val"
+    rows = {(r["column"], r["limit"]): r for r in res["rows"]}
+    head = rows[("heading", 1.0)]
+    assert (head["a"], head["b"], head["only_a"], head["only_b"]) == (60.0, 60.0, 4, 4) and head["p"] == 1.0
+    assert rows[("heading", 3.0)]["only_a"] == rows[("heading", 3.0)]["only_b"] == 0
+    lat = rows[("lateral", 1.0)]
+    assert (lat["a"], lat["only_a"], lat["only_b"]) == (100.0, 0, 0)
+    assert rows[("longitudinal", 3.0)]["a"] == 0.0
+    assert main([str(a), str(b)]) == 0
+    assert "| heading < 1 deg | 60.0 % | 60.0 % | 4 | 4 | 1.000 |" in capsys.readouterr().out
+
+
+def test_other_queries_or_no_log_are_clear_errors(tmp_path, capsys):
+    a = _log(tmp_path / "a.csv", [(0.5, 0.5, 0.5)])
+    other = _log(tmp_path / "o.csv", [(0.5, 0.5, 0.5)], {**REQUEST, "split": "test2"})
+    with pytest.raises(CvloopError, match="other queries"):
+        paired(a, other)
+    (tmp_path / "empty").mkdir()
+    assert main([str(a), str(tmp_path / "empty")]) == 2
+    assert "no query log" in capsys.readouterr().err
+    (tmp_path / "bad.csv").write_text("not,a,log\n")
+    with pytest.raises(CvloopError, match="not a cvloop eval query log"):
+        paired(a, tmp_path / "bad.csv")
