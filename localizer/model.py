@@ -58,6 +58,11 @@ class SeedConfig:
     # features of that level (the public code's default optimizer, TransV1G2SP), the transformer then
     # only in the translation read-out.
     optimizer_input: str = "g2s"
+    # With ``optimizer_input = "gp"``: the levels whose pose optimizer compares F_g2s all the same (the transformer and
+    # the decoder's lift synthesised at its current pose). At 1/2 the plain projection of the learned features
+    # matches nothing in the satellite's (only the lift is trained to; docs/findings.md, "Along the road with the
+    # heading given"), so a "gp" optimizer there reads a view without the pose in it.
+    optimizer_g2s_levels: tuple[int, ...] = ()
     # Each optimizer update bounded by tanh to +-(10 deg, 20 m) (True), or the head's linear output in
     # those units (False, as the public code's Swin head).
     update_cap: bool = True
@@ -150,6 +155,11 @@ class SeedConfig:
         if self.optimizer_image > 0 and (self.optimizer_input != "gp" or self.image_weight > 0):
             raise CvloopError(f"optimizer_image {self.optimizer_image}: needs optimizer_input 'gp' and "
                               f"image_weight 0 (here {self.optimizer_input!r}, {self.image_weight})")
+        g2s = set(self.optimizer_g2s_levels)
+        if g2s and (self.optimizer_input != "gp" or not g2s <= set(LEVELS)
+                    or (self.optimizer_image > 0 and g2s & set(self.optimizer_image_levels))):
+            raise CvloopError(f"optimizer_g2s_levels {list(self.optimizer_g2s_levels)}: some of {list(LEVELS)}, with "
+                              "optimizer_input 'gp', and none of optimizer_image_levels when optimizer_image is on")
         if not self.optimizer_levels or not set(self.optimizer_levels) <= set(LEVELS):
             raise CvloopError(f"optimizer_levels {list(self.optimizer_levels)}: some of {list(LEVELS)}")
         if self.tile_frame not in ("world", "prior"):
@@ -370,8 +380,8 @@ class SeedModel(nn.Module):
 
     def optimizer_view(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None = None):
         """What the pose optimizer compares with the satellite features at pose (yaw, t) and ``level``
-        (``cfg.optimizer_input``): (features [B, C, n, n], mask [B, 1, n, n])."""
-        if self.cfg.optimizer_input == "gp":
+        (``cfg.optimizer_input``, ``cfg.optimizer_g2s_levels``): (features [B, C, n, n], mask [B, 1, n, n])."""
+        if self.cfg.optimizer_input == "gp" and level not in self.cfg.optimizer_g2s_levels:
             return self.project(fg, K, R_cv, t_vc, yaw, t, level, sat_px)
         return self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=level, sat_px=sat_px)[level]
 

@@ -401,6 +401,35 @@ def test_the_optimizer_image_channels_reach_the_pose_optimizer_and_not_the_read_
             dataclasses.replace(img.cfg, **bad)
 
 
+def test_an_optimizer_level_told_to_compares_f_g2s_and_the_others_the_projection():
+    """``optimizer_g2s_levels``: under ``optimizer_input = "gp"`` the named level's optimizer view is F_g2s
+    synthesised at its pose (the transformer and the lift), the others' the plain projection; the same weights
+    load either way; a level the model has not, a "g2s" model, or a level that also takes image channels are
+    refused."""
+    import dataclasses
+
+    from errors import CvloopError
+
+    gp, K, R_cv, t_vc = _tiny_gp_model()
+    mixed, _, _, _ = _tiny_gp_model(optimizer_g2s_levels=(2,))
+    mixed.load_state_dict(gp.state_dict(), strict=True)
+    ground = torch.rand(1, 3, 32, 128)
+    yaw, t = torch.tensor([0.4]), torch.tensor([[1.5, -2.0]])
+    with torch.no_grad():
+        fg = mixed.ground_net(ground)
+        syn = mixed.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=2)
+        for lv in (8, 4, 2):
+            f, m = mixed.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv)
+            want = syn[lv] if lv == 2 else gp.project(fg, K, R_cv, t_vc, yaw, t, lv)
+            assert torch.equal(f, want[0]) and torch.equal(m, want[1]), lv
+        assert not torch.allclose(mixed.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 2)[0],
+                                  gp.optimizer_view(fg, K, R_cv, t_vc, yaw, t, 2)[0])
+    for bad in ({"optimizer_g2s_levels": (16,)}, {"optimizer_input": "g2s"},
+                {"optimizer_image": 0.25, "optimizer_image_levels": (2,)}):
+        with pytest.raises(CvloopError, match="optimizer_g2s_levels"):
+            dataclasses.replace(mixed.cfg, **bad)
+
+
 def test_a_device_name_is_a_torch_device_or_a_clear_error(monkeypatch):
     from errors import CvloopError
     from localizer.model import torch_device

@@ -705,6 +705,10 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
      {"steps": 1000, "seed": 8, "val_every": 125, "triplet_levels": (2,),
       "init_from": "seed-prior-readout-basin-coarse-6000.pt", "init_fresh": ("optimizers.2.",),
       "train_only": ("optimizers.2.",)}),
+    ("seed-prior-readout-basin-coarse-6000-g2s2", {"optimizer_g2s_levels": (2,)},
+     {"steps": 500, "seed": 8, "val_every": 125, "triplet_levels": (2,),
+      "init_from": "seed-prior-readout-basin-coarse-6000.pt", "init_fresh": ("optimizers.2.",),
+      "train_only": ("optimizers.2.",)}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
