@@ -80,7 +80,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     ckpt.pop("optim", None)
     if model_set:
         serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels",
-                   "heading_within_prior", "heading_kept_within_deg"}
+                   "heading_within_prior", "heading_kept_within_deg", "iterations"}
         bad = sorted(set(model_set) - serving)
         if bad:
             raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
@@ -122,8 +122,8 @@ if __name__ == "__main__":
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="a serving field of the model configuration, e.g. yaw_search_deg=5, optimizer_levels=8,4 or "
-        "heading_within_prior=true (repeatable)",
+        help="a serving field of the model configuration, e.g. yaw_search_deg=5, optimizer_levels=8,4, "
+        "iterations=3 (the optimizer's rounds; its weights are per level) or heading_within_prior=true (repeatable)",
     )
     a = ap.parse_args()
     sets = {}

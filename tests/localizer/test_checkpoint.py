@@ -41,7 +41,7 @@ def test_a_saved_checkpoint_loads_back_strictly_and_an_export_is_smaller_and_has
     ckpt = load_checkpoint(path)
     assert ckpt["step"] == 7 and ckpt["data"] == {"draws": 3} and "optim" in ckpt
     shipped = export_checkpoint(path, tmp_path / "ship.pt", {"yaw_search_deg": 4.0, "optimizer_levels": (8, 2),
-                                                             "heading_within_prior": True})
+                                                             "heading_within_prior": True, "iterations": 3})
     exported = load_checkpoint(shipped)
     assert "optim" not in exported and shipped.stat().st_size < path.stat().st_size
     assert exported["config"]["train"]["init_from"] == "localizer/checkpoints/seed-cpu.pt"
@@ -50,6 +50,7 @@ def test_a_saved_checkpoint_loads_back_strictly_and_an_export_is_smaller_and_has
     assert model_from_checkpoint(shipped).cfg.heading_within_prior
     assert not model_from_checkpoint(path).cfg.heading_within_prior
     assert model_from_checkpoint(shipped).cfg.yaw_search_deg == 4.0
+    assert model_from_checkpoint(shipped).cfg.iterations == 3  # the rounds change no weight: it loads strictly
     with pytest.raises(CvloopError, match="only the serving fields"):
         export_checkpoint(path, tmp_path / "bad.pt", {"width": 8})
 
