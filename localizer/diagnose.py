@@ -54,7 +54,7 @@ import torch.nn.functional as F
 
 import frames
 from localizer.backbone import image_channels
-from localizer.correlation import masked_ncc, subpixel_argmax
+from localizer.correlation import masked_ncc
 from localizer.model import LEVELS, SeedModel, mean_cosine
 from localizer.projection import camera_matrices, project_cells, sample_cells, scale_intrinsics
 
@@ -149,17 +149,14 @@ def readout_at_true_heading(model: SeedModel, ground, sat, K, yaw0, target, R_cv
         n, h = f.shape[-1], f.shape[-1] - 2 * radius
         c0 = (n - h) // 2
         scores = masked_ncc(s_lv, f[..., c0:c0 + h, c0:c0 + h], m[..., c0:c0 + h, c0:c0 + h], radius)
-        best = subpixel_argmax(scores)
-        mpp = model.cfg.sat_m_per_px * lv
-        return torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
+        return model.readout_translation(scores, lv)
 
     lv = LEVELS[-1]
-    pool = lambda x, k: F.avg_pool2d(x, k) if k > 1 else x  # noqa: E731
     peaks = {
         "learned": model.readout_translation(model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw_true, None, S)[lv]),
         "learned_gp": plain(fg[LEVELS.index(lv)], fs[LEVELS.index(lv)], lv),
-        "image": plain(pool(img_g, lv), F.normalize(pool(img_s, lv), dim=1), lv),
-        "image_fine": plain(img_g, F.normalize(img_s, dim=1), 1),
+        **{name: plain(F.avg_pool2d(img_g, k), F.normalize(F.avg_pool2d(img_s, k), dim=1), k)
+           for name, k in (("image", lv), ("image_fine", 1))},
     }
     out = {}
     for name, t in peaks.items():

@@ -327,10 +327,11 @@ class SeedModel(nn.Module):
             scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, sat_px)[LEVELS[-1]]
             return self.readout_translation(scores)
 
-    def readout_translation(self, scores: torch.Tensor) -> torch.Tensor:
-        """The read-out level's scores [B, N, N] -> their sub-pixel peak as a translation [B, 2] (east, north) [m]."""
+    def readout_translation(self, scores: torch.Tensor, level: int = LEVELS[-1]) -> torch.Tensor:
+        """Scores [B, N, N] over cells of ``level`` (default the read-out's) -> their sub-pixel peak as a translation
+        [B, 2] (east, north) [m]."""
         best = subpixel_argmax(scores.detach())  # (du, dv) px
-        mpp = self.cfg.sat_m_per_px * LEVELS[-1]
+        mpp = self.cfg.sat_m_per_px * level
         return torch.stack([best[:, 0] * mpp, -best[:, 1] * mpp], dim=1)
 
     def _imaged(self, level: int) -> bool:

@@ -70,7 +70,7 @@ class TrainConfig:
     # ``tile_frame``), the rest of the checkpoint still starts the run.
     init_fresh: tuple[str, ...] = ()
     # Module prefixes (e.g. "optimizers.2.") whose weights alone train; every other weight of the model and the
-    # Kendall weights stay as they start (from ``init_from``), and nothing is differentiated through them. Empty:
+    # Kendall weights stay as they start (from ``init_from``), with no gradient taken for them. Empty:
     # all train. A stage that refines one part of a trained model leaves the rest's results as they were and
     # costs a forward pass and the part's backward.
     train_only: tuple[str, ...] = ()

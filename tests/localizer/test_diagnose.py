@@ -105,7 +105,7 @@ def test_the_view_at_the_read_out_is_taken_at_the_read_outs_translation(flat_pai
     b = _batch(flat_pair, CPU)
     model = _matched()
     for name, t in (("truth", b[4][:, 1:]), ("prior", torch.zeros(len(b[4]), 2))):
-        monkeypatch.setattr(model, "readout_translation", lambda scores, t=t: t)
+        monkeypatch.setattr(model, "readout_translation", lambda scores, level=2, t=t: t)
         level = diagnose(model, [b], seed=3)["levels"]["2"]
         for view in (level["view_yaw_peak_at_truth"], level["image_view_yaw_peak_at_truth"]):
             assert view["readout"] == view[name], view
