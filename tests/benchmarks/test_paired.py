@@ -53,3 +53,39 @@ def test_other_queries_or_no_log_are_clear_errors(tmp_path, capsys):
     (tmp_path / "bad.csv").write_text("not,a,log\n")
     with pytest.raises(CvloopError, match="not a cvloop eval query log"):
         paired(a, tmp_path / "bad.csv")
+
+
+def _drift(path, routes):
+    """A drift.json as ``cvloop drift --control closed`` writes it: routes = {(localizer, seed): departures}, and
+    one open-loop row that is not a route."""
+    import json
+
+    rows = [{"scenario": "default", "odometry": "consumer", "fusion": "filter", "localizer": loc, "seed": seed,
+             "control": {"lane_departures": n, "departed_steps": 3 * n}} for (loc, seed), n in routes.items()]
+    rows.append({"scenario": "default", "odometry": "consumer", "fusion": "filter", "localizer": "A", "seed": 99,
+                 "control": None})
+    path.mkdir()
+    (path / "drift.json").write_text(json.dumps({"schema_version": 1, "rows": rows}))
+    return path
+
+
+def test_closed_control_routes_clean_in_one_run_only_are_counted(tmp_path, capsys):
+    from benchmarks.paired import paired_routes
+
+    # Seeds 0-9: A clean on 0-5, B clean on 4-9 and 2; seed 10 driven by A alone.
+    both = _drift(tmp_path / "both", {**{("A", s): (0 if s < 6 else 2) for s in range(11)},
+                                      **{("B", s): (0 if s >= 4 or s == 2 else 1) for s in range(10)}})
+    res = paired_routes(both, both, "A", "B")
+    r = res["rows"][0]
+    assert res["n"] == 10 and (r["only_a"], r["only_b"]) == (3, 4) and r["a"] == 60.0 and r["b"] == 70.0
+    assert res["departures"] == (8, 3) and r["p"] == pytest.approx(sign_test_p(3, 4))
+    one = _drift(tmp_path / "one", {("B", s): 0 for s in range(6, 10)})
+    assert paired_routes(both, one, "A")["rows"][0]["only_b"] == 4  # B's folder holds B alone: no name needed
+    assert main([str(both), str(both / "drift.json"), "--a-localizer", "A", "--b-localizer", "B"]) == 0
+    assert "| without a lane departure | 60.0 % | 70.0 % | 3 | 4 |" in capsys.readouterr().out
+    with pytest.raises(CvloopError, match="holds 2 localizers"):
+        paired_routes(both, one)
+    with pytest.raises(CvloopError, match="no route of 'C'"):
+        paired_routes(both, one, "C")
+    assert main([str(one), str(tmp_path / "nothing" / "drift.json")]) == 2
+    assert "no cvloop drift results" in capsys.readouterr().err
