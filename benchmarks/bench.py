@@ -185,8 +185,9 @@ def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
             t0 = time.perf_counter()
             fg, (fs, us) = model.ground_net(g), model.sat_net(s)
             t1 = time.perf_counter()
-            t_start = model.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, None, S)
-            yaw, _ = model.optimize_pose(*model.optimizer_inputs(fg, fs, g, s), K, R_cv, t_vc, yaw0, S, t_start)
+            syn0 = model.start_synthesis(fg, K, R_cv, t_vc, yaw0, S)
+            t_start = model.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, None, S, syn0)
+            yaw, _ = model.optimize_pose(*model.optimizer_inputs(fg, fs, g, s), K, R_cv, t_vc, yaw0, S, t_start, syn0)
             t2 = time.perf_counter()
             scores = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, None, S, (LEVELS[-1],))[LEVELS[-1]]
             model.readout_translation(scores)

@@ -63,6 +63,11 @@ class SeedConfig:
     # matches nothing in the satellite's (only the lift is trained to; docs/findings.md, "Along the road with the
     # heading given"), so a "gp" optimizer there reads a view without the pose in it.
     optimizer_g2s_levels: tuple[int, ...] = ()
+    # With ``optimizer_g2s_levels``: their F_g2s synthesised once, at the prior's heading and the tile centre (what the
+    # read-out start synthesises anyway), and moved rigidly to each update's pose (``move_overhead``), in place of a
+    # synthesis (transformer and lift) per update. Synthesis commutes with a rigid move up to resampling, the
+    # decoder's convolutions and the cells the camera sees at one pose and not the other (masked).
+    optimizer_g2s_warp: bool = False
     # Each optimizer update bounded by tanh to +-(10 deg, 20 m) (True), or the head's linear output in
     # those units (False, as the public code's Swin head).
     update_cap: bool = True
@@ -160,6 +165,8 @@ class SeedConfig:
                     or (self.optimizer_image > 0 and g2s & set(self.optimizer_image_levels))):
             raise CvloopError(f"optimizer_g2s_levels {list(self.optimizer_g2s_levels)}: some of {list(LEVELS)}, with "
                               "optimizer_input 'gp', and none of optimizer_image_levels when optimizer_image is on")
+        if self.optimizer_g2s_warp and not g2s:
+            raise CvloopError("optimizer_g2s_warp: moves the F_g2s of optimizer_g2s_levels, which names none")
         if not self.optimizer_levels or not set(self.optimizer_levels) <= set(LEVELS):
             raise CvloopError(f"optimizer_levels {list(self.optimizer_levels)}: some of {list(LEVELS)}")
         if self.tile_frame not in ("world", "prior"):
@@ -220,11 +227,34 @@ def mean_cosine(f: torch.Tensor, s: torch.Tensor, m: torch.Tensor) -> torch.Tens
 def rotate_overhead(f: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """Overhead maps [N, C, H, W] (u east, v south, square cells) rotated about their centre: the map a
     vehicle at the centre would see with its yaw larger by ``angle`` [N] rad (counter-clockwise)."""
+    return move_overhead(f, angle)
+
+
+def move_overhead(f: torch.Tensor, angle: torch.Tensor, shift_m: torch.Tensor | None = None,
+                  half_m: float = 1.0) -> torch.Tensor:
+    """Overhead maps [N, C, H, W] (u east, v south, square cells, ``half_m`` [m] from the centre to an edge) of a
+    vehicle at the centre, moved rigidly: the map it would see with its yaw larger by ``angle`` [N] rad
+    (counter-clockwise) and its position moved by ``shift_m`` [N, 2] (east, north) [m] (None: not moved). A cell
+    x (east, north) of the result reads the input at R(-angle) (x - shift); what comes from outside is zero."""
     c, s = torch.cos(angle), torch.sin(angle)
-    z = torch.zeros_like(c)
-    theta = torch.stack([torch.stack([c, -s, z], 1), torch.stack([s, c, z], 1)], 1)
+    A = torch.stack([torch.stack([c, -s], 1), torch.stack([s, c], 1)], 1)  # [N, 2, 2] on (column, row) in [-1, 1]
+    if shift_m is None:
+        off = torch.zeros_like(A[..., 0])
+    else:
+        shift = torch.stack([shift_m[:, 0], -shift_m[:, 1]], 1) / half_m  # rows run south
+        off = -(A @ shift[..., None])[..., 0]
+    theta = torch.cat([A, off[..., None]], 2)
     grid = F.affine_grid(theta, list(f.shape), align_corners=False)
     return F.grid_sample(f, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def repeat_moved(moved_from: tuple | None, P: int) -> tuple | None:
+    """``SeedModel.optimizer_view``'s ``moved_from`` with each query repeated ``P`` times (as ``repeat_interleave``)."""
+    if moved_from is None:
+        return None
+    syn0, yaw0 = moved_from
+    syn = {lv: (f.repeat_interleave(P, 0), m.repeat_interleave(P, 0)) for lv, (f, m) in syn0.items()}
+    return syn, yaw0.repeat_interleave(P, 0)
 
 
 class SeedModel(nn.Module):
@@ -317,15 +347,29 @@ class SeedModel(nn.Module):
         return out
 
     def start_translation(self, fg, fs, us, K, R_cv, t_vc, yaw0, search_m: float | None = None,
-                          sat_px: int | None = None) -> torch.Tensor:
+                          sat_px: int | None = None, syn0: dict | None = None) -> torch.Tensor:
         """Where the pose optimizer starts (``cfg.optimizer_start``): [B, 2] (east, north) [m] from the tile
         centre; zero for "prior", the read-out's peak at the prior's heading ``yaw0`` for "readout" (not
-        differentiated)."""
+        differentiated; ``syn0``: the synthesis at (yaw0, t = 0) when one is at hand, else made here)."""
         if self.cfg.optimizer_start == "prior":
             return torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device)
         with torch.no_grad():
-            scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, sat_px)[LEVELS[-1]]
+            lv = LEVELS[-1]
+            if syn0 is not None and lv in syn0:
+                scores = self._correlate(syn0[lv][0].detach(), syn0[lv][1], fs, us, lv, search_m)
+            else:
+                scores = self.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, sat_px)[lv]
             return self.readout_translation(scores)
+
+    def start_synthesis(self, fg, K, R_cv, t_vc, yaw0, sat_px: int | None = None) -> dict | None:
+        """The synthesis at (``yaw0``, t = 0) that ``cfg.optimizer_g2s_warp`` moves to each update's pose (down to
+        the read-out's level when the start read-out can use it too): level -> (features, mask); None when off."""
+        cfg = self.cfg
+        if not cfg.optimizer_g2s_warp:
+            return None
+        upto = LEVELS[-1] if cfg.optimizer_start == "readout" else min(cfg.optimizer_g2s_levels)
+        zero = torch.zeros(yaw0.shape[0], 2, dtype=yaw0.dtype, device=yaw0.device)
+        return self.synthesize(fg, K, R_cv, t_vc, yaw0, zero, upto=upto, sat_px=sat_px)
 
     def readout_translation(self, scores: torch.Tensor, level: int = LEVELS[-1]) -> torch.Tensor:
         """Scores [B, N, N] over cells of ``level`` (default the read-out's) -> their sub-pixel peak as a translation
@@ -352,25 +396,30 @@ class SeedModel(nn.Module):
             out.append([mixed.get(i, f) for i, f in enumerate(feats)])
         return tuple(out)
 
-    def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None):
+    def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None,
+                      syn0: dict | None = None):
         """The pose optimizer's updates from (yaw0 [B], ``t0`` [B, 2] [m]; None: 0, the prior), coarse to fine over
         the levels of ``cfg.optimizer_levels`` for ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] =
-        (yaw - yaw0 [deg], tx, ty [m]) after each update)."""
+        (yaw - yaw0 [deg], tx, ty [m]) after each update). ``syn0``: :meth:`start_synthesis` when at hand (made here
+        when ``cfg.optimizer_g2s_warp`` needs it)."""
         cfg = self.cfg
+        if cfg.optimizer_g2s_warp and syn0 is None:
+            syn0 = self.start_synthesis(fg, K, R_cv, t_vc, yaw0, sat_px)
+        moved = None if syn0 is None else (syn0, yaw0)
         yaw = yaw0.clone()
         t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device) if t0 is None else t0.clone()
         poses = []
         levels = [lv for lv in LEVELS if lv in cfg.optimizer_levels]  # coarse to fine
         for _ in range(cfg.iterations):
             for lv in levels:
-                f, m = self.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv, sat_px)
+                f, m = self.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv, sat_px, moved)
                 r = (f - fs[LEVELS.index(lv)]) * m
                 extra = [f] if cfg.optimizer_features else []
                 if cfg.optimizer_gradient:
-                    extra.append(self.heading_terms(fg, K, R_cv, t_vc, yaw, t, lv, sat_px, r, m))
+                    extra.append(self.heading_terms(fg, K, R_cv, t_vc, yaw, t, lv, sat_px, r, m, moved))
                 if cfg.optimizer_heading_profile:
                     fs_lv = fs[LEVELS.index(lv)]
-                    extra.append(self.heading_profile(fg, fs_lv, K, R_cv, t_vc, yaw, t, lv, sat_px, f, m))
+                    extra.append(self.heading_profile(fg, fs_lv, K, R_cv, t_vc, yaw, t, lv, sat_px, f, m, moved))
                 if cfg.optimizer_coords:
                     extra.append(self.cell_coords(lv, yaw.detach(), t.detach(), sat_px) * m)
                 d = self.optimizers[str(lv)](torch.cat([r, *extra], dim=1), m)  # (dyaw deg, dx, dy)
@@ -379,19 +428,31 @@ class SeedModel(nn.Module):
                 poses.append(torch.cat([torch.rad2deg(yaw - yaw0)[:, None], t], dim=1))
         return yaw, poses
 
-    def optimizer_view(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None = None):
+    def optimizer_view(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None = None,
+                       moved_from: tuple | None = None):
         """What the pose optimizer compares with the satellite features at pose (yaw, t) and ``level``
-        (``cfg.optimizer_input``, ``cfg.optimizer_g2s_levels``): (features [B, C, n, n], mask [B, 1, n, n])."""
-        if self.cfg.optimizer_input == "gp" and level not in self.cfg.optimizer_g2s_levels:
+        (``cfg.optimizer_input``, ``cfg.optimizer_g2s_levels``): (features [B, C, n, n], mask [B, 1, n, n]).
+        ``moved_from`` = (:meth:`start_synthesis`, its yaw0 [B]), with ``cfg.optimizer_g2s_warp``: a F_g2s level's
+        view is that synthesis moved rigidly to (yaw, t)."""
+        cfg = self.cfg
+        if cfg.optimizer_input == "gp" and level not in cfg.optimizer_g2s_levels:
             return self.project(fg, K, R_cv, t_vc, yaw, t, level, sat_px)
+        if cfg.optimizer_g2s_warp and moved_from is not None:
+            syn0, yaw0 = moved_from
+            f0, m0 = syn0[level]
+            half = 0.5 * f0.shape[-1] * cfg.sat_m_per_px * level
+            f = move_overhead(f0, yaw - yaw0, t, half)
+            m = (move_overhead(m0, yaw - yaw0, t, half) > 0.5).to(f.dtype)
+            return F.normalize(f, dim=1) * m, m
         return self.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=level, sat_px=sat_px)[level]
 
-    def heading_terms(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None, r, m) -> torch.Tensor:
+    def heading_terms(self, fg, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None, r, m,
+                      moved_from: tuple | None = None) -> torch.Tensor:
         """The per-cell Gauss-Newton terms of the heading for residual ``r`` [B, C, n, n] (see
         ``SeedConfig.optimizer_gradient``): [B, 2, n, n] = (g, h) x ``GRADIENT_SCALE``, zero where unseen."""
         d = math.radians(GRADIENT_STEP_DEG)
-        fp, mp = self.optimizer_view(fg, K, R_cv, t_vc, yaw + d, t, level, sat_px)
-        fm, mm = self.optimizer_view(fg, K, R_cv, t_vc, yaw - d, t, level, sat_px)
+        fp, mp = self.optimizer_view(fg, K, R_cv, t_vc, yaw + d, t, level, sat_px, moved_from)
+        fm, mm = self.optimizer_view(fg, K, R_cv, t_vc, yaw - d, t, level, sat_px, moved_from)
         m = m * mp * mm
         J = (fp - fm) / (2.0 * GRADIENT_STEP_DEG) * m
         g = (r * J).sum(1, keepdim=True)
@@ -399,7 +460,7 @@ class SeedModel(nn.Module):
         return torch.cat([g, h], dim=1) * GRADIENT_SCALE
 
     def heading_profile(self, fg, fs_level, K, R_cv, t_vc, yaw, t, level: int, sat_px: int | None, f,
-                        m) -> torch.Tensor:
+                        m, moved_from: tuple | None = None) -> torch.Tensor:
         """Per cell, the cosine of the optimizer's view at yaw + k x ``PROFILE_STEP_DEG`` (k = -n..n, n =
         ``cfg.optimizer_heading_profile``; ``f``, ``m`` are the view at k = 0) with the level's satellite
         features ``fs_level`` [B, C, n, n]: [B, 2n + 1, cells, cells], zero where unseen at that heading or at yaw."""
@@ -409,7 +470,7 @@ class SeedModel(nn.Module):
         rep = lambda x: x.repeat_interleave(len(ks), 0)  # noqa: E731
         d = torch.tensor([math.radians(k * PROFILE_STEP_DEG) for k in ks], dtype=yaw.dtype, device=yaw.device)
         fk, mk = self.optimizer_view([rep(x) for x in fg], rep(K), R_cv, t_vc, (yaw[:, None] + d).reshape(-1), rep(t),
-                                     level, sat_px)
+                                     level, sat_px, repeat_moved(moved_from, len(ks)))
         ck = ((fk * rep(fs_level)).sum(1, keepdim=True) * mk).reshape(B, len(ks), *fk.shape[-2:])
         c0 = (f * fs_level).sum(1, keepdim=True)
         return torch.cat([ck[:, :n], c0, ck[:, n:]], dim=1) * m
@@ -452,9 +513,10 @@ class SeedModel(nn.Module):
         fg = self.ground_net(ground)
         fs, us = self.sat_net(sat)
         S = sat.shape[-1]
-        t0 = self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, S)
+        syn0 = self.start_synthesis(fg, K, R_cv, t_vc, yaw0, S)
+        t0 = self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, S, syn0)
         fg_o, fs_o = self.optimizer_inputs(fg, fs, ground, sat)
-        yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0)
+        yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0, syn0)
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         if yaw_range_deg is not None:
@@ -476,7 +538,8 @@ class SeedModel(nn.Module):
         if probe is not None:
             out["probe"] = self.aligned_cosine(fg, fs, K, R_cv, t_vc, probe[0], probe[1], S)
         if basin is not None:
-            out["basin"] = self.basin_cosine(fg_o, fs_o, K, R_cv, t_vc, basin[0], basin[1], S, basin[2])
+            moved = None if syn0 is None else (syn0, yaw0)
+            out["basin"] = self.basin_cosine(fg_o, fs_o, K, R_cv, t_vc, basin[0], basin[1], S, basin[2], moved)
         return out
 
     def search_yaw(self, fg, fs, us, K, R_cv, t_vc, yaw, deltas_deg, level: int, search_m: float | None = None,
@@ -525,10 +588,10 @@ class SeedModel(nn.Module):
         return out
 
     def basin_cosine(self, fg, fs, K, R_cv, t_vc, yaws, t, sat_px: int | None = None,
-                     levels: tuple[int, ...] = LEVELS) -> dict:
+                     levels: tuple[int, ...] = LEVELS, moved_from: tuple | None = None) -> dict:
         """Mean cosine over the seen cells between what the pose optimizer compares at each pose (``yaws``
-        [B, P] with ``t`` [B, 2]; :meth:`optimizer_view`) and the satellite features, per level in ``levels``:
-        level -> [B, P]."""
+        [B, P] with ``t`` [B, 2]; :meth:`optimizer_view`, ``moved_from`` as there) and the satellite features, per
+        level in ``levels``: level -> [B, P]."""
         B, P = yaws.shape
 
         def rep(x):
@@ -537,7 +600,8 @@ class SeedModel(nn.Module):
         fgr, Kr, tr = [rep(f) for f in fg], rep(K), rep(t)
         out = {}
         for lv in levels:
-            f, m = self.optimizer_view(fgr, Kr, R_cv, t_vc, yaws.reshape(-1), tr, lv, sat_px)
+            f, m = self.optimizer_view(fgr, Kr, R_cv, t_vc, yaws.reshape(-1), tr, lv, sat_px,
+                                       repeat_moved(moved_from, P))
             out[lv] = mean_cosine(f, rep(fs[LEVELS.index(lv)]), m).reshape(B, P)
         return out
 

@@ -149,6 +149,79 @@ def test_an_overhead_map_rotated_about_the_vehicle_is_the_map_synthesised_at_the
     assert cos[1] > 0.98 and cos[1] - cos[-1] > 0.02
 
 
+def test_an_overhead_map_moved_rigidly_is_the_map_projected_at_the_moved_pose():
+    """move_overhead (``optimizer_g2s_warp``'s shortcut) against the geometry projection at a pose turned by 5 deg and
+    moved 3 m east, 2 m south; the move in the wrong sense (the shift negated) agrees far less."""
+    import math
+
+    import torch.nn.functional as F
+
+    import frames
+    from localizer.model import move_overhead
+    from localizer.projection import camera_matrices, overhead_grid, project_to_overhead, scale_intrinsics
+
+    torch.manual_seed(0)
+    R_cv, t_vc = camera_matrices(frames.CameraMount())
+    K = scale_intrinsics(torch.as_tensor(frames.Intrinsics.kitti_like().K, dtype=torch.float32), 256 / 1024)[None]
+    feat = F.avg_pool2d(torch.rand(1, 4, 66, 258), 3, 1)  # ground features, 64 x 256
+    grid = overhead_grid(128, 128, 0.4)
+    yaw0, d, shift = torch.tensor([0.4]), torch.tensor([math.radians(5)]), torch.tensor([[3.0, -2.0]])
+    base, _ = project_to_overhead(feat, K, R_cv, t_vc, yaw0, torch.zeros(1, 2), grid)
+    want, seen = project_to_overhead(feat, K, R_cv, t_vc, yaw0 + d, shift, grid)
+    cos, rms = {}, {}
+    for sign in (1, -1):
+        got = move_overhead(base, d, sign * shift, half_m=0.5 * 128 * 0.4)
+        m = (seen > 0) & (got.abs().sum(1, keepdim=True) > 0)
+        x, y = (got * m).flatten(), (want * m).flatten()
+        cos[sign] = float(F.cosine_similarity(x - x.mean(), y - y.mean(), dim=0))
+        rms[sign] = float(((x - y) ** 2).sum() / m.sum())
+    assert cos[1] > 0.98 and cos[1] - cos[-1] > 0.02 and rms[1] < 0.5 * rms[-1], (cos, rms)
+    same = move_overhead(base, torch.zeros(1), torch.zeros(1, 2), half_m=25.6)
+    assert torch.allclose(same, base, atol=1e-5)
+
+
+def test_the_warped_optimizer_view_moves_the_start_synthesis_and_synthesises_once(monkeypatch):
+    """``optimizer_g2s_warp``: the 1/2 optimizer's view is the synthesis at (yaw0, t = 0) moved to its pose (at the
+    start pose, that synthesis itself); a forward synthesises twice (the start and the read-out) however many updates
+    the 1/2 level makes, against once more per update without it; the same weights load; without g2s levels it is
+    refused."""
+    import dataclasses
+
+    from errors import CvloopError
+    from localizer.model import SeedModel
+
+    exact, K, R_cv, t_vc = _tiny_gp_model(optimizer_g2s_levels=(2,), optimizer_start="readout", iterations=2)
+    warped, _, _, _ = _tiny_gp_model(optimizer_g2s_levels=(2,), optimizer_start="readout", iterations=2,
+                                     optimizer_g2s_warp=True)
+    warped.load_state_dict(exact.state_dict(), strict=True)
+    ground, sat = torch.rand(1, 3, 32, 128), torch.rand(1, 3, 128, 128)
+    yaw0 = torch.tensor([0.4])
+    with torch.no_grad():
+        fg = warped.ground_net(ground)
+        syn0 = warped.start_synthesis(fg, K, R_cv, t_vc, yaw0, 128)
+        assert set(syn0) == {8, 4, 2}
+        f, m = warped.optimizer_view(fg, K, R_cv, t_vc, yaw0, torch.zeros(1, 2), 2, 128, (syn0, yaw0))
+        assert torch.allclose(f, syn0[2][0], atol=1e-5) and torch.equal(m, syn0[2][1])
+        t = torch.tensor([[2.0, 1.0]])
+        f, m = warped.optimizer_view(fg, K, R_cv, t_vc, yaw0 + 0.05, t, 2, 128, (syn0, yaw0))
+        f_exact, m_exact = exact.optimizer_view(fg, K, R_cv, t_vc, yaw0 + 0.05, t, 2, 128)
+        assert not torch.allclose(f, f_exact) and 0.5 < float(m.mean() / m_exact.mean()) < 1.5
+        calls = {}
+        real = SeedModel.synthesize
+
+        def counted(self, *a, **k):
+            calls[self] = calls.get(self, 0) + 1
+            return real(self, *a, **k)
+
+        monkeypatch.setattr(SeedModel, "synthesize", counted)
+        for model in (warped, exact):
+            out = model(ground, sat, K, R_cv, t_vc, yaw0)
+            assert len(out["poses"]) == 6 and torch.isfinite(out["t"]).all()
+    assert calls[warped] == 2 and calls[exact] == 2 + 2, calls
+    with pytest.raises(CvloopError, match="optimizer_g2s_warp"):
+        dataclasses.replace(warped.cfg, optimizer_g2s_levels=())
+
+
 def test_the_optimizers_cell_coordinates_are_in_the_estimates_frame():
     """optimizer_coords: a cell ahead of the vehicle is forward, one to its left is left, at any heading."""
     import dataclasses
