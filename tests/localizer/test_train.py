@@ -728,6 +728,32 @@ def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(n
     assert not (CHECKPOINT_DIR / f"{name}.pt").exists()
 
 
+def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights():
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-6000-g2s2w.pt is its config's last step: seed-prior-readout
+    with the fields named here, its fresh 1/2 pose optimizer trained alone on the 6000-step candidate (every other
+    weight that checkpoint's, bit for bit), served with the heading kept within the stated range; not the default."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+
+    name, base = "seed-prior-readout-basin-coarse-6000-g2s2w", "seed-prior-readout-basin-coarse-6000"
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
+    ro = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior-readout.toml"))
+    assert cfg.model == dataclasses.replace(ro.model, optimizer_g2s_levels=(2,), optimizer_g2s_warp=True)
+    assert cfg.train == dataclasses.replace(
+        ro.train, steps=500, seed=8, val_every=125, triplet_levels=(2,), init_fresh=("optimizers.2.",),
+        train_only=("optimizers.2.",), init_from=str((CHECKPOINT_DIR / f"{base}.pt").resolve()))
+    ckpt, start = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt"), load_checkpoint(CHECKPOINT_DIR / f"{base}.pt")
+    assert "optim" not in ckpt and ckpt["step"] == cfg.train.steps
+    assert ckpt["config"]["train"]["init_from"] == f"localizer/checkpoints/{base}.pt"
+    moved = {k for k, v in ckpt["model"].items() if not torch.equal(v, start["model"][k])}
+    assert moved and all(k.startswith("optimizers.2.") for k in moved)
+    served = model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg
+    assert served == dataclasses.replace(cfg.model, heading_within_prior=True)
+    assert f"{name}.pt" not in SHIPPED.values()
+
+
 def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_first_rows():
     """localizer/configs/seed-prior-readout-img.toml (``image_weight`` 0.5), from the base checkpoint (no image
     channels): each learned feature head keeps the base's first rows, the pose optimizers start fresh, all else is
