@@ -111,13 +111,14 @@ FIX_SERIES = ("fix_longitudinal_m", "fix_lateral_m", "fix_heading_deg")
 
 def _series(path: Path, rows) -> None:
     """Per-step errors as CSV (signed; metres, degrees), plus the fix outcome, the single fix's own
-    errors (on the steps that had a fix) and the lane offset."""
-    lines = [",".join(SERIES + ("fix_applied",) + FIX_SERIES + ("lane_offset_m",))]
+    errors (on the steps that had a fix), the lane offset and whether the fix's truth lay near a turn (1 / 0)."""
+    lines = [",".join(SERIES + ("fix_applied",) + FIX_SERIES + ("lane_offset_m", "fix_near_turn"))]
     for r in rows:
         fix = "" if r.fix_applied is None else str(int(r.fix_applied))
         fe = ",".join(f"{e:.4f}" for e in r.fix_error) if r.fix_error is not None else ",,"
         lane = f"{r.control['lane_offset_m']:.4f}" if r.control else ""
-        lines.append(",".join(f"{v:.4f}" for v in _series_values(r)) + f",{fix},{fe},{lane}")
+        near = "" if r.fix_error is None or r.fix_near_turn is None else str(int(bool(r.fix_near_turn)))
+        lines.append(",".join(f"{v:.4f}" for v in _series_values(r)) + f",{fix},{fe},{lane},{near}")
     tmp = path.with_name(path.name + ".tmp")  # renamed into place: a kill mid-write leaves the last whole file
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(path)

@@ -81,6 +81,18 @@ def test_the_single_fixes_are_split_by_whether_their_truth_lay_near_a_turn(tmp_p
         assert part["lateral_m"]["median"] == pytest.approx(2.0, abs=1e-3)
     report = (tmp_path / "report.md").read_text()
     assert f"single fixes near turns ({sum(near)})" in report and "single fixes elsewhere" in report
+    # series.csv marks each fix alike, and benchmarks.fixes pools them by that mark.
+    import csv
+
+    from benchmarks.fixes import pooled
+
+    with (tmp_path / "series.csv").open() as fh:
+        marks = [r["fix_near_turn"] for r in csv.DictReader(fh) if r["fix_lateral_m"]]
+    assert marks == ["1" if x else "0" for x in near]
+    rows = {r["part"]: r for r in pooled([tmp_path])}
+    assert (rows["near turns"]["fixes"], rows["elsewhere"]["fixes"]) == (sum(near), len(near) - sum(near))
+    assert rows["near turns"]["lateral_over_1_pct"] == 100.0 and rows["near turns"]["heading_over_0.5_pct"] == 0.0
+    assert rows["elsewhere"]["lateral_p95_m"] == pytest.approx(2.0, abs=1e-3)
 
 
 @pytest.fixture(scope="module")
