@@ -433,7 +433,7 @@ class SeedModel(nn.Module):
         """What the pose optimizer compares with the satellite features at pose (yaw, t) and ``level``
         (``cfg.optimizer_input``, ``cfg.optimizer_g2s_levels``): (features [B, C, n, n], mask [B, 1, n, n]).
         ``moved_from`` = (:meth:`start_synthesis`, its yaw0 [B]), with ``cfg.optimizer_g2s_warp``: a F_g2s level's
-        view is that synthesis moved rigidly to (yaw, t)."""
+        view is that synthesis moved rigidly to (yaw, t); without it, the synthesis at (yaw, t) itself."""
         cfg = self.cfg
         if cfg.optimizer_input == "gp" and level not in cfg.optimizer_g2s_levels:
             return self.project(fg, K, R_cv, t_vc, yaw, t, level, sat_px)
