@@ -56,12 +56,12 @@ def pooled(folders) -> list[dict]:
             count[loc] = count.get(loc, 0) + 1
             for part, e in parts.items():
                 acc.setdefault(loc, {}).setdefault(part, []).append(e)
+        pct = lambda x: float(100.0 * np.mean(x))  # noqa: E731
         for loc in sorted(acc):
             for part in PARTS.values():
-                e = np.concatenate(acc[loc].get(part, [np.zeros((0, 3))]))
+                e = np.concatenate(acc[loc][part])  # every episode gives both parts, perhaps empty
                 if not len(e):
                     continue
-                pct = lambda x: float(100.0 * np.mean(x))  # noqa: E731
                 rows.append({"folder": str(folder), "localizer": loc, "part": part, "fixes": len(e),
                              "episodes": count[loc],
                              "lateral_over_0.5_pct": pct(e[:, 0] > 0.5), "lateral_over_1_pct": pct(e[:, 0] > 1.0),
