@@ -1,9 +1,9 @@
 """Training health of a seed checkpoint: do its features and its pose optimizer point at the truth?
 
-``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--split NAME] [--out FILE.json]``; in place of a
-checkpoint, a training config (``cpu``, ``paper`` or a TOML file) with optional ``--set FIELD=VALUE`` changes to its
-model (e.g. ``ground_hw=128,512``): a random-weight model of that configuration, whose data-only rows (the image
-channels', which no weight enters) measure what inputs of that size hold.
+``python -m localizer.diagnose CHECKPOINT [--n 48] [--seed 4242] [--split NAME] [--shifts] [--out FILE.json]``; in
+place of a checkpoint, a training config (``cpu``, ``paper`` or a TOML file) with optional ``--set FIELD=VALUE``
+changes to its model (e.g. ``ground_hw=128,512``): a random-weight model of that configuration, whose data-only
+rows (the image channels', which no weight enters) measure what inputs of that size hold.
 
 On pairs drawn like training pairs (the train split's worlds and capture times, another seed; or, with
 ``--split``, ``--n`` queries of a stored split, as training's validation renders them), per
@@ -23,6 +23,10 @@ that the pixels hold.
 ``*view_yaw_uphill``: of the same two landscapes, per distance o from the true heading (2 .. 10 deg), the share of
 (pair, +-o) where one 2 deg step towards the truth raises the match: whether a local reading of the view leads to
 the truth from there (0.5: no slope); a view may peak at the truth and give no slope from a few degrees off.
+``view_heading_at_shift`` (with ``--shifts``): per level, the share of pairs whose best heading over -8 .. +8 deg
+in 1 deg steps of that view (the learned one) lies within 1 deg of the truth, with the translation at the truth
+moved by d m along the road (``along``; d = 0: at the truth) or across it (``across``), each pair's side drawn at
+random: which translation error the heading the view shows survives.
 ``heading_*_after_update``: the share of headings within 1 deg (and the median error) after each of the pose
 optimizer's updates (coarse to fine, ``SeedConfig.iterations`` rounds); ``heading_within_1deg_without_level``: the
 final share with one level's optimizer making no update: which levels move the heading;
@@ -59,6 +63,8 @@ from localizer.model import LEVELS, SeedModel, mean_cosine
 from localizer.projection import camera_matrices, project_cells, sample_cells, scale_intrinsics
 
 OFFSETS = np.arange(-10.0, 10.5, 2.0)
+SHIFT_HEADINGS = np.arange(-8.0, 8.5, 1.0)
+SHIFTS_M = {"along": (0.0, 2.0, 8.0), "across": (0.5, 1.0, 2.0)}
 BASIN_RANGES_DEG = (2.0, 5.0, 10.0)
 GN_STEPS = 8
 GN_MAX_STEP_DEG = 3.0  # each Gauss-Newton step bounded, as a trust region
@@ -127,6 +133,29 @@ def landscape_peaks(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc) 
                 f, m = model.synthesize(fg, K, R_cv, t_vc, yaw, t, upto=lv, sat_px=sat.shape[-1])[lv]
                 cos.append(mean_cosine(f, s, m))
             out[(lv, kind)] = OFFSETS[torch.stack(cos, 1).argmax(1).numpy()]
+    return out
+
+
+def heading_at_shifts(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_vc, rng) -> dict:
+    """{(level, "along" | "across", d): [B] |best heading - truth| [deg]} of the pose optimizer's view over
+    ``SHIFT_HEADINGS`` with the translation at the truth moved by d m (``SHIFTS_M``; see the module doc)."""
+    fg = model.ground_net(ground)
+    fs, _ = model.sat_net(sat)
+    S = sat.shape[-1]
+    yaw_true = yaw0 + torch.deg2rad(target[:, 0])
+    c, s = torch.cos(yaw_true), torch.sin(yaw_true)
+    axes = {"along": torch.stack([c, s], 1), "across": torch.stack([-s, c], 1)}  # forward, left (east, north)
+    out = {}
+    for kind, shifts in SHIFTS_M.items():
+        for d in shifts:
+            side = torch.as_tensor(rng.choice([-1.0, 1.0], len(yaw0)), dtype=target.dtype)[:, None]
+            t = target[:, 1:] + d * side * axes[kind]
+            for lv in LEVELS:
+                cos = []
+                for o in SHIFT_HEADINGS:
+                    f, m = model.optimizer_view(fg, K, R_cv, t_vc, yaw_true + float(np.deg2rad(o)), t, lv, S)
+                    cos.append(mean_cosine(f, fs[LEVELS.index(lv)], m))
+                out[(lv, kind, d)] = np.abs(SHIFT_HEADINGS[torch.stack(cos, 1).argmax(1).numpy()])
     return out
 
 
@@ -199,14 +228,17 @@ def image_gauss_newton(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_v
 
 
 @torch.inference_mode()
-def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
-    """``batches``: iterable of (ground, sat, K, yaw0, target) as :class:`localizer.data.Batch` holds them."""
+def diagnose(model: SeedModel, batches, seed: int = 0, shifts: bool = False) -> dict:
+    """``batches``: iterable of (ground, sat, K, yaw0, target) as :class:`localizer.data.Batch` holds them;
+    ``shifts``: also ``view_heading_at_shift`` (three times the views of the rest)."""
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     peaks: dict = {}
     basin: dict = {}
     readout: dict = {}
+    shifted: dict = {}
     pred, tgt, without, from_truth = [], [], {}, []
     rng = np.random.default_rng(seed)
+    side_rng = np.random.default_rng(seed + 1)  # the shifts' sides, apart from the priors ``rng`` draws
     for ground, sat, K, yaw0, target in batches:
         for k, v in landscape_peaks(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
             peaks.setdefault(k, []).append(v)
@@ -214,6 +246,9 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
             basin.setdefault(k, []).append(v)
         for k, v in readout_at_true_heading(model, ground, sat, K, yaw0, target, R_cv, t_vc).items():
             readout.setdefault(k, []).append(v)
+        if shifts:
+            for k, v in heading_at_shifts(model, ground, sat, K, yaw0, target, R_cv, t_vc, side_rng).items():
+                shifted.setdefault(k, []).append(v)
         pred.append(torch.stack(model(ground, sat, K, R_cv, t_vc, yaw0)["poses"], 1))
         for lv in LEVELS:
             without.setdefault(lv, []).append(poses_without_level(model, lv, ground, sat, K, yaw0, R_cv, t_vc)[-1])
@@ -237,6 +272,10 @@ def diagnose(model: SeedModel, batches, seed: int = 0) -> dict:
             row[f"{view}yaw_peak_at_truth"] = {name: share_at_truth((lv, view + name)) for name in starts}
             row[f"{view}yaw_uphill"] = {name: uphill(np.concatenate(peaks[(lv, "curve_" + view + name)]))
                                         for name in starts}
+        if shifts:
+            row["view_heading_at_shift"] = {
+                kind: {f"{d:g}": float(np.mean(np.concatenate(shifted[(lv, kind, d)]) <= 1.0)) for d in ds}
+                for kind, ds in SHIFTS_M.items()}
         levels[str(lv)] = row
     at_truth = {}
     for name, v in readout.items():
@@ -315,6 +354,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=4242)
     ap.add_argument("--split", help="the pairs of this stored split (e.g. val: worlds training never saw), spread "
                                     "over its worlds, instead of training-like ones")
+    ap.add_argument("--shifts", action="store_true",
+                    help="also the view's heading with the translation moved along / across the road "
+                         "(view_heading_at_shift; three times as long)")
     ap.add_argument("--out", help="also write the result as JSON here")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
@@ -330,7 +372,7 @@ def main(argv=None) -> int:
         # The first four training worlds (test1's list), those the shipped checkpoints were trained on.
         gen = PairGenerator(model.cfg, list(SPLIT_WORLDS["test1"]), seed=args.seed, run=8)
         batches = [gen.batch(8) for _ in range(max(1, args.n // 8))]
-    res = diagnose(model, [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in batches], args.seed)
+    res = diagnose(model, [(b.ground, b.sat, b.K, b.yaw0, b.target) for b in batches], args.seed, args.shifts)
     text = json.dumps(res, indent=2)
     print(text)
     if args.out:

@@ -63,7 +63,7 @@ def _batch(flat_pair, cfg):
 def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     torch.manual_seed(0)
     b = _batch(flat_pair, CPU)
-    good = diagnose(_matched(), [b], seed=3)
+    good = diagnose(_matched(), [b], seed=3, shifts=True)
     assert good["n"] == 2
     # Raw colour at 1.6 / 0.8 m cells pins the east offset, and at 0.8 m the heading too (3.2 m cells
     # and 1.6 m headings are too coarse for raw colour: learned features exist for that).
@@ -74,6 +74,11 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     view = good["levels"]["2"]["view_yaw_peak_at_truth"]
     assert set(view) == {"truth", "prior", "readout"} and view["truth"] == 1.0
     assert all(0.0 <= v <= 1.0 for v in view.values())
+    # The same view at the truth's translation and moved along / across the road: shares for each distance.
+    shifted = good["levels"]["2"]["view_heading_at_shift"]
+    assert set(shifted) == {"along", "across"} and set(shifted["along"]) == {"0", "2", "8"}
+    assert shifted["along"]["0"] == 1.0 and set(shifted["across"]) == {"0.5", "1", "2"}
+    assert all(0.0 <= v <= 1.0 for r in shifted.values() for v in r.values())
     # The fixed image features find the heading at the fine level whatever the model (they are not learned).
     assert good["levels"]["2"]["image_view_yaw_peak_at_truth"]["truth"] == 1.0
     # Their landscape at the truth rises towards it from 2 deg off; the slopes' distances are 2 .. 10 deg.
@@ -94,6 +99,7 @@ def test_matching_features_peak_at_the_truth_and_random_ones_do_not(flat_pair):
     assert all(at[k]["lateral_within_1m"] == 1.0 for k in at), at
     assert all(0.0 <= at[k]["longitudinal_within_1m"] <= 1.0 and at[k]["longitudinal_median_m"] >= 0.0 for k in at)
     random = diagnose(SeedModel(CPU).eval(), [b])
+    assert "view_heading_at_shift" not in random["levels"]["2"]  # only when asked
     assert sum(random["levels"][lv]["east_peak_at_truth"] for lv in ("8", "4", "2")) < 3.0
     assert random["levels"]["2"]["image_view_yaw_peak_at_truth"]["truth"] == 1.0
 
