@@ -187,7 +187,9 @@ def _profile_queries(config: str, threads: int, n: int, inputs: dict) -> dict:
             t1 = time.perf_counter()
             syn0 = model.start_synthesis(fg, K, R_cv, t_vc, yaw0, S)
             t_start = model.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, None, S, syn0)
-            yaw, _ = model.optimize_pose(*model.optimizer_inputs(fg, fs, g, s), K, R_cv, t_vc, yaw0, S, t_start, syn0)
+            restart = model.round_restart(fg, fs, us, K, R_cv, t_vc, None, S)
+            yaw, _ = model.optimize_pose(*model.optimizer_inputs(fg, fs, g, s), K, R_cv, t_vc, yaw0, S, t_start, syn0,
+                                         restart)
             t2 = time.perf_counter()
             scores = model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw, None, S, (LEVELS[-1],))[LEVELS[-1]]
             model.readout_translation(scores)
@@ -205,8 +207,8 @@ def model_query_profile(config: str, threads: int, n: int = 3, world: str = MODE
     file) with random weights: one real query of ``world`` at that configuration's input sizes, made here and
     localised in a fresh process (so that its peak memory is the model's and torch's alone), batch 1, on
     ``threads`` threads. The parts: both backbones, the pose optimizer's updates (and its start, a read-out at
-    the prior's heading with ``optimizer_start = "readout"``), the translation read-out
-    (synthesis at the final yaw, the correlation and its peak)."""
+    the prior's heading with ``optimizer_start = "readout"``, and each later round's with ``round_readout``), the
+    translation read-out (synthesis at the final yaw, the correlation and its peak)."""
     import multiprocessing as mp
 
     import frames

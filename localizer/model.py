@@ -100,6 +100,12 @@ class SeedConfig:
     # (docs/findings.md, "The pose optimizer started at the read-out"). The start is not
     # differentiated; the read-out at the optimizer's heading follows as before.
     optimizer_start: str = "prior"
+    # With ``optimizer_start = "readout"``: each round after the first starts, too, at the read-out's translation, now
+    # at the heading the previous round reached, in place of the translation the previous round's updates left (the
+    # read-out is the better estimate across the road, and the heading the optimizer's view shows is lost within 1 m
+    # across). Not differentiated. Served on weights trained without it, it costs heading (docs/findings.md, "Where
+    # the heading is lost: across the road, not along it").
+    round_readout: bool = False
     # Weight beta of three fixed image channels beside the learned features at every level, in both
     # branches (``localizer.backbone.VGGUNet``); 0 = the paper's features only.
     image_weight: float = 0.0
@@ -173,6 +179,9 @@ class SeedConfig:
             raise CvloopError(f"tile_frame {self.tile_frame!r}: 'world' or 'prior'")
         if self.optimizer_start not in ("prior", "readout"):
             raise CvloopError(f"optimizer_start {self.optimizer_start!r}: 'prior' or 'readout'")
+        if self.round_readout and self.optimizer_start != "readout":
+            raise CvloopError("round_readout: each round restarts at the read-out, which needs optimizer_start = "
+                              "'readout'")
         if self.optimizer_input not in ("g2s", "gp"):
             raise CvloopError(f"optimizer_input {self.optimizer_input!r}: 'g2s' or 'gp'")
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
@@ -371,6 +380,13 @@ class SeedModel(nn.Module):
         zero = torch.zeros(yaw0.shape[0], 2, dtype=yaw0.dtype, device=yaw0.device)
         return self.synthesize(fg, K, R_cv, t_vc, yaw0, zero, upto=upto, sat_px=sat_px)
 
+    def round_restart(self, fg, fs, us, K, R_cv, t_vc, search_m: float | None = None, sat_px: int | None = None):
+        """:meth:`optimize_pose`'s ``restart`` under ``cfg.round_readout``: yaw [B] -> the read-out's translation
+        at that heading [B, 2] (:meth:`start_translation`); None when off."""
+        if not self.cfg.round_readout:
+            return None
+        return lambda yaw: self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw, search_m, sat_px)
+
     def readout_translation(self, scores: torch.Tensor, level: int = LEVELS[-1]) -> torch.Tensor:
         """Scores [B, N, N] over cells of ``level`` (default the read-out's) -> their sub-pixel peak as a translation
         [B, 2] (east, north) [m]."""
@@ -397,11 +413,12 @@ class SeedModel(nn.Module):
         return tuple(out)
 
     def optimize_pose(self, fg, fs, K, R_cv, t_vc, yaw0, sat_px: int, t0: torch.Tensor | None = None,
-                      syn0: dict | None = None):
+                      syn0: dict | None = None, restart=None):
         """The pose optimizer's updates from (yaw0 [B], ``t0`` [B, 2] [m]; None: 0, the prior), coarse to fine over
         the levels of ``cfg.optimizer_levels`` for ``cfg.iterations`` rounds: (final yaw [B], poses: one [B, 3] =
         (yaw - yaw0 [deg], tx, ty [m]) after each update). ``syn0``: :meth:`start_synthesis` when at hand (made here
-        when ``cfg.optimizer_g2s_warp`` needs it)."""
+        when ``cfg.optimizer_g2s_warp`` needs it). ``restart`` (yaw [B] -> t [B, 2], ``cfg.round_readout``): where
+        each round after the first starts, given the heading the previous one reached."""
         cfg = self.cfg
         if cfg.optimizer_g2s_warp and syn0 is None:
             syn0 = self.start_synthesis(fg, K, R_cv, t_vc, yaw0, sat_px)
@@ -410,7 +427,9 @@ class SeedModel(nn.Module):
         t = torch.zeros(yaw0.shape[0], 2, dtype=fs[0].dtype, device=fs[0].device) if t0 is None else t0.clone()
         poses = []
         levels = [lv for lv in LEVELS if lv in cfg.optimizer_levels]  # coarse to fine
-        for _ in range(cfg.iterations):
+        for rnd in range(cfg.iterations):
+            if rnd and restart is not None:
+                t = restart(yaw.detach())
             for lv in levels:
                 f, m = self.optimizer_view(fg, K, R_cv, t_vc, yaw, t, lv, sat_px, moved)
                 r = (f - fs[LEVELS.index(lv)]) * m
@@ -516,7 +535,8 @@ class SeedModel(nn.Module):
         syn0 = self.start_synthesis(fg, K, R_cv, t_vc, yaw0, S)
         t0 = self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, S, syn0)
         fg_o, fs_o = self.optimizer_inputs(fg, fs, ground, sat)
-        yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0, syn0)
+        restart = self.round_restart(fg, fs, us, K, R_cv, t_vc, search_m, S)
+        yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0, syn0, restart)
         if yaw_search is not None:
             yaw = self.search_yaw(fg, fs, us, K, R_cv, t_vc, yaw, yaw_search[0], yaw_search[1], search_m, S)
         if yaw_range_deg is not None:

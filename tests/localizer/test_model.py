@@ -344,6 +344,48 @@ def test_the_optimizer_starts_at_the_read_outs_translation_when_told():
         dataclasses.replace(model.cfg, optimizer_start="truth")
 
 
+def test_each_round_restarts_at_the_read_out_at_the_heading_the_last_one_reached_when_told(monkeypatch):
+    """round_readout: the second round's first update starts from the read-out's translation at the heading the
+    first round ended at (not from where the first round's updates left the translation); the first round is the
+    same with or without it; the same weights load; without the read-out start it is refused."""
+    import dataclasses
+
+    from errors import CvloopError
+    from localizer.model import SeedModel
+
+    plain, K, R_cv, t_vc = _tiny_gp_model(optimizer_start="readout", optimizer_levels=(8,), iterations=2,
+                                          optimizer_coords=True)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in plain.optimizers.parameters():  # an untrained optimizer's updates are zero
+            p.add_(0.05 * torch.randn_like(p))
+    again = SeedModel(dataclasses.replace(plain.cfg, round_readout=True)).eval()
+    again.load_state_dict(plain.state_dict(), strict=True)
+    ground, sat, yaw0 = torch.rand(2, 3, 32, 128), torch.rand(2, 3, 128, 128), torch.tensor([0.3, -1.1])
+    K = K.repeat(2, 1, 1)
+    seen = []  # the translation each 1/8 update starts from
+    real = SeedModel.cell_coords
+
+    def recorded(self, level, yaw, t, sat_px=None):
+        seen.append(t.clone())
+        return real(self, level, yaw, t, sat_px)
+
+    monkeypatch.setattr(SeedModel, "cell_coords", recorded)
+    with torch.no_grad():
+        a = plain(ground, sat, K, R_cv, t_vc, yaw0)["poses"]
+        b = again(ground, sat, K, R_cv, t_vc, yaw0)["poses"]
+        fg, (fs, us) = again.ground_net(ground), again.sat_net(sat)
+        yaw1 = yaw0 + torch.deg2rad(b[0][:, 0])
+        peak = again.readout_translation(again.level_scores(fg, fs, us, K, R_cv, t_vc, yaw1)[2])
+    assert len(seen) == 4 and len(a) == len(b) == 2
+    assert torch.allclose(a[0], b[0], atol=1e-6)  # the first round alike
+    assert torch.allclose(seen[1], a[0][:, 1:], atol=1e-6)  # without: from the first round's translation
+    assert torch.allclose(seen[3], peak, atol=1e-5)  # with: from the read-out at the first round's heading
+    assert float((peak - b[0][:, 1:]).abs().max()) > 1e-3
+    with pytest.raises(CvloopError, match="round_readout"):
+        dataclasses.replace(again.cfg, optimizer_start="prior")
+
+
 def test_serving_with_fewer_optimizer_levels_skips_those_updates_and_keeps_the_others():
     """optimizer_levels (8, 2): the updates of the 1/4 optimizer are not made (two a round fewer poses), and the
     remaining ones are what the full model gives with that optimizer's output zeroed
