@@ -709,6 +709,11 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
      {"steps": 500, "seed": 8, "val_every": 125, "triplet_levels": (2,),
       "init_from": "seed-prior-readout-basin-coarse-6000.pt", "init_fresh": ("optimizers.2.",),
       "train_only": ("optimizers.2.",)}),
+    ("seed-prior-readout-basin-coarse-6000-g2s2w-rr",
+     {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True, "round_readout": True},
+     {"steps": 500, "seed": 9, "val_every": 125, "triplet_levels": (2,),
+      "init_from": "seed-prior-readout-basin-coarse-6000-g2s2w.pt", "init_fresh": (), "train_only": ("optimizers.",)}),
+    ("seed-prior-readout-basin-coarse-12000", {}, {**COARSE_BASIN, "steps": 12000, "val_every": 250}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
