@@ -230,7 +230,7 @@ def image_gauss_newton(model: SeedModel, ground, sat, K, yaw0, target, R_cv, t_v
 @torch.inference_mode()
 def diagnose(model: SeedModel, batches, seed: int = 0, shifts: bool = False) -> dict:
     """``batches``: iterable of (ground, sat, K, yaw0, target) as :class:`localizer.data.Batch` holds them;
-    ``shifts``: also ``view_heading_at_shift`` (three times the views of the rest)."""
+    ``shifts``: also ``view_heading_at_shift`` (306 more views a batch, about three times the landscapes')."""
     R_cv, t_vc = camera_matrices(frames.CameraMount())
     peaks: dict = {}
     basin: dict = {}
@@ -356,7 +356,7 @@ def main(argv=None) -> int:
                                     "over its worlds, instead of training-like ones")
     ap.add_argument("--shifts", action="store_true",
                     help="also the view's heading with the translation moved along / across the road "
-                         "(view_heading_at_shift; three times as long)")
+                         "(view_heading_at_shift; about three times the landscapes' views)")
     ap.add_argument("--out", help="also write the result as JSON here")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
