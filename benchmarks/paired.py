@@ -21,6 +21,7 @@ from pathlib import Path
 
 from benchmarks.eval import LOG_COLUMNS, QUERY_LOG
 from errors import CvloopError
+from localizer.query_splits import load_split
 
 COLUMNS = {"lateral_m": "lateral", "longitudinal_m": "longitudinal", "heading_deg": "heading"}
 LIMITS = (1.0, 3.0)
@@ -59,14 +60,27 @@ def sign_test_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
+def selection(request: dict) -> dict:
+    """The fields of an eval request that pick its queries. ``n`` at or above the size of a stored split (no
+    ``world``) is that whole split, as without ``--n`` (``benchmarks.eval.spread``), and reads as None."""
+    sel = {k: request.get(k) for k in ("split", "n", "world", "query_seed", "truth_lateral_m")}
+    if sel["n"] is not None and sel["world"] is None:
+        try:
+            size = len(load_split(sel["split"])["queries"])
+        except CvloopError:  # a split file not on this machine: n as written
+            size = None
+        if size is not None and sel["n"] >= size:
+            sel["n"] = None
+    return sel
+
+
 def paired(a: str | Path, b: str | Path) -> dict:
     """The comparison of the module doc: {"n": common queries, "split": ..., "rows": [{"column", "limit", "a", "b",
     "only_a", "only_b", "p"}]} (``a`` / ``b``: shares within the limit [%])."""
     (ra, ea), (rb, eb) = read_errors(a), read_errors(b)
-    keep = ("split", "n", "world", "query_seed", "truth_lateral_m")
-    if any(ra.get(k) != rb.get(k) for k in keep):
-        raise CvloopError(f"{a} and {b} evaluated other queries: "
-                          f"{ {k: ra.get(k) for k in keep} } against { {k: rb.get(k) for k in keep} }")
+    sa, sb = selection(ra), selection(rb)
+    if sa != sb:
+        raise CvloopError(f"{a} and {b} evaluated other queries: {sa} against {sb}")
     keys = sorted(set(ea) & set(eb))
     if not keys:
         raise CvloopError(f"{a} and {b} hold no query in common")

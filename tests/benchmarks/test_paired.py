@@ -47,6 +47,10 @@ def test_other_queries_or_no_log_are_clear_errors(tmp_path, capsys):
     other = _log(tmp_path / "o.csv", [(0.5, 0.5, 0.5)], {**REQUEST, "split": "test2"})
     with pytest.raises(CvloopError, match="other queries"):
         paired(a, other)
+    with pytest.raises(CvloopError, match="other queries"):  # a subsample is not the whole split
+        paired(a, _log(tmp_path / "s.csv", [(0.5, 0.5, 0.5)], {**REQUEST, "n": 299}))
+    whole = _log(tmp_path / "w.csv", [(0.5, 0.5, 0.5)], {**REQUEST, "n": 300})  # val holds 300: --n 300 is all
+    assert paired(a, whole)["n"] == 1
     (tmp_path / "empty").mkdir()
     assert main([str(a), str(tmp_path / "empty")]) == 2
     assert "no query log" in capsys.readouterr().err
