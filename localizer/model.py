@@ -510,6 +510,7 @@ class SeedModel(nn.Module):
         yaw_search: tuple | None = None,
         basin: tuple | None = None,
         yaw_range_deg: float | None = None,
+        start_pull: tuple | None = None,
     ):
         """Returns dict: ``poses`` (list of [B, 3] = (yaw - yaw0 [deg], tx, ty [m]) after each update),
         ``yaw`` [B] final yaw, ``scores`` [B, N, N] correlation over the search window, ``t`` [B, 2]
@@ -524,7 +525,9 @@ class SeedModel(nn.Module):
         synthesised at each (yaw, t) with the satellite features (see ``aligned_cosine``); ``basin`` (training
         only, ``TrainConfig.heading_basin``): (yaws [B, P], t [B, 2], levels); adds ``basin`` (level -> [B, P] for
         those levels), the same of what the pose optimizer compares (see ``basin_cosine``). ``yaw_search``
-        (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`.
+        (deltas [deg], level): after the optimizer, the heading is re-picked by :meth:`search_yaw`. ``start_pull``
+        (training only, ``TrainConfig.start_toward_truth``): (shares [B], t [B, 2] the true translation [m]); the
+        pose optimizer starts that share of the way from :meth:`start_translation` to ``t``.
         ``yaw_range_deg`` (serving: half the query's stated heading range): the final heading is kept within
         ``yaw0`` +- that before the translation read-out, since the query says the truth lies there; a fix told
         its heading to +-1 deg then correlates within 1 deg of it, wherever the optimizer's updates went; at or
@@ -534,6 +537,8 @@ class SeedModel(nn.Module):
         S = sat.shape[-1]
         syn0 = self.start_synthesis(fg, K, R_cv, t_vc, yaw0, S)
         t0 = self.start_translation(fg, fs, us, K, R_cv, t_vc, yaw0, search_m, S, syn0)
+        if start_pull is not None:
+            t0 = t0 + start_pull[0][:, None] * (start_pull[1] - t0)
         fg_o, fs_o = self.optimizer_inputs(fg, fs, ground, sat)
         restart = self.round_restart(fg, fs, us, K, R_cv, t_vc, search_m, S)
         yaw, poses = self.optimize_pose(fg_o, fs_o, K, R_cv, t_vc, yaw0, S, t0, syn0, restart)

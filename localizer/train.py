@@ -97,6 +97,11 @@ class TrainConfig:
     # The levels the basin term is taken at (a subset of LEVELS). The finest level's features are also the
     # read-out's correlation features; leaving it out keeps the term off what the translation uses.
     heading_basin_levels: tuple[int, ...] = LEVELS
+    # The pose optimizer's start moved toward the truth (not in the paper; 0 = off): per sample, a share uniform in
+    # [0, this] of the way from where it starts (``SeedConfig.optimizer_start``) to the true translation. The
+    # optimizer then also trains from starts nearer the truth across the road than the read-out's, where the view it
+    # compares holds the heading (docs/findings.md, "Where the heading is lost: across the road, not along it").
+    start_toward_truth: float = 0.0
     # A 2-DoF warm-up (not in the paper; 0 = off): for the first this many steps every prior has the true heading
     # (the translation prior as usual), as the public code's own 2-DoF trainer; from then on +-10 deg. The
     # nearest thing here to the ImageNet start the paper had: the features learn to match before the heading moves.
@@ -139,6 +144,8 @@ class TrainConfig:
                 f"rotation_negatives {self.rotation_negatives} / heading_basin {self.heading_basin} / "
                 f"rotation_negative_deg {list(self.rotation_negative_deg)}: counts >= 0 and 0 < min <= max [deg]"
             )
+        if not 0.0 <= self.start_toward_truth <= 1.0:  # also false for NaN
+            raise CvloopError(f"start_toward_truth {self.start_toward_truth}: a share of the way in [0, 1]")
         if not self.heading_basin_levels or any(lv not in LEVELS for lv in self.heading_basin_levels):
             raise CvloopError(
                 f"heading_basin_levels {list(self.heading_basin_levels)}: one or more of the levels {list(LEVELS)}"
@@ -463,12 +470,21 @@ class Validation:
 def recipe_step(net, kendall, optim, b, R_cv, t_vc, tc: TrainConfig, g_rot: torch.Generator,
                 g_basin: torch.Generator):
     """One optimisation step of the recipe ``tc`` on batch ``b``: its rotation-negative and heading-basin inputs
-    (where it has them) drawn from ``g_rot`` and ``g_basin``, then :func:`optimise` with its triplet levels and
-    heading; returns what that returns. Training, the overfit check and ``cvloop bench`` all step through it."""
+    (where it has them) drawn from ``g_rot`` and ``g_basin`` (the start's shares toward the truth from ``g_basin``
+    after the basin's draws), then :func:`optimise` with its triplet levels and heading; returns what that returns.
+    Training, the overfit check and ``cvloop bench`` all step through it."""
     probe = rotation_probe(b, tc.rotation_negatives, tc.rotation_negative_deg, g_rot) if tc.rotation_negatives else None
     basin = (basin_probe(b, tc.heading_basin, tc.rotation_negative_deg, g_basin, tc.heading_basin_levels)
              if tc.heading_basin else None)
-    return optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin)
+    pull = start_pull(b, tc.start_toward_truth, g_basin) if tc.start_toward_truth else None
+    return optimise(net, kendall, optim, b, R_cv, t_vc, tc.triplet_levels, tc.triplet_at, probe, basin, pull)
+
+
+def start_pull(b, share: float, gen: torch.Generator) -> tuple:
+    """(shares [B] uniform in [0, ``share``], t [B, 2] the true translation): the pose optimizer's start moved that
+    share of the way to the truth (``TrainConfig.start_toward_truth``)."""
+    u = share * torch.rand(b.target.shape[0], generator=gen)  # on the CPU, as its generator
+    return u.to(b.target.device, b.target.dtype), b.target[:, 1:]
 
 
 def optimise(
@@ -482,17 +498,19 @@ def optimise(
     triplet_at: str = "estimate",
     probe: tuple | None = None,
     basin: tuple | None = None,
+    pull: tuple | None = None,
 ):
     """Forward, the seed losses with Kendall weights, backward and one optimiser step on batch ``b``;
     returns (loss, pose L1, correlation loss, {level: triplet, "rot": the rotation term, "basin": the basin
     term}). The triplet's correlation is computed at the optimizer's yaw or, with ``triplet_at="truth"``, at
     the true one; ``probe`` (from :func:`rotation_probe`) adds the rotation-negative term and ``basin`` (from
-    :func:`basin_probe`) the heading-basin term (``TrainConfig``)."""
+    :func:`basin_probe`) the heading-basin term and ``pull`` (from :func:`start_pull`) moves the pose optimizer's start
+    toward the truth (``TrainConfig``)."""
     model = getattr(net, "module", net)  # DDP wraps the model
     aux = tuple(lv for lv in triplet_levels if lv != LEVELS[-1])
     score_yaw = b.yaw0 + torch.deg2rad(b.target[:, 0]) if triplet_at == "truth" else None
     outp = net(b.ground, b.sat, b.K, R_cv, t_vc, b.yaw0, aux_levels=aux, score_yaw=score_yaw, probe=probe,
-               basin=basin)
+               basin=basin, start_pull=pull)
     scores = {**outp["level_scores"], LEVELS[-1]: outp["scores"]}
     per_level = {
         lv: triplet(scores[lv], truth_uv(b.target[:, 1:], model.cfg.sat_m_per_px * lv, model.search_radius(lv)))

@@ -223,6 +223,33 @@ def test_bad_triplet_levels_are_clear_errors(tmp_path):
         TrainConfig(rotation_negatives=2, rotation_negative_deg=(5.0, 1.0))
     with pytest.raises(CvloopError, match="heading_basin_levels"):
         TrainConfig(heading_basin=2, heading_basin_levels=(8, 3))
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(CvloopError, match="start_toward_truth"):
+            TrainConfig(start_toward_truth=bad)
+
+
+def test_the_start_is_pulled_a_drawn_share_toward_the_true_translation(monkeypatch):
+    """start_pull: shares uniform in [0, share], drawn from the generator alone (the same seed, the same shares),
+    with the batch's true translation; recipe_step hands them to the forward only when the recipe asks."""
+    from types import SimpleNamespace
+
+    from localizer.train import start_pull
+
+    target = torch.tensor([[1.0, 3.0, -2.0]] * 400)
+    b = SimpleNamespace(target=target)
+    u, t = start_pull(b, 0.6, torch.Generator().manual_seed(3))
+    again, _ = start_pull(b, 0.6, torch.Generator().manual_seed(3))
+    assert u.shape == (400,) and torch.equal(u, again) and torch.equal(t, target[:, 1:])
+    assert float(u.min()) >= 0.0 and float(u.max()) <= 0.6 and float(u.max()) > 0.5 and float(u.min()) < 0.1
+    import localizer.train as train_mod
+
+    seen = []
+    monkeypatch.setattr(train_mod, "optimise", lambda *a: seen.append(a[-1]))
+    g = torch.Generator().manual_seed(3)
+    train_mod.recipe_step(None, None, None, b, None, None, train_mod.TrainConfig(), g, g)
+    train_mod.recipe_step(None, None, None, b, None, None, train_mod.TrainConfig(start_toward_truth=0.6), g,
+                          torch.Generator().manual_seed(3))
+    assert seen[0] is None and torch.equal(seen[1][0], u)
 
 
 def test_a_resumed_run_with_other_log_columns_keeps_the_old_log(tmp_path):
@@ -712,6 +739,10 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
     ("seed-prior-readout-basin-coarse-6000-g2s2w-rr",
      {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True, "round_readout": True},
      {"steps": 500, "seed": 9, "val_every": 125, "triplet_levels": (2,),
+      "init_from": "seed-prior-readout-basin-coarse-6000-g2s2w.pt", "init_fresh": (), "train_only": ("optimizers.",)}),
+    ("seed-prior-readout-basin-coarse-6000-g2s2w-st",
+     {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True},
+     {"steps": 500, "seed": 9, "val_every": 125, "triplet_levels": (2,), "start_toward_truth": 1.0,
       "init_from": "seed-prior-readout-basin-coarse-6000-g2s2w.pt", "init_fresh": (), "train_only": ("optimizers.",)}),
     ("seed-prior-readout-basin-coarse-12000", {}, {**COARSE_BASIN, "steps": 12000, "val_every": 250}),
 ])
