@@ -744,7 +744,6 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
      {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True},
      {"steps": 500, "seed": 9, "val_every": 125, "triplet_levels": (2,), "start_toward_truth": 1.0,
       "init_from": "seed-prior-readout-basin-coarse-6000-g2s2w.pt", "init_fresh": (), "train_only": ("optimizers.",)}),
-    ("seed-prior-readout-basin-coarse-12000", {}, {**COARSE_BASIN, "steps": 12000, "val_every": 250}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
@@ -820,6 +819,9 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
     ("seed-prior-readout-basin-coarse-6000", {"optimizer_start": "readout"}, {**COARSE_BASIN, "steps": 6000,
                                                                               "val_every": 250},
      {"optimizer_levels": (8, 4), "heading_within_prior": True}),
+    ("seed-prior-readout-basin-coarse-12000", {"optimizer_start": "readout"}, {**COARSE_BASIN, "steps": 12000,
+                                                                               "val_every": 250},
+     {"heading_within_prior": True}),
     ("seed-prior-readout-basin-coarse-gp", {"optimizer_start": "readout", "use_transformer": False}, COARSE_BASIN, {}),
     ("seed-prior-readout-basin-coarse-nounc", {"optimizer_start": "readout", "use_uncertainty": False}, COARSE_BASIN,
      {}),
@@ -827,10 +829,10 @@ def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_fir
 def test_the_prior_frame_candidates_are_their_configs_best_validation_step(name, fields, train_fields, serving):
     """localizer/checkpoints/seed-prior*.pt are the best val step of their configs, which differ from
     seed-prior.toml in the [model] and [train] fields named here alone (trained alike: the ablations; the
-    optimizer's start; the coarse heading basin; its runs four and eight times as long), served with the paper's
-    pipeline and the serving fields named (set on export: the coarse-basin candidates without their 1/2
-    optimizer's updates, chosen on val, and with their heading kept within the stated range, chosen on val's
-    narrow priors and in closed control)."""
+    optimizer's start; the coarse heading basin; its runs four, eight and sixteen times as long), served with the
+    paper's pipeline and the serving fields named (set on export: the coarse-basin candidates up to 6000 steps
+    without their 1/2 optimizer's updates, chosen on val, and with their heading kept within the stated range,
+    chosen on val's narrow priors and in closed control)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
