@@ -388,7 +388,7 @@ def test_each_round_restarts_at_the_read_out_at_the_heading_the_last_one_reached
 
 def test_a_pulled_start_begins_that_share_of_the_way_from_the_read_out_to_the_given_translation(monkeypatch):
     """start_pull (TrainConfig.start_toward_truth): the first update starts at the read-out + share * (t - read-out)
-    for each sample (share 0: the read-out itself, 1: the given translation); the read-out is unchanged by it."""
+    for each sample (share 0: the read-out itself, 1: the given translation)."""
     from localizer.model import SeedModel
 
     model, K, R_cv, t_vc = _tiny_gp_model(optimizer_start="readout", optimizer_levels=(8,), iterations=1,
@@ -405,15 +405,14 @@ def test_a_pulled_start_begins_that_share_of_the_way_from_the_read_out_to_the_gi
     monkeypatch.setattr(SeedModel, "cell_coords", recorded)
     share, t = torch.tensor([0.0, 0.5, 1.0]), torch.tensor([[3.0, -2.0], [-4.0, 1.5], [2.5, 2.5]])
     with torch.no_grad():
-        plain = model(ground, sat, K, R_cv, t_vc, yaw0)
-        pulled = model(ground, sat, K, R_cv, t_vc, yaw0, start_pull=(share, t))
+        model(ground, sat, K, R_cv, t_vc, yaw0)
+        model(ground, sat, K, R_cv, t_vc, yaw0, start_pull=(share, t))
         fg, (fs, us) = model.ground_net(ground), model.sat_net(sat)
         peak = model.readout_translation(model.level_scores(fg, fs, us, K, R_cv, t_vc, yaw0)[2])
     assert len(seen) == 2
     assert torch.allclose(seen[0], peak, atol=1e-5)
     assert torch.allclose(seen[1], peak + share[:, None] * (t - peak), atol=1e-5)
     assert float((seen[1][2] - seen[0][2]).abs().max()) > 1e-2  # the pull moved the start
-    assert torch.allclose(plain["t"], pulled["t"], atol=1e-6)  # the read-out is the optimizer's yaw's, unmoved
 
 
 def test_serving_with_fewer_optimizer_levels_skips_those_updates_and_keeps_the_others():

@@ -233,6 +233,7 @@ def test_the_start_is_pulled_a_drawn_share_toward_the_true_translation(monkeypat
     with the batch's true translation; recipe_step hands them to the forward only when the recipe asks."""
     from types import SimpleNamespace
 
+    import localizer.train as train_mod
     from localizer.train import start_pull
 
     target = torch.tensor([[1.0, 3.0, -2.0]] * 400)
@@ -241,8 +242,6 @@ def test_the_start_is_pulled_a_drawn_share_toward_the_true_translation(monkeypat
     again, _ = start_pull(b, 0.6, torch.Generator().manual_seed(3))
     assert u.shape == (400,) and torch.equal(u, again) and torch.equal(t, target[:, 1:])
     assert float(u.min()) >= 0.0 and float(u.max()) <= 0.6 and float(u.max()) > 0.5 and float(u.min()) < 0.1
-    import localizer.train as train_mod
-
     seen = []
     monkeypatch.setattr(train_mod, "optimise", lambda *a: seen.append(a[-1]))
     g = torch.Generator().manual_seed(3)
