@@ -743,6 +743,10 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
      {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True},
      {"steps": 500, "seed": 9, "val_every": 125, "triplet_levels": (2,), "start_toward_truth": 1.0,
       "init_from": "seed-prior-readout-basin-coarse-6000-g2s2w.pt", "init_fresh": (), "train_only": ("optimizers.",)}),
+    ("seed-prior-readout-basin-coarse-12000-g2s2w", {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True},
+     {"steps": 500, "seed": 10, "val_every": 125, "triplet_levels": (2,),
+      "init_from": "seed-prior-readout-basin-coarse-12000.pt", "init_fresh": ("optimizers.2.",),
+      "train_only": ("optimizers.2.",)}),
 ])
 def test_the_measured_readout_recipes_differ_from_it_in_the_fields_named_alone(name, fields, train_fields):
     """The recipes measured against seed-prior-readout.toml (docs/findings.md, not shipped) are that file with the
@@ -785,6 +789,34 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
     assert moved and all(k.startswith("optimizers.2.") for k in moved)
     served = model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg
     assert served == dataclasses.replace(cfg.model, heading_within_prior=True)
+    assert f"{name}.pt" not in SHIPPED.values()
+
+
+def test_the_tail_candidate_is_its_configs_best_validation_step_on_the_12000_step_weights():
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-tail.pt: seed-prior-readout with the coarse basin,
+    every module trained on from the 12000-step candidate at that run's dropped rate (1e-5, then 2e-6) on fresh pairs;
+    its step is one its config validated at, and it is served as its start is (the heading kept within the stated
+    range, all three levels); a candidate, not the default."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+
+    name, base = "seed-prior-readout-basin-coarse-12000-tail", "seed-prior-readout-basin-coarse-12000"
+    cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
+    ro = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior-readout.toml"))
+    assert cfg.model == ro.model
+    assert cfg.train == dataclasses.replace(
+        ro.train, **COARSE_BASIN, steps=2500, seed=9, val_every=250, lr=1e-5, lr_end=2e-6, init_fresh=(),
+        init_from=str((CHECKPOINT_DIR / f"{base}.pt").resolve()))
+    ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
+    assert "optim" not in ckpt and 0 < ckpt["step"] <= cfg.train.steps and ckpt["step"] % cfg.train.val_every == 0
+    assert ckpt["config"]["train"]["init_from"] == f"localizer/checkpoints/{base}.pt"
+    assert any(not torch.equal(v, load_checkpoint(CHECKPOINT_DIR / f"{base}.pt")["model"][k])
+               for k, v in ckpt["model"].items())
+    served = dataclasses.replace(cfg.model, heading_within_prior=True)
+    assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
+    assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
     assert f"{name}.pt" not in SHIPPED.values()
 
 
