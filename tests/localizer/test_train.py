@@ -743,6 +743,7 @@ COARSE_BASIN = {"heading_basin": 2, "heading_basin_levels": (8, 4)}
      {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True},
      {"steps": 500, "seed": 9, "val_every": 125, "triplet_levels": (2,), "start_toward_truth": 1.0,
       "init_from": "seed-prior-readout-basin-coarse-6000-g2s2w.pt", "init_fresh": (), "train_only": ("optimizers.",)}),
+    ("seed-prior-readout-basin-coarse-overfit", {}, {**COARSE_BASIN, "steps": 2500, "val_every": 250}),
     ("seed-prior-readout-basin-coarse-12000-g2s2w", {"optimizer_g2s_levels": (2,), "optimizer_g2s_warp": True},
      {"steps": 500, "seed": 10, "val_every": 125, "triplet_levels": (2,),
       "init_from": "seed-prior-readout-basin-coarse-12000.pt", "init_fresh": ("optimizers.2.",),
