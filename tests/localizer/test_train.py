@@ -793,22 +793,28 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
     assert f"{name}.pt" not in SHIPPED.values()
 
 
-def test_the_tail_candidate_is_its_configs_best_validation_step_on_the_12000_step_weights():
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-tail.pt: seed-prior-readout with the coarse basin,
-    every module trained on from the 12000-step candidate at that run's dropped rate (1e-5, then 2e-6) on fresh pairs;
-    its step is one its config validated at, and it is served as its start is (the heading kept within the stated
-    range, all three levels); a candidate, not the default."""
+@pytest.mark.parametrize("name, base, train_fields", [
+    ("seed-prior-readout-basin-coarse-12000-tail", "seed-prior-readout-basin-coarse-12000",
+     {"steps": 2500, "seed": 9, "lr": 1e-5, "lr_end": 2e-6}),
+    ("seed-prior-readout-basin-coarse-12000-restart", "seed-prior-readout-basin-coarse-12000-tail",
+     {"steps": 3000, "seed": 11}),
+])
+def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart}.pt: seed-prior-readout with the
+    coarse basin, every module trained on from the checkpoint named (the tail: at the 12000-step run's dropped rate,
+    1e-5 then 2e-6; the restart: from the tail, the rate back at 1e-4, then 1e-5) on fresh pairs; each step is one its
+    config validated at, and each is served as its start is (the heading kept within the stated range, all three
+    levels); candidates, not the default."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
     from localizer.train import load_config
 
-    name, base = "seed-prior-readout-basin-coarse-12000-tail", "seed-prior-readout-basin-coarse-12000"
     cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
     ro = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior-readout.toml"))
     assert cfg.model == ro.model
     assert cfg.train == dataclasses.replace(
-        ro.train, **COARSE_BASIN, steps=2500, seed=9, val_every=250, lr=1e-5, lr_end=2e-6, init_fresh=(),
+        ro.train, **COARSE_BASIN, **train_fields, val_every=250, init_fresh=(),
         init_from=str((CHECKPOINT_DIR / f"{base}.pt").resolve()))
     ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
     assert "optim" not in ckpt and 0 < ckpt["step"] <= cfg.train.steps and ckpt["step"] % cfg.train.val_every == 0
