@@ -30,7 +30,7 @@ from benchmarks.render import out_dir
 from errors import CvloopError
 from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
 from localizer.query_splits import QUERY_TILE_M_PER_PX, load_split, query_tile_px
-from localizer.registry import check_localizer, make_localizer
+from localizer.registry import check_localizer, is_checkpoint_path, make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 
@@ -350,7 +350,7 @@ def ablation_of(name: str) -> str | None:
     """The paper's ablation (``seed-gp``: no cross-view transformer, ``seed-nounc``: no uncertainty map) that
     the seed checkpoint ``name`` (a ``.pt`` path) is, from its stored model configuration; None for the full
     model or any other localizer."""
-    if not name.endswith(".pt"):
+    if not is_checkpoint_path(name):
         return None
     from localizer.checkpoint import load_checkpoint
 
@@ -363,7 +363,8 @@ def ablation_of(name: str) -> str | None:
 def _folder(name: str) -> str:
     if "+" in name:
         return "+".join(_folder(part) for part in name.split("+"))
-    return f"checkpoint-{Path(name).stem}" if name.endswith(".pt") else name
+    # A plugin spec's arguments may hold paths: its folder is one level all the same.
+    return f"checkpoint-{Path(name).stem}" if is_checkpoint_path(name) else name.replace("/", "_")
 
 
 def eval_many(

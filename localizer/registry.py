@@ -55,7 +55,7 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
         from localizer.lm import make_lm
 
         return make_lm()
-    if name in ("seed", "seed-gp", "seed-nounc") or name.endswith(".pt"):
+    if name in ("seed", "seed-gp", "seed-nounc") or is_checkpoint_path(name):
         from localizer.seed import make_seed
 
         return make_seed(name)
@@ -68,6 +68,12 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
     raise CvloopError(f"unknown localizer {name!r}; known: {list(NAMES) + list(MODELS)}, a checkpoint path (.pt), "
                       f"module.path:factory, an installed plugin ({sorted(_entry_points()) or 'none installed'}), "
                       "or two or more joined by '+' (seed+classical)")
+
+
+def is_checkpoint_path(name: str) -> bool:
+    """Whether the localizer name ``name`` is a seed checkpoint's path: it ends in ``.pt`` and is no plugin spec
+    with arguments (``pkg.mod:make?ckpt=model.pt`` is the plugin's, its argument a path of its own)."""
+    return name.endswith(".pt") and "?" not in name
 
 
 def shipped_checkpoint(name: str) -> Path:
@@ -90,7 +96,7 @@ def check_localizer(name: str) -> None:
         return
     if name == "lm" or name in SHIPPED:
         shipped_checkpoint("seed" if name == "lm" else name)
-    elif name.endswith(".pt"):
+    elif is_checkpoint_path(name):
         if not Path(name).is_file():
             raise CvloopError(f"checkpoint not found: {name}")
     else:
@@ -103,7 +109,7 @@ def checkpoint_files(name: str) -> list:
     if "+" in name:
         return [p for part in name.split("+") for p in checkpoint_files(part.strip())]
     model = "seed" if name == "lm" else name
-    path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if name.endswith(".pt") else None)
+    path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if is_checkpoint_path(name) else None)
     return [path] if path is not None and path.is_file() else []
 
 

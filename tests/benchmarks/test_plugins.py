@@ -237,6 +237,22 @@ def test_eval_hands_a_batched_localizer_its_queries_in_batches(plugin, tmp_path,
     assert m["n"] == 8 and m["longitudinal_m"]["within"]["1"] < 100.0  # answered the priors: errors measured
 
 
+def test_a_plugin_whose_argument_is_a_checkpoint_path_is_the_plugin(plugin, tmp_path, split_file):  # noqa: F811
+    """``mod:make?ckpt=model.pt`` names the plugin, not a checkpoint file: it is built, checked and evaluated as one,
+    its eval folder one level under --out although its argument holds a path."""
+    from localizer.registry import check_localizer, checkpoint_files
+
+    log = tmp_path / "asked" / "log.pt"
+    log.parent.mkdir()
+    spec = f"snoop_loc:make?log={log}"
+    check_localizer(spec)
+    assert make_localizer(spec).name == "snoop" and checkpoint_files(spec) == []
+    assert main(["eval", "--localizer", f"{spec},odometry", "--split", str(split_file), "--quiet", "--out",
+                 str(tmp_path / "e")]) == 0
+    (found,) = [p for p in (tmp_path / "e").rglob("metrics.json") if "odometry" not in p.parts]
+    assert found.parent.parent.parent == tmp_path / "e" and len(_records(log)) == 8  # out / localizer / split
+
+
 def test_the_oracle_is_the_privileged_one(tmp_path):
     out = tmp_path / "run"
     assert (
