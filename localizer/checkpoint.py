@@ -80,7 +80,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     ckpt.pop("optim", None)
     if model_set:
         serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels",
-                   "heading_within_prior", "heading_kept_within_deg", "iterations", "round_readout"}
+                   "heading_within_prior", "heading_kept_within_deg", "iterations", "round_readout", "serve_passes"}
         bad = sorted(set(model_set) - serving)
         if bad:
             raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")

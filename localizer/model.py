@@ -141,6 +141,12 @@ class SeedConfig:
     # whose heading is coarser than such a prior, as the filter's +-1 deg. 0: off. Its closed-control figures:
     # docs/findings.md ("The long recipe in one 6000-step run").
     heading_kept_within_deg: float = 0.0
+    # Serving (``localizer.seed.SeedLocalizer``): how many times a query is localized, each pass after the first
+    # with the heading the pass before reached (kept within the stated range) as the prior's, so that the tile is
+    # turned to it: the model sees its tile nearer the orientation it is best at (the truth up the tile) and reads
+    # its start across the road at a heading nearer the truth. The fix is the last pass's. 1: the paper's single
+    # pass. Figures: docs/findings.md ("The tile turned to the heading found").
+    serve_passes: int = 1
 
     def __post_init__(self) -> None:
         h, w = self.ground_hw
@@ -187,6 +193,8 @@ class SeedConfig:
         if self.yaw_search_level not in LEVELS or self.yaw_search_deg < 0 or self.yaw_search_step_deg <= 0:
             raise CvloopError(f"yaw search {self.yaw_search_deg} deg in {self.yaw_search_step_deg} deg steps at level "
                               f"{self.yaw_search_level}: a half range >= 0, a step > 0, a level of {list(LEVELS)}")
+        if not isinstance(self.serve_passes, int) or self.serve_passes < 1:
+            raise CvloopError(f"serve_passes {self.serve_passes!r}: an integer >= 1")
         if self.heading_kept_within_deg < 0 or (self.heading_kept_within_deg > 0 and not self.heading_within_prior):
             raise CvloopError(f"heading_kept_within_deg {self.heading_kept_within_deg}: >= 0, and above 0 only with "
                               "heading_within_prior")

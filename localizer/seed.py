@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import torch
 
@@ -60,8 +63,24 @@ class SeedLocalizer:
         yaw0 = to_model_frame(turn, q.prior_yaw_rad, (0.0, 0.0))[0]
         return to_tensor([ground]).to(dev), to_tensor([tile]).to(dev), K[None].to(dev), turn, yaw0
 
-    @torch.inference_mode()
     def localize(self, q: Query) -> Fix:
+        """The fix for ``q``: the model's answer, ``cfg.serve_passes`` times, each pass after the first told the
+        heading the one before reached as the prior's (kept within ``q``'s stated range) and so its tile turned to
+        it; the position and map are the last pass's, its heading kept within that range about ``q``'s prior with
+        ``cfg.heading_within_prior``."""
+        fix = self._localize_once(q)
+        half = math.radians(0.5 * q.rotation_range_deg)
+        for _ in range(self.model.cfg.serve_passes - 1):
+            yaw = float(frames.wrap_pi(q.prior_yaw_rad + np.clip(frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad),
+                                                                 -half, half)))
+            fix = self._localize_once(dataclasses.replace(q, prior_yaw_rad=yaw))
+            if self.model.cfg.heading_within_prior:  # within the range about the query's own prior
+                kept = np.clip(frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), -half, half)
+                fix = dataclasses.replace(fix, yaw_rad=float(frames.wrap_pi(q.prior_yaw_rad + kept)))
+        return fix
+
+    @torch.inference_mode()
+    def _localize_once(self, q: Query) -> Fix:
         ground, sat, K, turn, yaw0 = self._inputs(q)
         R_cv, t_vc = camera_matrices(q.mount, device=self.device)
         out = self.model(ground, sat, K, R_cv, t_vc, torch.tensor([yaw0], dtype=torch.float32, device=self.device),

@@ -141,3 +141,41 @@ def test_a_checkpoint_served_with_its_heading_within_the_prior_keeps_the_stated_
     moved, kept = (abs(math.degrees(math.remainder(f.yaw_rad - q.prior_yaw_rad, math.tau))) for f in (free, held))
     assert moved > 1.0  # this query's optimizer turns the heading past the stated range ...
     assert kept == pytest.approx(1.0, abs=1e-4)  # ... and the bound keeps it at its edge
+
+
+def test_each_later_pass_is_told_the_heading_the_one_before_reached_and_keeps_the_stated_range(monkeypatch):
+    """SeedConfig.serve_passes: each pass after the first is the query with the last pass's heading as the prior's
+    (kept within the stated range), so its tile is turned to that heading; the fix is the last pass's, its heading
+    kept within the range about the query's prior."""
+    import dataclasses
+    import math
+
+    import torch
+
+    from localizer.inputs import tile_input, tile_turn, to_tensor
+    from localizer.model import CPU, SeedModel
+    from localizer.seed import SeedLocalizer
+
+    q = _query()
+    for passes, range_deg, turns_deg, final_deg in ((1, 20.0, [0], 3), (3, 20.0, [0, 3, 6], 9),
+                                                    (3, 10.0, [0, 3, 5], 5)):
+        cfg = dataclasses.replace(CPU, tile_frame="prior", heading_within_prior=True, serve_passes=passes)
+        loc = SeedLocalizer(SeedModel(cfg))
+        tiles = []
+
+        def answer(ground, sat, K, R_cv, t_vc, yaw0, **kw):  # always 3 deg to the left of the prior told
+            tiles.append(sat.clone())
+            n = 2 * loc.model.search_radius(2, kw.get("search_m")) + 1
+            prob = torch.full((1, n, n), 1.0 / n**2)
+            return {"t": torch.zeros(1, 2), "yaw": yaw0 + math.radians(3.0), "prob": prob}
+
+        monkeypatch.setattr(loc.model, "forward", answer)
+        fix = loc.localize(dataclasses.replace(q, rotation_range_deg=range_deg))
+        assert len(tiles) == passes
+        for sat, turn_deg in zip(tiles, turns_deg):
+            told = q.prior_yaw_rad + math.radians(turn_deg)
+            want, _ = tile_input(q.tile, q.tile_geo, cfg, loc.sat_px_for(0.5 * q.search_range_m), tile_turn(cfg, told))
+            assert float((sat - to_tensor([want])).abs().mean()) < 1e-3  # the turn's rounding aside
+        assert math.degrees(fix.yaw_rad - q.prior_yaw_rad) == pytest.approx(final_deg, abs=1e-4)
+    with pytest.raises(Exception, match="serve_passes"):
+        dataclasses.replace(CPU, serve_passes=0)

@@ -831,6 +831,26 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     assert f"{name}.pt" not in SHIPPED.values()
 
 
+def test_the_two_pass_candidate_is_the_third_restart_served_in_two_passes():
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-restart3-2pass.pt: the third restart's weights and
+    step, its serving configuration but for ``serve_passes = 2`` (``python -m localizer.checkpoint ... --set
+    serve_passes=2``); a candidate, not the default."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+
+    base = load_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3.pt")
+    two = load_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3-2pass.pt")
+    assert two["step"] == base["step"] and two["model"].keys() == base["model"].keys()
+    assert all(torch.equal(v, base["model"][k]) for k, v in two["model"].items())
+    assert two["config"]["train"] == base["config"]["train"]
+    cfg = model_from_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3.pt").cfg
+    assert cfg.serve_passes == 1
+    assert model_from_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3-2pass.pt").cfg == \
+        dataclasses.replace(cfg, serve_passes=2)
+    assert "seed-prior-readout-basin-coarse-12000-restart3-2pass.pt" not in SHIPPED.values()
+
+
 def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_first_rows():
     """localizer/configs/seed-prior-readout-img.toml (``image_weight`` 0.5), from the base checkpoint (no image
     channels): each learned feature head keeps the base's first rows, the pose optimizers start fresh, all else is
