@@ -142,10 +142,11 @@ class SeedConfig:
     # docs/findings.md ("The long recipe in one 6000-step run").
     heading_kept_within_deg: float = 0.0
     # Serving (``localizer.seed.SeedLocalizer``): how many times a query is localized, each pass after the first
-    # with the heading the pass before reached (kept within the stated range) as the prior's, so that the tile is
-    # turned to it: the model sees its tile nearer the orientation it is best at (the truth up the tile) and reads
-    # its start across the road at a heading nearer the truth. The fix is the last pass's. 1: the paper's single
-    # pass. Figures: docs/findings.md ("The tile turned to the heading found").
+    # with the heading the pass before reached (kept within the stated range) as the prior's. With ``tile_frame =
+    # "prior"`` the tile is turned to it: the model sees its tile nearer the orientation it is best at (the truth up
+    # the tile) and reads its start across the road at a heading nearer the truth (in the world frame only the
+    # start moves). The fix is the last pass's. 1: the paper's single pass. Figures: docs/findings.md ("The tile
+    # turned to the heading found").
     serve_passes: int = 1
 
     def __post_init__(self) -> None:
