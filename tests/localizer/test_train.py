@@ -802,9 +802,11 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
      {"steps": 3000, "seed": 12}),
     ("seed-prior-readout-basin-coarse-12000-restart3", "seed-prior-readout-basin-coarse-12000-restart2",
      {"steps": 3000, "seed": 13}),
+    ("seed-prior-readout-basin-coarse-12000-restart4", "seed-prior-readout-basin-coarse-12000-restart3",
+     {"steps": 3000, "seed": 14}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,restart3}.pt:
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,restart3,restart4}.pt:
     seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
     12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
     1e-5) on fresh pairs; each step is one its config validated at, and each is served as its start is (the heading
@@ -831,24 +833,25 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     assert f"{name}.pt" not in SHIPPED.values()
 
 
-def test_the_two_pass_candidate_is_the_third_restart_served_in_two_passes():
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-restart3-2pass.pt: the third restart's weights and
-    step, its serving configuration but for ``serve_passes = 2`` (``python -m localizer.checkpoint ... --set
-    serve_passes=2``); a candidate, not the default."""
+@pytest.mark.parametrize("stage", ["restart3", "restart4"])
+def test_the_two_pass_candidates_are_their_stage_served_in_two_passes(stage):
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{restart3,restart4}-2pass.pt: the stage's weights
+    and step, its serving configuration but for ``serve_passes = 2`` (``python -m localizer.checkpoint ... --set
+    serve_passes=2``); candidates, not the default."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
 
-    base = load_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3.pt")
-    two = load_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3-2pass.pt")
+    name = f"seed-prior-readout-basin-coarse-12000-{stage}"
+    base = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
+    two = load_checkpoint(CHECKPOINT_DIR / f"{name}-2pass.pt")
     assert two["step"] == base["step"] and two["model"].keys() == base["model"].keys()
     assert all(torch.equal(v, base["model"][k]) for k, v in two["model"].items())
     assert two["config"]["train"] == base["config"]["train"]
-    cfg = model_from_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3.pt").cfg
+    cfg = model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg
     assert cfg.serve_passes == 1
-    assert model_from_checkpoint(CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart3-2pass.pt").cfg == \
-        dataclasses.replace(cfg, serve_passes=2)
-    assert "seed-prior-readout-basin-coarse-12000-restart3-2pass.pt" not in SHIPPED.values()
+    assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}-2pass.pt").cfg == dataclasses.replace(cfg, serve_passes=2)
+    assert f"{name}-2pass.pt" not in SHIPPED.values()
 
 
 def test_the_image_channel_recipe_starts_its_heads_from_the_base_checkpoints_first_rows():
