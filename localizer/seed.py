@@ -68,15 +68,16 @@ class SeedLocalizer:
         heading the one before reached as the prior's (kept within ``q``'s stated range) and so its tile turned to
         it; the position and map are the last pass's, its heading kept within that range about ``q``'s prior with
         ``cfg.heading_within_prior``."""
-        fix = self._localize_once(q)
         half = math.radians(0.5 * q.rotation_range_deg)
+
+        def within(yaw: float) -> float:  # the stated range about the query's own prior
+            return float(frames.wrap_pi(q.prior_yaw_rad + np.clip(frames.wrap_pi(yaw - q.prior_yaw_rad), -half, half)))
+
+        fix = self._localize_once(q)
         for _ in range(self.model.cfg.serve_passes - 1):
-            yaw = float(frames.wrap_pi(q.prior_yaw_rad + np.clip(frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad),
-                                                                 -half, half)))
-            fix = self._localize_once(dataclasses.replace(q, prior_yaw_rad=yaw))
-            if self.model.cfg.heading_within_prior:  # within the range about the query's own prior
-                kept = np.clip(frames.wrap_pi(fix.yaw_rad - q.prior_yaw_rad), -half, half)
-                fix = dataclasses.replace(fix, yaw_rad=float(frames.wrap_pi(q.prior_yaw_rad + kept)))
+            fix = self._localize_once(dataclasses.replace(q, prior_yaw_rad=within(fix.yaw_rad)))
+            if self.model.cfg.heading_within_prior:
+                fix = dataclasses.replace(fix, yaw_rad=within(fix.yaw_rad))
         return fix
 
     @torch.inference_mode()
