@@ -2,8 +2,10 @@
 
 The paper's main competitor (Shi & Li, CVPR 2022) projects learned ground features onto the overhead
 plane at the current pose and minimises their difference to the satellite features with
-Levenberg–Marquardt, coarse to fine. Here the features are the shipped seed model's backbones (the
-same training as ``seed``), projected by the same geometry (no cross-view transformer, no dense
+Levenberg–Marquardt, coarse to fine. Here the features are a seed model's backbones (by default those of
+``localizer/checkpoints/seed-cpu-rot.pt``, :data:`localizer.registry.LM_CHECKPOINT`, the figures' in
+docs/findings.md), projected by the
+same geometry (no cross-view transformer, no dense
 search): residual r(p) = (F_gp(p) - F_s) * mask at each level 1/8, 1/4, 1/2; Jacobian by central
 differences in the three parameters (forward differences point the wrong way on these rough costs);
 damping ``lambda`` raised on a rejected step and lowered on an accepted one. The pose stays within the query's
@@ -90,6 +92,6 @@ class LMLocalizer(SeedLocalizer):
 
 def make_lm(checkpoint: str | None = None) -> LMLocalizer:
     from localizer.checkpoint import model_from_checkpoint
-    from localizer.registry import shipped_checkpoint
+    from localizer.registry import lm_checkpoint
 
-    return LMLocalizer(model_from_checkpoint(checkpoint or shipped_checkpoint("seed")))
+    return LMLocalizer(model_from_checkpoint(checkpoint or lm_checkpoint()))

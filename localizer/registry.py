@@ -30,9 +30,14 @@ NAMES = ("odometry", "oracle", "classical")  # the baselines; "seed", "seed-gp",
 MODELS = ("seed", "seed-gp", "seed-nounc", "lm")
 ENTRY_POINT_GROUP = "crossview_loop.localizers"
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
-# The shipped checkpoint of each seed name. seed-cpu.pt is the base run from which seed and the ablations were
-# fine-tuned (a candidate, see docs/findings.md).
-SHIPPED = {"seed": "seed-cpu-rot.pt", "seed-gp": "seed-gp-cpu.pt", "seed-nounc": "seed-nounc-cpu.pt"}
+# The shipped checkpoint of each seed name. seed: the paper's pipeline without a rotation search (tiles turned to
+# the prior's heading, the pose optimizer started at the read-out), the 12000-step recipe through five warm-restart
+# cycles (localizer/configs/seed-prior-readout-basin-coarse-12000*.toml). seed-gp / seed-nounc: the ablations
+# fine-tuned from the base run seed-cpu.pt, as seed-cpu-rot.pt (the default seed before) was; not trained alike with
+# seed (docs/findings.md).
+SHIPPED = {"seed": "seed-prior-readout-basin-coarse-12000-restart5.pt", "seed-gp": "seed-gp-cpu.pt",
+           "seed-nounc": "seed-nounc-cpu.pt"}
+LM_CHECKPOINT = "seed-cpu-rot.pt"  # whose backbones ``lm`` reads (localizer.lm), the figures' of docs/findings.md
 
 
 def make_localizer(name: str, seed: int = 0) -> Localizer:
@@ -86,6 +91,15 @@ def shipped_checkpoint(name: str) -> Path:
     return path
 
 
+def lm_checkpoint() -> Path:
+    """The checkpoint whose backbones ``lm`` reads (:data:`LM_CHECKPOINT`); an error naming it if it is missing."""
+    path = CHECKPOINT_DIR / LM_CHECKPOINT
+    if not path.is_file():
+        raise CvloopError(f"no shipped checkpoint for 'lm' (localizer/checkpoints/{path.name}, whose features it "
+                          "reads, is missing)")
+    return path
+
+
 def check_localizer(name: str) -> None:
     """Raise what :func:`make_localizer` would for ``name``, without loading a model (for a command to fail at
     once on a bad name before its work, which builds each localizer where it runs): a seed name's shipped
@@ -94,8 +108,10 @@ def check_localizer(name: str) -> None:
         for part in name.split("+"):
             check_localizer(part.strip())
         return
-    if name == "lm" or name in SHIPPED:
-        shipped_checkpoint("seed" if name == "lm" else name)
+    if name == "lm":
+        lm_checkpoint()
+    elif name in SHIPPED:
+        shipped_checkpoint(name)
     elif is_checkpoint_path(name):
         if not Path(name).is_file():
             raise CvloopError(f"checkpoint not found: {name}")
@@ -105,11 +121,14 @@ def check_localizer(name: str) -> None:
 
 def checkpoint_files(name: str) -> list:
     """The model files the localizer ``name`` loads (Paths; none for a plugin or a baseline): a seed name's
-    shipped checkpoint, ``lm``'s (the seed's features), a ``.pt`` path, each member's for ``A+B``."""
+    shipped checkpoint, ``lm``'s (whose features it reads, :data:`LM_CHECKPOINT`), a ``.pt`` path,
+    each member's for ``A+B``."""
     if "+" in name:
         return [p for part in name.split("+") for p in checkpoint_files(part.strip())]
-    model = "seed" if name == "lm" else name
-    path = CHECKPOINT_DIR / SHIPPED[model] if model in SHIPPED else (Path(name) if is_checkpoint_path(name) else None)
+    if name == "lm":
+        path = CHECKPOINT_DIR / LM_CHECKPOINT
+    else:
+        path = CHECKPOINT_DIR / SHIPPED[name] if name in SHIPPED else (Path(name) if is_checkpoint_path(name) else None)
     return [path] if path is not None and path.is_file() else []
 
 

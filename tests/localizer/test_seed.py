@@ -31,7 +31,11 @@ def test_the_shipped_seed_checkpoint_loads_strictly_and_localizes():
         frames.CameraMount(),
     )
     fix = loc.localize(q)
-    assert np.all(np.abs(fix.xy) <= 20.5) and 0.0 <= fix.confidence <= 1.0
+    from localizer.inputs import tile_turn
+
+    # Within the +-20 m search window, which is square in the model tile's frame (turned to the prior's heading).
+    in_tile = frames.rot2(-tile_turn(loc.model.cfg, q.prior_yaw_rad)) @ (fix.xy - np.asarray(geo.center_xy))
+    assert np.all(np.abs(in_tile) <= 20.5) and 0.0 <= fix.confidence <= 1.0
     assert fix.prob.shape == (512, 512) and abs(float(fix.prob.sum()) - 1.0) < 1e-4
 
 

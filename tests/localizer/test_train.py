@@ -481,10 +481,21 @@ def _is_fine_tune_served_with_the_search(checkpoint: str, config: str, base: str
     return ckpt, cfg
 
 
-def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_served_with_the_search():
-    from localizer.registry import SHIPPED
+def test_the_default_seed_before_is_its_config_fine_tuned_from_the_base_checkpoint_served_with_the_search():
+    """localizer/checkpoints/seed-cpu-rot.pt (the shipped seed before the fifth restart candidate): the base run
+    fine-tuned with rotation negatives (localizer/configs/seed-rot.toml), served with a rotation search."""
+    _is_fine_tune_served_with_the_search("seed-cpu-rot.pt", "seed-rot.toml", "seed-cpu.pt")
 
-    _is_fine_tune_served_with_the_search(SHIPPED["seed"], "seed-rot.toml", "seed-cpu.pt")
+
+def test_the_shipped_seed_is_the_fifth_restart_candidate_served_with_the_paper_s_pipeline():
+    """``seed`` is the fifth warm-restart cycle's one-pass candidate: no rotation search, one pass, the heading kept
+    within the stated range (its provenance: the parametrised stage test below)."""
+    from localizer.registry import SHIPPED, shipped_checkpoint
+
+    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart5.pt"
+    cfg = model_from_checkpoint(shipped_checkpoint("seed")).cfg
+    assert cfg.yaw_search() is None and cfg.serve_passes == 1 and cfg.heading_within_prior
+    assert cfg.tile_frame == "prior" and cfg.optimizer_start == "readout"
 
 
 @pytest.mark.parametrize(
@@ -494,13 +505,13 @@ def test_the_shipped_seed_is_its_config_fine_tuned_from_the_base_checkpoint_serv
         ("seed-cpu-junction.pt", "seed-junction.toml", "near_junction_share", 0.5),
     ],
 )
-def test_each_candidate_is_its_config_fine_tuned_from_the_shipped_seed(checkpoint, config, field, value):
-    """The candidates in localizer/checkpoints that are not the default (see their configs' headers): the
-    lane-wide one and the one trained with half its truths near junctions."""
+def test_each_candidate_is_its_config_fine_tuned_from_the_default_seed_before(checkpoint, config, field, value):
+    """The candidates in localizer/checkpoints fine-tuned from seed-cpu-rot.pt (see their configs' headers): the
+    lane-wide one and the one trained with half its truths near junctions; not the default."""
     from localizer.registry import SHIPPED
 
     assert SHIPPED["seed"] != checkpoint
-    cand, cfg = _is_fine_tune_served_with_the_search(checkpoint, config, SHIPPED["seed"])
+    cand, cfg = _is_fine_tune_served_with_the_search(checkpoint, config, "seed-cpu-rot.pt")
     assert cand["config"]["train"][field] == getattr(cfg.train, field) == value
 
 
@@ -812,7 +823,8 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
     12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
     1e-5) on fresh pairs; each step is one its config validated at, and each is served as its start is (the heading
-    kept within the stated range, all three levels); candidates, not the default."""
+    kept within the stated range, all three levels); candidates, not the default, but the fifth restart (the shipped
+    ``seed``)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -832,7 +844,7 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     served = dataclasses.replace(cfg.model, heading_within_prior=True)
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
-    assert f"{name}.pt" not in SHIPPED.values()
+    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart5")
 
 
 @pytest.mark.parametrize("stage", ["restart3", "restart4", "restart5"])
