@@ -4,10 +4,9 @@ The paper's main competitor (Shi & Li, CVPR 2022) projects learned ground featur
 plane at the current pose and minimises their difference to the satellite features with
 Levenberg–Marquardt, coarse to fine. Here the features are a seed model's backbones (by default those of
 ``localizer/checkpoints/seed-cpu-rot.pt``, :data:`localizer.registry.LM_CHECKPOINT`, the figures' in
-docs/findings.md), projected by the
-same geometry (no cross-view transformer, no dense
-search): residual r(p) = (F_gp(p) - F_s) * mask at each level 1/8, 1/4, 1/2; Jacobian by central
-differences in the three parameters (forward differences point the wrong way on these rough costs);
+docs/findings.md), projected by the same geometry (no cross-view transformer, no dense search): residual
+r(p) = (F_gp(p) - F_s) * mask at each level 1/8, 1/4, 1/2; Jacobian by central differences in the three
+parameters (forward differences point the wrong way on these rough costs);
 damping ``lambda`` raised on a rejected step and lowered on an accepted one. The pose stays within the query's
 prior box (search range and rotation range).
 """
