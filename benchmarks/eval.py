@@ -30,7 +30,7 @@ from benchmarks.render import out_dir
 from errors import CvloopError
 from localizer.base import Pose, Query, ask_batch, batch_size, is_privileged
 from localizer.query_splits import QUERY_TILE_M_PER_PX, load_split, query_tile_px
-from localizer.registry import check_localizer, is_checkpoint_path, make_localizer
+from localizer.registry import check_localizer, is_checkpoint_path, is_seed_spec, make_localizer
 
 PAPER_NUMBERS = Path(__file__).resolve().parent / "data" / "paper_sweeps.json"
 
@@ -354,7 +354,7 @@ def ablation_of(name: str) -> str | None:
         return None
     from localizer.checkpoint import load_checkpoint
 
-    model = load_checkpoint(name)["config"]["model"]
+    model = load_checkpoint(name.partition("?")[0])["config"]["model"]
     if not model.get("use_transformer", True):
         return "seed-gp"
     return "seed-nounc" if not model.get("use_uncertainty", True) else None
@@ -363,8 +363,15 @@ def ablation_of(name: str) -> str | None:
 def _folder(name: str) -> str:
     if "+" in name:
         return "+".join(_folder(part) for part in name.split("+"))
-    # A plugin spec's arguments may hold paths: its folder is one level all the same.
-    return f"checkpoint-{Path(name).stem}" if is_checkpoint_path(name) else name.replace("/", "_")
+    # A plugin spec's arguments may hold paths: its folder is one level all the same; a checkpoint's serving fields
+    # are in its folder's name.
+    if is_seed_spec(name):
+        from benchmarks.drift import slug
+
+        base, _, args = name.partition("?")
+        head = f"checkpoint-{Path(base).stem}" if is_checkpoint_path(name) else base
+        return head + (f"-{slug(args)}" if args else "")
+    return name.replace("/", "_")
 
 
 def eval_many(

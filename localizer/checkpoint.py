@@ -18,6 +18,11 @@ from errors import CvloopError
 from localizer.model import SeedConfig, SeedModel
 
 FORMAT = "crossview-loop seed v1"
+# The SeedConfig fields that change how a trained model is served and not its weights: an export may set them
+# (``--set``), and a localizer name may (``PATH.pt?serve_passes=2``, ``seed?heading_within_prior=false``).
+SERVING_FIELDS = frozenset({"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels",
+                            "heading_within_prior", "heading_kept_within_deg", "iterations", "round_readout",
+                            "serve_passes"})
 
 
 def seed_config(fields: dict) -> SeedConfig:
@@ -58,10 +63,11 @@ def load_checkpoint(path: str | Path) -> dict:
     return ckpt
 
 
-def model_from_checkpoint(path: str | Path) -> SeedModel:
-    """A SeedModel with the checkpoint's configuration and weights, loaded strictly."""
+def model_from_checkpoint(path: str | Path, serving: dict | None = None) -> SeedModel:
+    """A SeedModel with the checkpoint's configuration and weights, loaded strictly; ``serving`` ({field: value},
+    fields of :data:`SERVING_FIELDS` alone) changes how it is served."""
     ckpt = load_checkpoint(path)
-    cfg = seed_config(ckpt["config"]["model"])
+    cfg = seed_config(with_serving(ckpt["config"]["model"], serving or {}, f"checkpoint {path}"))
     model = SeedModel(cfg)
     try:
         model.load_state_dict(ckpt["model"], strict=True)
@@ -79,12 +85,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     ckpt = load_checkpoint(src)
     ckpt.pop("optim", None)
     if model_set:
-        serving = {"yaw_search_deg", "yaw_search_step_deg", "yaw_search_level", "optimizer_levels",
-                   "heading_within_prior", "heading_kept_within_deg", "iterations", "round_readout", "serve_passes"}
-        bad = sorted(set(model_set) - serving)
-        if bad:
-            raise CvloopError(f"--set {bad}: only the serving fields {sorted(serving)} can change in an export")
-        model_cfg = {**ckpt["config"]["model"], **model_set}
+        model_cfg = with_serving(ckpt["config"]["model"], model_set, "--set")
         seed_config(model_cfg)  # validates
         ckpt["config"]["model"] = model_cfg
     init = ckpt["config"]["train"].get("init_from")
@@ -97,6 +98,40 @@ def export_checkpoint(src: str | Path, dst: str | Path, model_set: dict | None =
     dst = Path(dst)
     torch.save(ckpt, dst)
     return dst
+
+
+def with_serving(fields: dict, serving: dict, what: str) -> dict:
+    """A checkpoint's stored model fields with the serving fields ``serving`` changed; an error naming ``what``
+    (the export's ``--set``, a localizer's name) for a field that is not a serving one."""
+    _serving_only(serving, what)
+    return {**fields, **serving}
+
+
+def _serving_only(names, what: str) -> None:
+    bad = sorted(set(names) - SERVING_FIELDS)
+    if bad:
+        raise CvloopError(f"{what}: {bad} cannot change at serving (only the serving fields "
+                          f"{sorted(SERVING_FIELDS)} can)")
+
+
+def serving_args(spec: str, args: str) -> dict:
+    """The serving fields of a seed localizer's name, ``NAME?FIELD=VALUE&FIELD=VALUE`` (``args`` the part after
+    the ``?``), each read as :func:`set_value` reads an export's ``--set``, a tuple's items separated by ``/`` as
+    well as by ``,`` (``optimizer_levels=8/4``: the commands' lists of names are comma-separated); an error naming
+    ``spec`` for a field that is not a serving one or a value that is not of its type."""
+    from urllib.parse import parse_qsl
+
+    pairs = parse_qsl(args, keep_blank_values=True)
+    if args and not pairs:
+        raise CvloopError(f"localizer {spec!r}: serving fields are ?FIELD=VALUE&FIELD=VALUE")
+    _serving_only([k for k, _ in pairs], f"localizer {spec!r}")
+    out = {}
+    for k, v in pairs:
+        try:
+            out[k] = set_value(k, v.replace("/", ","))
+        except (ValueError, KeyError):
+            raise CvloopError(f"localizer {spec!r}: {k}={v!r} is not a value of that field") from None
+    return out
 
 
 def set_value(field: str, text: str):

@@ -4,6 +4,9 @@ A name is one of:
 
 * a built-in: ``odometry``, ``oracle``, ``classical``, ``lm``, ``seed``, ``seed-gp``, ``seed-nounc``;
 * a seed checkpoint path (``.pt``);
+* a seed name or path with serving fields after a ``?`` (``seed?serve_passes=2``,
+  ``model.pt?heading_within_prior=false&optimizer_levels=8/4``: :data:`localizer.checkpoint.SERVING_FIELDS`, read
+  as an export's ``--set``), the weights as they are, served so;
 * ``module.path:factory`` — a callable in an importable module (on ``sys.path``) that returns a localizer;
 * the name of an installed entry point of the group ``crossview_loop.localizers`` (its value is such a
   ``module:factory``);
@@ -60,7 +63,7 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
         from localizer.lm import make_lm
 
         return make_lm()
-    if name in ("seed", "seed-gp", "seed-nounc") or is_checkpoint_path(name):
+    if is_seed_spec(name):
         from localizer.seed import make_seed
 
         return make_seed(name)
@@ -76,9 +79,23 @@ def make_localizer(name: str, seed: int = 0) -> Localizer:
 
 
 def is_checkpoint_path(name: str) -> bool:
-    """Whether the localizer name ``name`` is a seed checkpoint's path: it ends in ``.pt`` and is no plugin spec
-    with arguments (``pkg.mod:make?ckpt=model.pt`` is the plugin's, its argument a path of its own)."""
-    return name.endswith(".pt") and "?" not in name
+    """Whether the localizer name ``name`` is a seed checkpoint's path, with or without serving fields: its part
+    before any ``?`` ends in ``.pt`` (``pkg.mod:make?ckpt=model.pt`` is a plugin's, its argument a path of its
+    own)."""
+    return name.partition("?")[0].endswith(".pt")
+
+
+def is_seed_spec(name: str) -> bool:
+    """Whether ``name`` is a seed model's: a shipped seed name or a checkpoint path, each with or without serving
+    fields after a ``?``."""
+    return name.partition("?")[0] in SHIPPED or is_checkpoint_path(name)
+
+
+def seed_file(name: str) -> Path:
+    """The checkpoint file of the seed spec ``name`` (:func:`is_seed_spec`): a shipped name's
+    (:func:`shipped_checkpoint`) or the path's."""
+    base = name.partition("?")[0]
+    return shipped_checkpoint(base) if base in SHIPPED else Path(base)
 
 
 def shipped_checkpoint(name: str) -> Path:
@@ -103,18 +120,26 @@ def lm_checkpoint() -> Path:
 def check_localizer(name: str) -> None:
     """Raise what :func:`make_localizer` would for ``name``, without loading a model (for a command to fail at
     once on a bad name before its work, which builds each localizer where it runs): a seed name's shipped
-    checkpoint or a ``.pt`` path must be a file, a baseline or a plugin is built and dropped."""
+    checkpoint or a ``.pt`` path must be a file (and its serving fields, if any, valid for it), a baseline or a
+    plugin is built and dropped."""
     if "+" in name:
         for part in name.split("+"):
             check_localizer(part.strip())
         return
     if name == "lm":
         lm_checkpoint()
-    elif name in SHIPPED:
-        shipped_checkpoint(name)
-    elif is_checkpoint_path(name):
-        if not Path(name).is_file():
-            raise CvloopError(f"checkpoint not found: {name}")
+    elif is_seed_spec(name):
+        path = seed_file(name)
+        if not path.is_file():
+            raise CvloopError(f"checkpoint not found: {path}")
+        if "?" in name:  # the serving fields' names and values, checked against the checkpoint's configuration
+            from localizer.checkpoint import load_checkpoint, seed_config, serving_args, with_serving
+
+            serving = serving_args(name, name.partition("?")[2])
+            try:
+                seed_config(with_serving(load_checkpoint(path)["config"]["model"], serving, f"localizer {name!r}"))
+            except CvloopError as exc:
+                raise CvloopError(f"localizer {name!r}: {exc}") from None
     else:
         make_localizer(name)
 
@@ -127,8 +152,11 @@ def checkpoint_files(name: str) -> list:
         return [p for part in name.split("+") for p in checkpoint_files(part.strip())]
     if name == "lm":
         path = CHECKPOINT_DIR / LM_CHECKPOINT
+    elif is_seed_spec(name):
+        base = name.partition("?")[0]
+        path = CHECKPOINT_DIR / SHIPPED[base] if base in SHIPPED else Path(base)
     else:
-        path = CHECKPOINT_DIR / SHIPPED[name] if name in SHIPPED else (Path(name) if is_checkpoint_path(name) else None)
+        path = None
     return [path] if path is not None and path.is_file() else []
 
 

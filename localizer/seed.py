@@ -110,14 +110,14 @@ class SeedLocalizer:
         return Fix(xy, yaw, conf, prob)
 
 
-def make_seed(name_or_path: str) -> SeedLocalizer:
-    """A shipped seed name's or a checkpoint file's localizer, on ``$CVLOOP_DEVICE`` (default the CPU; the
-    commands' ``--device`` sets it, and worker processes inherit it). It is named as it was asked for: the shipped
-    name, or the checkpoint's path as given (what a run's ``summary.json`` and plots label it with)."""
-    from localizer.checkpoint import model_from_checkpoint
+def make_seed(name: str) -> SeedLocalizer:
+    """The localizer of a seed spec (``localizer.registry.is_seed_spec``: a shipped seed name or a checkpoint path,
+    with serving fields after a ``?`` or without), on ``$CVLOOP_DEVICE`` (default the CPU; the commands' ``--device``
+    sets it, and worker processes inherit it). It is named as it was asked for: the shipped name or the checkpoint's
+    path as given, with its serving fields (what a run's ``summary.json`` and plots label it with)."""
+    from localizer.checkpoint import model_from_checkpoint, serving_args
     from localizer.model import torch_device
-    from localizer.registry import SHIPPED, shipped_checkpoint
+    from localizer.registry import seed_file
 
-    if name_or_path in SHIPPED:
-        return SeedLocalizer(model_from_checkpoint(shipped_checkpoint(name_or_path)), name_or_path, torch_device())
-    return SeedLocalizer(model_from_checkpoint(name_or_path), str(name_or_path), torch_device())
+    serving = serving_args(name, name.partition("?")[2])
+    return SeedLocalizer(model_from_checkpoint(seed_file(name), serving), str(name), torch_device())
