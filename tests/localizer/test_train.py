@@ -487,12 +487,12 @@ def test_the_default_seed_before_is_its_config_fine_tuned_from_the_base_checkpoi
     _is_fine_tune_served_with_the_search("seed-cpu-rot.pt", "seed-rot.toml", "seed-cpu.pt")
 
 
-def test_the_shipped_seed_is_the_sixth_restart_candidate_served_with_the_paper_s_pipeline():
-    """``seed`` is the sixth warm-restart cycle's one-pass candidate: no rotation search, one pass, the heading kept
+def test_the_shipped_seed_is_the_seventh_restart_candidate_served_with_the_paper_s_pipeline():
+    """``seed`` is the seventh warm-restart cycle's one-pass candidate: no rotation search, one pass, the heading kept
     within the stated range (its provenance: the parametrised stage test below)."""
     from localizer.registry import SHIPPED, shipped_checkpoint
 
-    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart6.pt"
+    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart7.pt"
     cfg = model_from_checkpoint(shipped_checkpoint("seed")).cfg
     assert cfg.yaw_search() is None and cfg.serve_passes == 1 and cfg.heading_within_prior
     assert cfg.tile_frame == "prior" and cfg.optimizer_start == "readout"
@@ -834,13 +834,15 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
      {"steps": 3000, "seed": 15}),
     ("seed-prior-readout-basin-coarse-12000-restart6", "seed-prior-readout-basin-coarse-12000-restart5",
      {"steps": 3000, "seed": 16}),
+    ("seed-prior-readout-basin-coarse-12000-restart7", "seed-prior-readout-basin-coarse-12000-restart6",
+     {"steps": 3000, "seed": 17}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,...,restart6}.pt:
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,...,restart7}.pt:
     seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
     12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
     1e-5) on fresh pairs; each step is one its config validated at, and each is served as its start is (the heading
-    kept within the stated range, all three levels); candidates, not the default, but the sixth restart (the shipped
+    kept within the stated range, all three levels); candidates, not the default, but the seventh restart (the shipped
     ``seed``)."""
     import dataclasses
 
@@ -861,7 +863,7 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     served = dataclasses.replace(cfg.model, heading_within_prior=True)
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
-    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart6")
+    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart7")
 
 
 @pytest.mark.parametrize("stage", ["restart3", "restart4", "restart5"])
