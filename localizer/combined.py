@@ -7,8 +7,10 @@ peak inside the robust band: the first member's map is the support (not floored;
 other member's is floored (``floor``) and multiplies it; members without a map (odometry, lm) add nothing.
 
 * Each member's map is smoothed (``smooth_m``, about its own cell size) and peak-normalised first.
-* The fix is the product's sub-pixel peak; its heading is that of the last member whose own fix lies within
-  ``agree_m`` of it (the first member's if none does): a refining member found its heading with its position.
+* The fix is the product's sub-pixel peak. Its heading (``heading``) is the first member's (``"first"``, the
+  default: the seed's own heading, better than the classical matcher's), or that of the last member whose own fix
+  lies within ``agree_m`` of the peak, the first member's if none does (``"refining"``: a refining member found its
+  heading with its position).
 * Its confidence is the product's mass within ``confidence_radius_m`` of the peak; it asks the particle filter
   to smooth the sharper map by ``map_sigma_m`` (``Fix.map_sigma_m``).
 * A member with a ``fine_window`` (the classical matcher) also matches at the tile's full resolution within
@@ -16,7 +18,7 @@ other member's is floored (``floor``) and multiplies it; members without a map (
   1 outside. The product is multiplied by ``1 + window_boost * window``, which sharpens the lateral position
   near the prior and pulls nothing along the road.
 
-The measurements behind ``floor``, ``map_sigma_m`` and ``window_boost`` are in ``docs/findings.md``.
+The measurements behind ``floor``, ``map_sigma_m``, ``window_boost`` and ``heading`` are in ``docs/findings.md``.
 """
 
 from __future__ import annotations
@@ -31,11 +33,14 @@ from localizer.classical import parabola_offset
 class MapProduct:
     def __init__(self, members: list[Localizer], smooth_m: list[float], floor: float = 0.05,
                  confidence_radius_m: float = 2.0, agree_m: float = 2.0, map_sigma_m: float = 0.5,
-                 window_boost: float = 3.0, window_m: float = 2.0) -> None:
+                 window_boost: float = 3.0, window_m: float = 2.0, heading: str = "first") -> None:
         if len(members) < 2 or len(smooth_m) != len(members):
             raise ValueError("a map product needs two or more members and one smoothing per member")
         if not 0.0 < floor < 1.0:
             raise ValueError(f"floor {floor} is not in (0, 1)")
+        if heading not in ("first", "refining"):
+            raise ValueError(f"heading {heading!r}: 'first' or 'refining'")
+        self.heading = heading
         self.members, self.smooth_m, self.floor = list(members), list(smooth_m), floor
         self.confidence_radius_m = confidence_radius_m
         self.agree_m = agree_m
@@ -72,7 +77,7 @@ class MapProduct:
         r = max(1, int(round(self.confidence_radius_m / geo.m_per_px)))
         conf = float(prob[max(0, v - r):v + r + 1, max(0, u - r):u + r + 1].sum())
         agree = [x for x in fixes if np.hypot(*(np.asarray(x.xy, float) - xy)) <= self.agree_m]
-        yaw = agree[-1].yaw_rad if agree else fixes[0].yaw_rad
+        yaw = agree[-1].yaw_rad if agree and self.heading == "refining" else fixes[0].yaw_rad
         return Fix(xy, yaw, conf, prob,
                    {"members": [{"xy": x.xy.tolist(), "yaw_rad": x.yaw_rad, "confidence": x.confidence}
                                 for x in fixes]}, map_sigma_m=self.map_sigma_m)

@@ -45,8 +45,13 @@ def test_a_map_product_keeps_the_sharp_peak_inside_the_robust_band_and_falls_bac
     assert abs(fix.xy[1] - truth[1]) < 0.15 and abs(fix.xy[0] - truth[0]) < 0.3
     assert fix.yaw_rad == 0.25 and fix.prob.sum() == pytest.approx(1.0, 1e-5) and 0.0 < fix.confidence <= 1.0
     assert len(fix.extras["members"]) == 2
-    # Its heading is the refining member's where that member's own fix is the product's (the band's otherwise).
-    assert MapProduct([band, _Fixed("sharp", sharp, yaw=0.1)], [1.0, 0.5]).localize(q).yaw_rad == 0.1
+    # Its heading is the first member's; with heading="refining" the refining member's where that member's own fix
+    # is the product's (the band's otherwise).
+    assert MapProduct([band, _Fixed("sharp", sharp, yaw=0.1)], [1.0, 0.5]).localize(q).yaw_rad == 0.25
+    refining = [band, _Fixed("sharp", sharp, yaw=0.1)]
+    assert MapProduct(refining, [1.0, 0.5], heading="refining").localize(q).yaw_rad == 0.1
+    assert MapProduct([band, _Fixed("far", outlier, yaw=0.1)], [1.0, 0.5], heading="refining").localize(q).yaw_rad \
+        == 0.25
     # A member whose map misses the band entirely: the band's shape, its peak (0.6 m off) and all.
     lost = MapProduct([band, _Fixed("lost", outlier)], [1.0, 0.5]).localize(q)
     assert abs(lost.xy[1] - (truth[1] + 0.6)) < 0.15 and abs(lost.xy[0] - (truth[0] + 4.0)) < 0.5
@@ -55,6 +60,8 @@ def test_a_map_product_keeps_the_sharp_peak_inside_the_robust_band_and_falls_bac
     assert np.array_equal(alone.prob, band.prob)
     with pytest.raises(ValueError):
         MapProduct([band], [1.0])
+    with pytest.raises(ValueError, match="heading"):
+        MapProduct([band, OdometryOnly()], [1.0, 0.5], heading="last")
 
 
 def test_seed_and_classical_combined_on_a_real_rendering(flat):
@@ -65,6 +72,5 @@ def test_seed_and_classical_combined_on_a_real_rendering(flat):
         fix = loc.combine(q, fixes)
         lat = abs(frames.pose_errors(fix.xy, fix.yaw_rad, xy, yaw)[1])
         assert lat < 0.5, (k, lat)
-        agrees = np.hypot(*(fixes[1].xy - fix.xy)) <= 2.0
-        assert fix.yaw_rad == fixes[1 if agrees else 0].yaw_rad and fix.prob.shape == q.tile.shape[:2]
+        assert fix.yaw_rad == fixes[0].yaw_rad and fix.prob.shape == q.tile.shape[:2]
         assert fix.prob.sum() == pytest.approx(1.0, 1e-4) and 0.0 < fix.confidence <= 1.0
