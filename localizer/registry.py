@@ -91,11 +91,13 @@ def is_seed_spec(name: str) -> bool:
     return name.partition("?")[0] in SHIPPED or is_checkpoint_path(name)
 
 
-def seed_file(name: str) -> Path:
+def seed_file(name: str, must_exist: bool = True) -> Path:
     """The checkpoint file of the seed spec ``name`` (:func:`is_seed_spec`): a shipped name's
-    (:func:`shipped_checkpoint`) or the path's."""
+    (:func:`shipped_checkpoint`, an error if it is missing and ``must_exist``) or the path's."""
     base = name.partition("?")[0]
-    return shipped_checkpoint(base) if base in SHIPPED else Path(base)
+    if base not in SHIPPED:
+        return Path(base)
+    return shipped_checkpoint(base) if must_exist else CHECKPOINT_DIR / SHIPPED[base]
 
 
 def shipped_checkpoint(name: str) -> Path:
@@ -153,8 +155,7 @@ def checkpoint_files(name: str) -> list:
     if name == "lm":
         path = CHECKPOINT_DIR / LM_CHECKPOINT
     elif is_seed_spec(name):
-        base = name.partition("?")[0]
-        path = CHECKPOINT_DIR / SHIPPED[base] if base in SHIPPED else Path(base)
+        path = seed_file(name, must_exist=False)
     else:
         path = None
     return [path] if path is not None and path.is_file() else []
