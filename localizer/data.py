@@ -41,7 +41,8 @@ class Batch:
 class PairGenerator:
     def __init__(self, cfg: SeedConfig, worlds: list[str], times=None, seed: int = 0, shift_m: float = 20.0,
                  rot_deg: float = 10.0, run: int = 32, lateral_m: float = 0.5, junction_share: float = 0.0,
-                 junction_m: float = 30.0, pool: int = 1) -> None:
+                 junction_m: float = 30.0, pool: int = 1, rot_near_share: float = 0.0,
+                 rot_near_deg: float = 2.0) -> None:
         if pool < 1 or run < 1:
             raise ValueError(f"pool {pool} / run {run}: both >= 1")
         self.cfg, self.worlds = cfg, list(worlds)
@@ -50,6 +51,9 @@ class PairGenerator:
         self.shift_m, self.rot_deg, self.run, self.lateral_m = shift_m, rot_deg, run, lateral_m
         self.junction_share, self.junction_m = junction_share, junction_m
         self.pool = pool
+        # A share of priors whose heading lies within +-rot_near_deg (never beyond rot_deg) instead of +-rot_deg;
+        # 0 draws exactly the stream it drew without it.
+        self.rot_near_share, self.rot_near_deg = rot_near_share, rot_near_deg
         self._slots: list[list] = []  # per held pair: [world index, time index, samples left]
         self._built: dict = {}  # (world index, time index) -> (world, cameras); the held ones only
 
@@ -91,7 +95,10 @@ class PairGenerator:
         world, (cam, sat) = self._sensors()
         (x, y, yaw), = sample_poses(world, 1, self.rng, self.lateral_m, self.junction_share, self.junction_m)
         d_lon, d_lat = self.rng.uniform(-self.shift_m, self.shift_m, 2)
-        d_yaw = float(self.rng.uniform(-self.rot_deg, self.rot_deg))
+        rot = self.rot_deg
+        if self.rot_near_share > 0.0 and self.rng.random() < self.rot_near_share:
+            rot = min(rot, self.rot_near_deg)
+        d_yaw = float(self.rng.uniform(-rot, rot))
         return render_pair(self.cfg, cam, sat, (x, y, yaw), (d_lon, d_lat, d_yaw), self.rng, self.shift_m)
 
     def batch(self, n: int) -> Batch:

@@ -111,6 +111,12 @@ class TrainConfig:
     # towards the centre, a lateral error in closed control, where the truth lies wherever the estimate's
     # error put it. 1.6 m covers a whole lane.
     truth_lateral_m: float = 0.5
+    # The share of training priors whose heading is drawn within +-near_heading_deg of the truth rather than
+    # +-10 deg (not in the paper; 0 = off). A second serving pass (``SeedConfig.serve_passes``) is told the first
+    # pass's heading, within a degree or two of the truth for most queries: the centre of the range, which the
+    # uniform +-10 deg draw trains on one sample in five.
+    near_heading_share: float = 0.0
+    near_heading_deg: float = 2.0
     # The share of training truths drawn near a junction (``localizer.query_splits.sample_poses``: on its interior
     # lanes or within ``near_junction_m`` of a lane's end or start). The uniform draw keeps 10 % of each lane's
     # length off either end, so without it the metres just before and after a junction, where closed
@@ -156,6 +162,11 @@ class TrainConfig:
             raise CvloopError(
                 f"near_junction_share {self.near_junction_share} / near_junction_m {self.near_junction_m}: "
                 "a share 0..1 and metres > 0"
+            )
+        if not 0.0 <= self.near_heading_share <= 1.0 or not 0.0 < self.near_heading_deg <= PRIOR_ROT_DEG:
+            raise CvloopError(
+                f"near_heading_share {self.near_heading_share} / near_heading_deg {self.near_heading_deg}: "
+                f"a share 0..1 and degrees in (0, {PRIOR_ROT_DEG:g}]"
             )
         if self.lr_schedule not in ("linear", "step") or not 0.0 < self.lr_drop_frac <= 1.0:
             raise CvloopError(
@@ -360,6 +371,8 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
         lateral_m=tc.truth_lateral_m,
         junction_share=tc.near_junction_share,
         junction_m=tc.near_junction_m,
+        rot_near_share=tc.near_heading_share,
+        rot_near_deg=tc.near_heading_deg,
     )
     if resume:
         ckpt = load_checkpoint(ckpt_path)

@@ -46,6 +46,21 @@ def test_the_stream_is_the_seed_s_and_resumes_from_its_state():
         assert float(t[:, 0].abs().max()) <= 10.0 and float(t[:, 1:].abs().max()) <= 20.0 * math.sqrt(2) + 1e-4
 
 
+def test_a_share_of_priors_has_its_heading_near_the_truth():
+    """``rot_near_share`` of the priors lie within +-``rot_near_deg`` of the truth's heading, the rest within the
+    full +-10 deg; the translation offsets are drawn as without it."""
+    def headings(share):
+        g = PairGenerator(CFG, [SMALL], seed=5, run=64, rot_near_share=share, rot_near_deg=2.0)
+        return np.array([g.sample()[4] for _ in range(40)])
+
+    near, mixed, full = headings(1.0), headings(0.5), headings(0.0)
+    assert np.abs(near[:, 0]).max() <= 2.0 and np.abs(full[:, 0]).max() > 5.0
+    within = np.abs(mixed[:, 0]) <= 2.0
+    assert 16 <= within.sum() <= 34  # about 60 % (half drawn near, a fifth of the rest within +-2 deg by chance)
+    assert np.abs(mixed[:, 0]).max() > 5.0
+    assert float(np.abs(mixed[:, 1:]).max()) > 10.0  # the translation prior keeps its +-20 m
+
+
 def test_a_run_of_samples_comes_from_one_world_and_time():
     g = PairGenerator(CFG, [SMALL, "grid:seed=6,blocks=2,block_m=100"], seed=0, run=3)
     held = [g._sensors() for _ in range(6)]

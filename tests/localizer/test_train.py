@@ -226,6 +226,9 @@ def test_bad_triplet_levels_are_clear_errors(tmp_path):
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(CvloopError, match="start_toward_truth"):
             TrainConfig(start_toward_truth=bad)
+    for share, deg in ((1.5, 2.0), (float("nan"), 2.0), (0.5, 0.0), (0.5, 12.0)):
+        with pytest.raises(CvloopError, match="near_heading_share"):
+            TrainConfig(near_heading_share=share, near_heading_deg=deg)
 
 
 def test_the_start_is_pulled_a_drawn_share_toward_the_true_translation(monkeypatch):
@@ -864,6 +867,23 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
     assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart7")
+
+
+def test_the_near_heading_cycle_is_the_eighth_cycle_with_half_its_priors_near_the_true_heading():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart8-near.toml is the eighth cycle's config (from the
+    shipped seed) with ``near_heading_share`` 0.5 within +-2 deg, nothing else."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    near = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart8-near.toml"))
+    plain = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart8.toml"))
+    assert near.model == plain.model and plain.train.near_heading_share == 0.0
+    assert near.train == dataclasses.replace(plain.train, near_heading_share=0.5, near_heading_deg=2.0)
+    shipped = CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart7.pt"
+    assert Path(near.train.init_from) == shipped.resolve()
 
 
 @pytest.mark.parametrize("stage", ["restart3", "restart4", "restart5"])
