@@ -490,12 +490,13 @@ def test_the_default_seed_before_is_its_config_fine_tuned_from_the_base_checkpoi
     _is_fine_tune_served_with_the_search("seed-cpu-rot.pt", "seed-rot.toml", "seed-cpu.pt")
 
 
-def test_the_shipped_seed_is_the_seventh_restart_candidate_served_with_the_paper_s_pipeline():
-    """``seed`` is the seventh warm-restart cycle's one-pass candidate: no rotation search, one pass, the heading kept
-    within the stated range (its provenance: the parametrised stage test below)."""
+def test_the_shipped_seed_is_the_eighth_restart_candidate_served_with_the_paper_s_pipeline():
+    """``seed`` is the eighth warm-restart cycle's one-pass candidate (half its priors near the true heading): no
+    rotation search, one pass, the heading kept within the stated range (its provenance: the parametrised stage test
+    below)."""
     from localizer.registry import SHIPPED, shipped_checkpoint
 
-    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart7.pt"
+    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart8-near.pt"
     cfg = model_from_checkpoint(shipped_checkpoint("seed")).cfg
     assert cfg.yaw_search() is None and cfg.serve_passes == 1 and cfg.heading_within_prior
     assert cfg.tile_frame == "prior" and cfg.optimizer_start == "readout"
@@ -839,14 +840,16 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
      {"steps": 3000, "seed": 16}),
     ("seed-prior-readout-basin-coarse-12000-restart7", "seed-prior-readout-basin-coarse-12000-restart6",
      {"steps": 3000, "seed": 17}),
+    ("seed-prior-readout-basin-coarse-12000-restart8-near", "seed-prior-readout-basin-coarse-12000-restart7",
+     {"steps": 3000, "seed": 18, "near_heading_share": 0.5, "near_heading_deg": 2.0}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,...,restart7}.pt:
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,...,restart7,restart8-near}.pt:
     seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
     12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
-    1e-5) on fresh pairs; each step is one its config validated at, and each is served as its start is (the heading
-    kept within the stated range, all three levels); candidates, not the default, but the seventh restart (the shipped
-    ``seed``)."""
+    1e-5; the eighth with half its priors near the true heading) on fresh pairs; each step is one its config
+    validated at, and each is served as its start is (the heading kept within the stated range, all three levels);
+    candidates, not the default, but the eighth (the shipped ``seed``)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -866,7 +869,7 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     served = dataclasses.replace(cfg.model, heading_within_prior=True)
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
-    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart7")
+    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart8-near")
 
 
 def test_the_near_heading_cycle_is_the_eighth_cycle_with_half_its_priors_near_the_true_heading():
