@@ -872,9 +872,10 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart8-near")
 
 
-def test_the_near_heading_cycle_is_the_eighth_cycle_with_half_its_priors_near_the_true_heading():
-    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart8-near.toml is the eighth cycle's config (from the
-    shipped seed) with ``near_heading_share`` 0.5 within +-2 deg, nothing else."""
+def test_the_near_heading_cycles_are_the_plain_eighth_cycle_with_half_its_priors_near_the_true_heading():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart8-near.toml is the plain eighth cycle's config
+    (from the seventh candidate) with ``near_heading_share`` 0.5 within +-2 deg, nothing else; the ninth
+    (``-restart9-near``) is the same from the eighth's weights with its own pair seed."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR
@@ -885,8 +886,12 @@ def test_the_near_heading_cycle_is_the_eighth_cycle_with_half_its_priors_near_th
     plain = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart8.toml"))
     assert near.model == plain.model and plain.train.near_heading_share == 0.0
     assert near.train == dataclasses.replace(plain.train, near_heading_share=0.5, near_heading_deg=2.0)
-    shipped = CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart7.pt"
-    assert Path(near.train.init_from) == shipped.resolve()
+    seventh = CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart7.pt"
+    assert Path(near.train.init_from) == seventh.resolve()
+    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near.toml"))
+    eighth = CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart8-near.pt"
+    assert ninth.model == near.model
+    assert ninth.train == dataclasses.replace(near.train, seed=19, init_from=str(eighth.resolve()))
 
 
 @pytest.mark.parametrize("stage", ["restart3", "restart4", "restart5"])
