@@ -844,7 +844,7 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
      {"steps": 3000, "seed": 18, "near_heading_share": 0.5, "near_heading_deg": 2.0}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,restart2,...,restart7,restart8-near}.pt:
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,...,restart7,restart8-near}.pt:
     seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
     12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
     1e-5; the eighth with half its priors near the true heading) on fresh pairs; each step is one its config
