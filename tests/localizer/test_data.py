@@ -48,7 +48,7 @@ def test_the_stream_is_the_seed_s_and_resumes_from_its_state():
 
 def test_a_share_of_priors_has_its_heading_near_the_truth():
     """``rot_near_share`` of the priors lie within +-``rot_near_deg`` of the truth's heading, the rest within the
-    full +-10 deg; the translation offsets are drawn as without it."""
+    full +-10 deg; the translation prior keeps its +-20 m."""
     def headings(share):
         g = PairGenerator(CFG, [SMALL], seed=5, run=64, rot_near_share=share, rot_near_deg=2.0)
         return np.array([g.sample()[4] for _ in range(40)])
