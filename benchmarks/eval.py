@@ -193,22 +193,32 @@ def render_query(sensors: "SplitSensors", q, shift_m: float, rot_deg: float) -> 
 def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth_lateral_m: float = 0.0,
                         log: Path | None = None, request: dict | None = None) -> list[dict]:
     """:func:`evaluate_queries` for each ``(queries, shift_m, rot_deg)`` of ``sets`` (a prior sweep's
-    points), in one pass over the split's worlds: each (world, capture time) is built once for all sets.
+    points), in one pass over the split's worlds: each (world, capture time) is built once for all sets, so
+    the queries are asked grouped by world and time, not in the split's order.
 
     ``log`` (a CSV file): each query's errors are appended as they are measured, under a first line that
     states ``request``; a log of the same request is read back first and its queries are not asked again,
-    so that a stopped evaluation resumes where it was. Stopped by an interrupt:
+    so that a stopped evaluation resumes where it was. A row's ``job`` is its place in the order asked,
+    ``query`` the query's index in ``doc["queries"]`` (or, for queries not among them, such as ones drawn on
+    a world of one's own, in its set): the key that joins a row to the split file. Stopped by an interrupt:
     :class:`benchmarks.fanout.Interrupted` with the metrics of the queries done per set."""
     if not -5.0 <= truth_lateral_m <= 5.0:
         raise CvloopError(f"truth lateral offset {truth_lateral_m} m: within +-5 m of the lane centre")
+    in_doc = {id(q): i for i, q in enumerate(doc["queries"])}
     jobs = sorted(
-        ((moved_sideways(q, truth_lateral_m), k) for k, (queries, _, _) in enumerate(sets) for q in queries),
+        ((moved_sideways(q, truth_lateral_m), k, in_doc.get(id(q), i))
+         for k, (queries, _, _) in enumerate(sets) for i, q in enumerate(queries)),
         key=lambda j: (j[0].world, j[0].time),
     )
     loc = make_localizer(localizer) if isinstance(localizer, str) else localizer
     sensors = SplitSensors(doc["times"])
     errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
-    done = read_query_log(log, request, errs) if log is not None else set()
+    worlds: list[list] = [[] for _ in sets]  # per set: the world of each of errs' queries
+    done = read_query_log(log, request, len(jobs)) if log is not None else {}
+    for j, (k, e) in done.items():
+        if k == jobs[j][1]:
+            errs[k].append(e)
+            worlds[k].append(jobs[j][0].world)
     fh = open_query_log(log, request, bool(done)) if log is not None else None
     pending: list = []  # (query, truth, set index, job index) not yet asked: a batch for localize_batch
 
@@ -219,8 +229,9 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
         for (_, truth, k, j), fix in zip(pending, fixes):
             e = (*frames.pose_errors(fix.xy, fix.yaw_rad, truth.xy, truth.yaw_rad), ms)
             errs[k].append(e)
+            worlds[k].append(jobs[j][0].world)
             if fh is not None:
-                fh.write(f"{k},{j}," + ",".join(f"{float(x):.9g}" for x in e) + "\n")
+                fh.write(f"{k},{j},{jobs[j][2]}," + ",".join(f"{float(x):.9g}" for x in e) + "\n")
         if fh is not None:
             fh.flush()
         pending.clear()
@@ -229,7 +240,7 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
     try:
         bar = tqdm(total=len(jobs), initial=len(done), disable=not progress, desc=f"eval {loc.name} {doc['split']}",
                    unit="q")
-        for j, (q, k) in enumerate(jobs):
+        for j, (q, k, _) in enumerate(jobs):
             if j in done:
                 continue
             _, shift_m, rot_deg = sets[k]
@@ -242,44 +253,56 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
         bar.close()
     except KeyboardInterrupt as exc:
         pending.clear()  # asked, not answered
-        raise Interrupted(_set_metrics(doc, loc, errs, sets, truth_lateral_m), exc) from None
+        raise Interrupted(_set_metrics(doc, loc, errs, worlds, sets, truth_lateral_m), exc) from None
     finally:
         if fh is not None:
             fh.close()
-    return _set_metrics(doc, loc, errs, sets, truth_lateral_m)
+    return _set_metrics(doc, loc, errs, worlds, sets, truth_lateral_m)
 
 
-def _set_metrics(doc: dict, loc, errs: list[list], sets, truth_lateral_m: float) -> list[dict]:
-    """The metrics of each query set of :func:`evaluate_query_sets` from its errors so far."""
-    return [{**_metrics(doc["split"], loc.name, np.array(e, float).reshape(-1, 4), shift_m, rot_deg, truth_lateral_m),
-             "privileged": is_privileged(loc)} for e, (_, shift_m, rot_deg) in zip(errs, sets)]
+def _set_metrics(doc: dict, loc, errs: list[list], worlds: list[list], sets, truth_lateral_m: float) -> list[dict]:
+    """The metrics of each query set of :func:`evaluate_query_sets` from its errors so far (``worlds``: the
+    world of each error), with ``by_world``."""
+    out = []
+    for e, w, (_, shift_m, rot_deg) in zip(errs, worlds, sets):
+        e = np.array(e, float).reshape(-1, 4)
+        m = _metrics(doc["split"], loc.name, e, shift_m, rot_deg, truth_lateral_m)
+        w = np.array(w, object)
+        keys = ("longitudinal_m", "lateral_m", "heading_deg")
+        m["by_world"] = {
+            spec: {"n": int((w == spec).sum()), **{key: _block(e[w == spec, c]) for c, key in enumerate(keys)}}
+            for spec in dict.fromkeys(w.tolist())
+        }
+        out.append({**m, "privileged": is_privileged(loc)})
+    return out
 
 
 QUERY_LOG = "queries.csv"  # each query's errors as measured (see evaluate_query_sets)
-LOG_COLUMNS = "set,job,longitudinal_m,lateral_m,heading_deg,ms"
+LOG_COLUMNS = "set,job,query,longitudinal_m,lateral_m,heading_deg,ms"
+LOG_COLUMNS_V1 = "set,job,longitudinal_m,lateral_m,heading_deg,ms"  # logs written before ``query`` was logged
 
 
-def read_query_log(path: Path, request: dict | None, errs: list[list]) -> set[int]:
-    """The jobs a query log of ``request`` holds, their errors appended to ``errs`` (per set); an absent log
-    or one of another request holds none."""
+def read_query_log(path: Path, request: dict | None, n_jobs: int) -> dict[int, tuple[int, tuple]]:
+    """{job: (set, errors)} of a query log of ``request`` (jobs below ``n_jobs``); an absent log, one of
+    another request or of the format before ``query`` holds none (its queries are asked again)."""
     try:
         lines = Path(path).read_text().splitlines()
     except OSError:
-        return set()
+        return {}
     if len(lines) < 2 or lines[0] != "# request: " + json.dumps(request, sort_keys=True) or lines[1] != LOG_COLUMNS:
-        return set()
-    done = set()
+        return {}
+    done: dict[int, tuple[int, tuple]] = {}
+    width = len(LOG_COLUMNS.split(","))
     for line in lines[2:]:
         parts = line.split(",")
-        if len(parts) != 6:  # a line cut short by a kill: asked again
+        if len(parts) != width:  # a line cut short by a kill: asked again
             continue
         try:
-            k, j, *e = int(parts[0]), int(parts[1]), *map(float, parts[2:])
+            k, j, _, *e = int(parts[0]), int(parts[1]), int(parts[2]), *map(float, parts[3:])
         except ValueError:
             continue
-        if 0 <= k < len(errs) and j not in done:
-            errs[k].append(tuple(e))
-            done.add(j)
+        if 0 <= j < n_jobs and j not in done:
+            done[j] = (k, tuple(e))
     return done
 
 
@@ -415,7 +438,10 @@ def eval_many(
         (m["protocol"]["shift_m"], m["protocol"]["rot_deg"], m["protocol"].get("truth_lateral_m", 0.0)) for m in results
     }
     ablations = {a for name in names for a in [ablation_of(name)] if a}
-    table = paper_table(results, labels, paper=protocol == {(20.0, 10.0, 0.0)}, ablations=ablations)
+    # A split file's column is named by its file, so that files of one split's name (val probes) stay apart.
+    cols = [Path(split).stem if Path(split).suffix else split for _ in names for split in splits]
+    shown = [{**m, "split": c} for m, c in zip(results, cols)]
+    table = paper_table(shown, labels, paper=protocol == {(20.0, 10.0, 0.0)}, ablations=ablations)
     moved = (
         f" Every truth moved {truth_lateral_m:+g} m sideways off its lane centre (lateral bias, the signed "
         "median of estimate minus truth, + left: "
@@ -429,9 +455,21 @@ def eval_many(
         f"# cvloop eval: {', '.join(names)} on {', '.join(splits)}\n\n"
         "Percent of queries within 1 / 3 / 5 m (lateral, longitudinal) and 1 / 3 / 5 deg (heading), the paper's "
         f"protocol (+-{results[0]['protocol']['shift_m']:g} m, +-{results[0]['protocol']['rot_deg']:g} deg); "
-        f"queries per split: {', '.join(map(str, ns))}.{moved}\n\n{table}\n"
+        f"queries per split: {', '.join(map(str, ns))}.{moved}\n\n{table}\n\n{world_table(shown, labels)}\n"
     )
     return results
+
+
+def world_table(metrics: list[dict], labels: list[str]) -> str:
+    """A markdown table of each result's ``by_world``: per (localizer, split, world) the queries and the
+    percentages within 1 m (lateral, longitudinal) and 1 deg (heading)."""
+    lines = ["By world: queries and percent within 1 m / 1 deg.", "",
+             "| localizer | split | world | n | lat 1 | lon 1 | head 1 |", "|---|---|---|---|---|---|---|"]
+    for m, lab in zip(metrics, labels):
+        for spec, b in m.get("by_world", {}).items():
+            cells = [f"{b[k]['within']['1']:.2f}" for k in ("lateral_m", "longitudinal_m", "heading_deg")]
+            lines.append(f"| {lab} | {m['split']} | {spec} | {b['n']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _kept_metrics(path: Path, request: dict) -> dict | None:
@@ -475,9 +513,11 @@ def eval_command(args) -> int:
         moved = f"truth moved {args.truth_lateral_m:+g} m sideways; " if args.truth_lateral_m else ""
         (out / "table.md").write_text(
             f"# {m['localizer']} on {m['split']} (n = {m['n']})\n\n{moved}lateral bias "
-            f"{m['lateral_bias_m']:+.2f} m\n\n{paper_table([m])}\n"
+            f"{m['lateral_bias_m']:+.2f} m\n\n{paper_table([m])}\n\n{world_table([m], [m['localizer']])}\n"
         )
         print(paper_table([m]))
+        if len(m["by_world"]) > 1:
+            print(world_table([m], [m["localizer"]]))
         print(
             f"{moved}lateral bias {m['lateral_bias_m']:+.2f} m; median {m['ms_per_query']['median']:.1f} ms per query; "
             f"wrote {out / 'metrics.json'}"

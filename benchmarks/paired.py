@@ -19,7 +19,7 @@ import math
 import sys
 from pathlib import Path
 
-from benchmarks.eval import LOG_COLUMNS, QUERY_LOG
+from benchmarks.eval import LOG_COLUMNS, LOG_COLUMNS_V1, QUERY_LOG
 from errors import CvloopError
 from localizer.query_splits import load_split
 
@@ -36,10 +36,10 @@ def read_errors(path: str | Path) -> tuple[dict, dict]:
         lines = path.read_text().splitlines()
     except OSError:
         raise CvloopError(f"no query log at {path} (an eval folder of one localizer and split, or its {QUERY_LOG})")
-    if len(lines) < 2 or not lines[0].startswith("# request: ") or lines[1] != LOG_COLUMNS:
+    if len(lines) < 2 or not lines[0].startswith("# request: ") or lines[1] not in (LOG_COLUMNS, LOG_COLUMNS_V1):
         raise CvloopError(f"{path} is not a cvloop eval query log")
     request = json.loads(lines[0][len("# request: "):])
-    names = LOG_COLUMNS.split(",")
+    names = lines[1].split(",")  # either format: (set, job) keys the same query in both
     errs = {}
     for line in lines[2:]:
         parts = line.split(",")

@@ -1,6 +1,9 @@
-"""cvloop eval: a stopped evaluation keeps what it measured and the same command resumes it."""
+"""cvloop eval: a stopped evaluation keeps what it measured and the same command resumes it; each logged row names its
+split query, and the metrics are kept per world."""
 
 import json
+
+import pytest
 
 from benchmarks.cli import main
 from benchmarks.eval import QUERY_LOG
@@ -64,3 +67,38 @@ def test_a_checkpoint_of_an_ablation_brings_the_papers_row_of_that_ablation_into
     marked = paper_table([m], ["checkpoint-cand"], paper=True, ablations={"seed-gp"})
     assert "seed-gp (paper, KITTI)" not in plain and "seed (paper, KITTI)" in plain
     assert "seed-gp (paper, KITTI)" in marked and "seed-nounc (paper, KITTI)" not in marked
+
+
+def test_each_logged_row_joins_its_split_query_and_the_worlds_are_kept_apart(tmp_path):
+    """The queries are asked grouped by world (sorted), not in the split's order: the log's ``query`` column and
+    ``by_world`` must still name each error's own query and world. The odometry localizer answers the prior, so
+    each error is its query's stored prior offset."""
+    import csv
+
+    import numpy as np
+
+    from localizer.query_splits import load_split, make_split, save_split
+    from tests.worlds import SMALL
+
+    other = "grid:seed=6,blocks=2,block_m=100"  # listed first, asked second (its spec sorts after SMALL's)
+    queries = make_split("test2", 6, seed=3, worlds=[other, SMALL])
+    path = save_split(tmp_path / "two.json", "test2", queries, "make_split(test2, 6, seed=3)", 3, 20.0, 10.0)
+    out = tmp_path / "e"
+    assert main(["eval", "--localizer", "odometry", "--split", str(path), "--quiet", "--out", str(out)]) == 0
+    doc = load_split(str(path))
+    rows = [r for r in csv.DictReader(line for line in (out / QUERY_LOG).read_text().splitlines()[1:])]
+    assert sorted(int(r["query"]) for r in rows) == list(range(6))
+    assert [int(r["query"]) for r in rows] != list(range(6))  # asked out of the split's order
+    for r in rows:
+        q = doc["queries"][int(r["query"])]
+        assert float(r["longitudinal_m"]) == pytest.approx(q.d_lon_m, abs=1e-6)
+        assert float(r["lateral_m"]) == pytest.approx(q.d_lat_m, abs=1e-6)
+        assert abs(float(r["heading_deg"])) == pytest.approx(abs(q.d_yaw_deg), abs=1e-6)
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["by_world"]) == {q.world for q in doc["queries"]}
+    for spec, b in m["by_world"].items():
+        mine = [q for q in doc["queries"] if q.world == spec]
+        assert b["n"] == len(mine)
+        assert b["lateral_m"]["median"] == pytest.approx(np.median([abs(q.d_lat_m) for q in mine]), abs=1e-6)
+        assert b["heading_deg"]["within"]["5"] == pytest.approx(100.0 * np.mean([abs(q.d_yaw_deg) < 5 for q in mine]))
+    assert all(spec in (out / "table.md").read_text() for spec in m["by_world"])

@@ -13,8 +13,8 @@ def _log(path, rows, request=REQUEST):
     """A query log as ``cvloop eval`` writes it: rows of (longitudinal, lateral, heading) errors, one job each."""
     with open_query_log(path, request, append=False) as fh:
         for j, (lon, lat, head) in enumerate(rows):
-            fh.write(f"0,{j},{lon},{lat},{head},10.0\n")
-        fh.write("0,99,1.0")  # a line cut short by a kill is not a query
+            fh.write(f"0,{j},{j},{lon},{lat},{head},10.0\n")
+        fh.write("0,99,99,1.0")  # a line cut short by a kill is not a query
     return path
 
 
@@ -93,3 +93,17 @@ def test_closed_control_routes_clean_in_one_run_only_are_counted(tmp_path, capsy
         paired_routes(both, one, "C")
     assert main([str(one), str(tmp_path / "nothing" / "drift.json")]) == 2
     assert "no cvloop drift results" in capsys.readouterr().err
+
+
+def test_a_log_written_before_the_query_column_still_compares(tmp_path):
+    import json
+
+    from benchmarks.eval import LOG_COLUMNS_V1
+
+    a = _log(tmp_path / "a.csv", [(5.0, 0.2, 0.5) for _ in range(4)])
+    old = tmp_path / "old.csv"
+    old.write_text("# request: " + json.dumps(REQUEST, sort_keys=True) + "\n" + LOG_COLUMNS_V1 + "\n"
+                   + "".join(f"0,{j},5.0,0.2,{2.0 if j else 0.5},10.0\n" for j in range(4)))
+    res = paired(a, old)
+    head = next(r for r in res["rows"] if r["column"] == "heading" and r["limit"] == 1.0)
+    assert res["n"] == 4 and (head["only_a"], head["only_b"]) == (3, 0)
