@@ -36,8 +36,8 @@ def fixed_pairs(cfg, n: int, shift_m: float = 20.0, rot_deg: float = 10.0) -> Ba
     its seed with priors within +-``shift_m`` and +-``rot_deg``; consecutive runs of 8 share a (world,
     capture time)."""
     tc = cfg.train
-    gen = PairGenerator(cfg.model, list(tc.worlds), seed=tc.seed * 1000 + 17, shift_m=shift_m, rot_deg=rot_deg, run=8,
-                        lateral_m=tc.truth_lateral_m, junction_share=tc.near_junction_share,
+    gen = PairGenerator(cfg.model, list(tc.train_worlds), seed=tc.seed * 1000 + 17, shift_m=shift_m, rot_deg=rot_deg,
+                        run=8, lateral_m=tc.truth_lateral_m, junction_share=tc.near_junction_share,
                         junction_m=tc.near_junction_m)
     return gen.batch(n)
 

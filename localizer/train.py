@@ -51,6 +51,10 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2  # torch threads of the machine, shared by its DDP ranks (``rank_share``)
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
+    # World specs drawn from beside ``worlds`` (``train_worlds``: the two together), so that a config widens the
+    # training worlds without restating the train split's; neither may hold a world, or a world seed, of the
+    # val or test2 split (a CvloopError).
+    extra_worlds: tuple[str, ...] = ()
     run: int = 32  # samples drawn per (world, capture time) before it is replaced by a new draw
     # (world, capture time) pairs held at once, each sample drawn from one of them at random: a batch mixes
     # up to this many worlds (memory: this many worlds' sensors; 1: runs of ``run`` from one world).
@@ -168,6 +172,7 @@ class TrainConfig:
                 f"near_heading_share {self.near_heading_share} / near_heading_deg {self.near_heading_deg}: "
                 f"a share 0..1 and degrees in (0, {PRIOR_ROT_DEG:g}]"
             )
+        _check_train_worlds(self.train_worlds)
         if self.lr_schedule not in ("linear", "step") or not 0.0 < self.lr_drop_frac <= 1.0:
             raise CvloopError(
                 f"lr_schedule {self.lr_schedule!r} / lr_drop_frac {self.lr_drop_frac}: 'linear' or "
@@ -180,6 +185,26 @@ class TrainConfig:
                 f"triplet_levels {list(self.triplet_levels)}: levels are {list(LEVELS)} and must "
                 f"include the read-out level {LEVELS[-1]}"
             )
+
+    @property
+    def train_worlds(self) -> tuple[str, ...]:
+        """The worlds pairs are drawn from: ``worlds`` then ``extra_worlds``."""
+        return tuple(self.worlds) + tuple(self.extra_worlds)
+
+
+def _check_train_worlds(worlds: tuple[str, ...]) -> None:
+    """CvloopError unless every spec parses and none is, or shares a seed with, a world of the val or test2
+    split (the worlds that choices and the unseen-world figures are made on)."""
+    from sim.spec import parse_world_spec
+
+    if not worlds:
+        raise CvloopError("worlds / extra_worlds: at least one training world")
+    seeds = {parse_world_spec(w).seed: w for split in ("val", "test2") for w in SPLIT_WORLDS[split]}
+    for w in worlds:
+        spec = parse_world_spec(w)
+        if spec.seed in seeds:
+            raise CvloopError(f"training world {w}: seed {spec.seed} is that of {seeds[spec.seed]}, a world of "
+                              "the val or test2 split; train on other seeds")
 
 
 @dataclass(frozen=True)
@@ -363,7 +388,7 @@ def _start(cfg: Config, ckpt_path: Path, resume: bool, rank: int, world_size: in
     step = 0
     gen = PairGenerator(
         cfg.model,
-        list(tc.worlds),
+        list(tc.train_worlds),
         seed=tc.seed * 1000 + rank,
         rot_deg=PRIOR_ROT_DEG,
         run=tc.run,

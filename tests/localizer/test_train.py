@@ -10,6 +10,7 @@ import torch
 from benchmarks.cli import main
 from errors import CvloopError
 from localizer.checkpoint import load_checkpoint, model_from_checkpoint
+from localizer.query_splits import SPLIT_WORLDS
 from tests.worlds import SMALL
 
 TINY = """
@@ -893,6 +894,42 @@ def test_the_near_heading_cycles_are_the_plain_eighth_cycle_with_half_its_priors
     assert ninth.model == near.model
     assert ninth.train == dataclasses.replace(near.train, seed=19, init_from=str(eighth.resolve()))
 
+
+
+def test_the_wide_cycle_is_the_ninth_near_cycle_on_twice_the_worlds_none_of_them_held_out():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart9-near-wide.toml is the ninth near cycle with
+    ``extra_worlds``: 28 new worlds drawn beside the train split's, of new seeds, none of a held-out kind or
+    kind-and-style (no highway, no urban spider, no suburban random: test2's)."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+    from sim.spec import Style, WorldKind, parse_world_spec
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    wide = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-wide.toml"))
+    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near.toml"))
+    assert wide.model == ninth.model and ninth.train.extra_worlds == ()
+    assert wide.train == dataclasses.replace(ninth.train, extra_worlds=wide.train.extra_worlds)
+    extra = [parse_world_spec(w) for w in wide.train.extra_worlds]
+    assert len(extra) == 28 and wide.train.train_worlds == tuple(SPLIT_WORLDS["train"]) + wide.train.extra_worlds
+    assert not {s.seed for s in extra} & {parse_world_spec(w).seed for w in SPLIT_WORLDS["train"]}
+    assert len({s.seed for s in extra}) == 28
+    held = {(WorldKind.SPIDER, Style.URBAN), (WorldKind.RANDOM, Style.SUBURBAN)}
+    assert all(s.kind is not WorldKind.HIGHWAY and (s.kind, s.style) not in held for s in extra)
+    assert {s.kind for s in extra} == {WorldKind.GRID, WorldKind.SPIDER, WorldKind.RANDOM}
+
+
+def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
+    from localizer.train import TrainConfig
+
+    extra = ("grid:seed=131,blocks=2",)
+    assert TrainConfig(extra_worlds=extra).train_worlds == tuple(SPLIT_WORLDS["train"]) + extra
+    for bad in ("grid:seed=31,blocks=2", "random:seed=22,style=rural"):  # val's grid seed; test2's spider seed
+        with pytest.raises(CvloopError, match="seed"):
+            TrainConfig(extra_worlds=(bad,))
+    with pytest.raises(CvloopError, match="at least one"):
+        TrainConfig(worlds=())
 
 @pytest.mark.parametrize("stage", ["restart3", "restart4", "restart5"])
 def test_the_two_pass_candidates_are_their_stage_served_in_two_passes(stage):
