@@ -110,6 +110,8 @@ def _netgenerate(spec: WorldSpec, out: Path) -> None:
     seed = spec.seed
     args = [sumo_binary("netgenerate"), "--seed", str(seed), "-L", str(spec.get("lanes")),
             "--no-turnarounds", "true", "--default.speed", "13.89", "-o", str(out)]
+    if spec.get("lane_m") != 3.2:  # SUMO's own default otherwise, as every spec before the option was built
+        args += ["--default.lanewidth", str(spec.get("lane_m"))]
     if spec.kind is WorldKind.GRID:
         p = spec.get("perturb_m")
         args += ["--grid", "--grid.number", str(spec.get("blocks") + 1), "--grid.length", str(spec.get("block_m")),

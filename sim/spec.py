@@ -41,14 +41,20 @@ _COMMON = {
     "parking": (float, 0.4, (0.0, 1.0)),  # fraction of streets with a parking strip
     "trees": (float, 0.6, (0.0, 1.0)),  # fraction of sidewalks lined with trees
 }
+# The netgenerate kinds' lane width [m]: SUMO's default, or what a spec sets (real lanes run about 2.7-3.75 m;
+# highway-env's layouts are 4 m).
+_LANE = {"lane_m": (float, 3.2, (2.5, 5.0))}
+# Options added after world specs were stored (split files, caches): left out of the canonical spec at their
+# default, so that every spec written before them keeps its text and its cache key.
+_SILENT_AT_DEFAULT = {"lane_m": 3.2}
 _OPTIONS: dict[WorldKind, dict] = {
     WorldKind.GRID: {"blocks": (int, 6, (1, 30)), "block_m": (float, 120.0, (40.0, 400.0)),
-                     "perturb_m": (float, 8.0, (0.0, 40.0)), "style": (str, "urban", Style)},
+                     "perturb_m": (float, 8.0, (0.0, 40.0)), "style": (str, "urban", Style), **_LANE},
     WorldKind.SPIDER: {"arms": (int, 7, (3, 16)), "circles": (int, 4, (1, 20)),
                        "radius_m": (float, 90.0, (40.0, 400.0)), "perturb_m": (float, 5.0, (0.0, 40.0)),
-                       "style": (str, "suburban", Style)},
+                       "style": (str, "suburban", Style), **_LANE},
     WorldKind.RANDOM: {"iterations": (int, 60, (5, 2000)), "min_m": (float, 70.0, (30.0, 500.0)),
-                       "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style)},
+                       "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style), **_LANE},
     WorldKind.OSM: {"path": (str, "", None), "style": (str, "urban", Style),
                     "fill": (int, 0, (0, 1)),  # 1: also synthesise buildings and street trees
                     "bbox": (str, "", None)},  # "W,S,E,N" [deg]: a bounding-box crop of the file
@@ -81,8 +87,10 @@ class WorldSpec:
         return parse_world_spec(self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in opts.items()))
 
     def __str__(self) -> str:
-        """The canonical spec (every option, sorted; an empty text option such as no ``bbox`` left out)."""
-        return self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in self.options if v != "")
+        """The canonical spec (every option, sorted; an empty text option such as no ``bbox``, and an option of
+        ``_SILENT_AT_DEFAULT`` at its default, left out)."""
+        shown = [(k, v) for k, v in self.options if v != "" and _SILENT_AT_DEFAULT.get(k, object()) != v]
+        return self.kind.value + ":" + ",".join(f"{k}={v}" for k, v in shown)
 
     @property
     def key(self) -> str:

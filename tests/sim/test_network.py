@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from errors import NetworkBuildError
+from errors import NetworkBuildError, WorldSpecError
+from sim.network import build_net_file, load_network
 from sim.spec import parse_world_spec
 from sim.world import SolidKind, build_world
 from tests.osm_fixtures import write_small_town
@@ -115,3 +116,24 @@ def test_osm_without_drivable_road_is_a_clear_error(tmp_path):
     osm = write_small_town(tmp_path / "paths.osm", highway="footway")
     with pytest.raises(NetworkBuildError, match="no drivable road"):
         build_world(f"osm:{osm}")
+
+
+def test_a_lane_width_reaches_the_network_and_the_default_keeps_every_earlier_spec():
+    """``lane_m`` (the netgenerate kinds') sets every lane's width; at SUMO's 3.2 m it is left out of the
+    canonical spec, so that the specs stored in split files keep their text and cache keys."""
+    import json
+
+    from localizer.query_splits import SPLIT_DIR
+
+    spec = "grid:seed=3,blocks=1,block_m=60"
+    wide = load_network(build_net_file(parse_world_spec(spec + ",lane_m=4.0")))
+    plain = load_network(build_net_file(parse_world_spec(spec)))
+    assert {round(lane.width_m, 2) for lane in wide.lanes} == {4.0}
+    assert {round(lane.width_m, 2) for lane in plain.lanes} == {3.2}
+    assert str(parse_world_spec(spec + ",lane_m=3.2")) == str(parse_world_spec(spec))
+    assert "lane_m=4.0" in str(parse_world_spec(spec + ",lane_m=4"))
+    for path in SPLIT_DIR.glob("*.json"):
+        worlds = {q["world"] for q in json.loads(path.read_text())["queries"]}
+        assert all(str(parse_world_spec(w)) == w for w in worlds), path.name
+    with pytest.raises(WorldSpecError, match="outside"):
+        parse_world_spec(spec + ",lane_m=9")
