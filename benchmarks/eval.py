@@ -438,9 +438,12 @@ def eval_many(
         (m["protocol"]["shift_m"], m["protocol"]["rot_deg"], m["protocol"].get("truth_lateral_m", 0.0)) for m in results
     }
     ablations = {a for name in names for a in [ablation_of(name)] if a}
-    # A split file's column is named by its file, so that files of one split's name (val probes) stay apart.
-    cols = [Path(split).stem if Path(split).suffix else split for _ in names for split in splits]
-    shown = [{**m, "split": c} for m, c in zip(results, cols)]
+    # Columns are named by split; split files of one split's name (probes drawn with --split val) by their files.
+    args = [split for _ in names for split in splits]
+    named = {}
+    for m, a in zip(results, args):
+        named.setdefault(m["split"], set()).add(a)
+    shown = [{**m, "split": Path(a).stem if len(named[m["split"]]) > 1 else m["split"]} for m, a in zip(results, args)]
     table = paper_table(shown, labels, paper=protocol == {(20.0, 10.0, 0.0)}, ablations=ablations)
     moved = (
         f" Every truth moved {truth_lateral_m:+g} m sideways off its lane centre (lateral bias, the signed "
@@ -461,14 +464,14 @@ def eval_many(
 
 
 def world_table(metrics: list[dict], labels: list[str]) -> str:
-    """A markdown table of each result's ``by_world``: per (localizer, split, world) the queries and the
+    """A markdown table of each result's ``by_world``: per (world, localizer, split) the queries and the
     percentages within 1 m (lateral, longitudinal) and 1 deg (heading)."""
     lines = ["By world: queries and percent within 1 m / 1 deg.", "",
-             "| localizer | split | world | n | lat 1 | lon 1 | head 1 |", "|---|---|---|---|---|---|---|"]
+             "| world | localizer | split | n | lat 1 | lon 1 | head 1 |", "|---|---|---|---|---|---|---|"]
     for m, lab in zip(metrics, labels):
         for spec, b in m.get("by_world", {}).items():
             cells = [f"{b[k]['within']['1']:.2f}" for k in ("lateral_m", "longitudinal_m", "heading_deg")]
-            lines.append(f"| {lab} | {m['split']} | {spec} | {b['n']} | " + " | ".join(cells) + " |")
+            lines.append(f"| {spec} | {lab} | {m['split']} | {b['n']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

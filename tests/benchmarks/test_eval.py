@@ -102,3 +102,17 @@ def test_each_logged_row_joins_its_split_query_and_the_worlds_are_kept_apart(tmp
         assert b["lateral_m"]["median"] == pytest.approx(np.median([abs(q.d_lat_m) for q in mine]), abs=1e-6)
         assert b["heading_deg"]["within"]["5"] == pytest.approx(100.0 * np.mean([abs(q.d_yaw_deg) < 5 for q in mine]))
     assert all(spec in (out / "table.md").read_text() for spec in m["by_world"])
+
+
+def test_split_files_of_one_splits_name_keep_a_column_each(split_file, tmp_path):  # noqa: F811
+    """Two probe files both of split test2: named by their files in the table, not merged into one column."""
+    import shutil
+
+    other = tmp_path / "other.json"
+    shutil.copy(split_file, other)
+    out = tmp_path / "e"
+    argv = ["eval", "--localizer", "odometry", "--split", f"{split_file},{other}", "--n", "2", "--quiet", "--out",
+            str(out)]
+    assert main(argv) == 0
+    head = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| localizer"))
+    assert f"{split_file.stem} lat 1" in head and "other lat 1" in head and "test2 lat 1" not in head
