@@ -124,6 +124,8 @@ def _netgenerate(spec: WorldSpec, out: Path) -> None:
     else:
         args += ["--rand", "--rand.iterations", str(spec.get("iterations")), "--rand.min-distance",
                  str(spec.get("min_m")), "--rand.max-distance", str(spec.get("max_m")), "-j", "priority"]
+        if spec.get("bidi") != 1.0:  # netgenerate's own default (every road two-way) otherwise
+            args += ["--bidi-probability", str(spec.get("bidi"))]
     _run_tool(args, "netgenerate")
 
 

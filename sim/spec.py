@@ -46,7 +46,7 @@ _COMMON = {
 _LANE = {"lane_m": (float, 3.2, (2.5, 5.0))}
 # Options added after world specs were stored (split files, caches): left out of the canonical spec at their
 # default, so that every spec written before them keeps its text and its cache key.
-_SILENT_AT_DEFAULT = {"lane_m": 3.2}
+_SILENT_AT_DEFAULT = {"lane_m": 3.2, "bidi": 1.0}
 _OPTIONS: dict[WorldKind, dict] = {
     WorldKind.GRID: {"blocks": (int, 6, (1, 30)), "block_m": (float, 120.0, (40.0, 400.0)),
                      "perturb_m": (float, 8.0, (0.0, 40.0)), "style": (str, "urban", Style), **_LANE},
@@ -54,7 +54,8 @@ _OPTIONS: dict[WorldKind, dict] = {
                        "radius_m": (float, 90.0, (40.0, 400.0)), "perturb_m": (float, 5.0, (0.0, 40.0)),
                        "style": (str, "suburban", Style), **_LANE},
     WorldKind.RANDOM: {"iterations": (int, 60, (5, 2000)), "min_m": (float, 70.0, (30.0, 500.0)),
-                       "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style), **_LANE},
+                       "max_m": (float, 170.0, (40.0, 1000.0)), "style": (str, "suburban", Style), **_LANE,
+                       "bidi": (float, 1.0, (0.0, 1.0))},  # the share of roads built two-way (else one-way)
     WorldKind.OSM: {"path": (str, "", None), "style": (str, "urban", Style),
                     "fill": (int, 0, (0, 1)),  # 1: also synthesise buildings and street trees
                     "bbox": (str, "", None)},  # "W,S,E,N" [deg]: a bounding-box crop of the file

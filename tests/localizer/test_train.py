@@ -920,6 +920,26 @@ def test_the_wide_cycle_is_the_ninth_near_cycle_on_twice_the_worlds_none_of_them
     assert {s.kind for s in extra} == {WorldKind.GRID, WorldKind.SPIDER, WorldKind.RANDOM}
 
 
+def test_the_one_way_cycle_is_the_ninth_near_cycle_with_random_worlds_of_one_way_roads():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml is the ninth near cycle with
+    14 extra random worlds (new seeds, urban or rural: no held-out combination) whose roads are partly or wholly
+    one-way (``bidi`` < 1)."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+    from sim.spec import Style, WorldKind, parse_world_spec
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    one_way = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml"))
+    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near.toml"))
+    assert one_way.model == ninth.model
+    assert one_way.train == dataclasses.replace(ninth.train, extra_worlds=one_way.train.extra_worlds)
+    extra = [parse_world_spec(w) for w in one_way.train.extra_worlds]
+    assert len(extra) == 14 and all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN for s in extra)
+    assert all(s.get("bidi") < 1.0 for s in extra) and sum(s.get("bidi") == 0.0 for s in extra) >= 7
+    assert not {s.seed for s in extra} & {parse_world_spec(w).seed for w in SPLIT_WORLDS["train"]}
+
 def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
     from localizer.train import TrainConfig
 

@@ -137,3 +137,15 @@ def test_a_lane_width_reaches_the_network_and_the_default_keeps_every_earlier_sp
         assert all(str(parse_world_spec(w)) == w for w in worlds), path.name
     with pytest.raises(WorldSpecError, match="outside"):
         parse_world_spec(spec + ",lane_m=9")
+
+
+def test_a_random_world_of_one_way_roads_has_no_reverse_edge_and_the_default_keeps_every_earlier_spec():
+    """``bidi`` (random worlds: the share of roads built two-way) reaches netgenerate; at 1 it is left out of the
+    canonical spec."""
+    spec = "random:seed=3,iterations=15"
+    one_way = load_network(build_net_file(parse_world_spec(spec + ",bidi=0")))
+    both = load_network(build_net_file(parse_world_spec(spec)))
+    assert not any(e.has_opposite for e in one_way.edges.values())
+    assert all(e.has_opposite for e in both.edges.values())
+    assert str(parse_world_spec(spec + ",bidi=1")) == str(parse_world_spec(spec)) and "bidi" not in str(
+        parse_world_spec(spec))
