@@ -52,8 +52,8 @@ class TrainConfig:
     threads: int = 2  # torch threads of the machine, shared by its DDP ranks (``rank_share``)
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
     # World specs drawn from beside ``worlds`` (``train_worlds``: the two together), so that a config widens the
-    # training worlds without restating the train split's; neither may hold a world, or a world seed, of the
-    # val or test2 split (a CvloopError).
+    # training worlds without restating the train split's; neither may hold a world seed of the val, val-oneway
+    # or test2 split (a CvloopError).
     extra_worlds: tuple[str, ...] = ()
     run: int = 32  # samples drawn per (world, capture time) before it is replaced by a new draw
     # (world, capture time) pairs held at once, each sample drawn from one of them at random: a batch mixes
@@ -193,13 +193,13 @@ class TrainConfig:
 
 
 def _check_train_worlds(worlds: tuple[str, ...]) -> None:
-    """CvloopError unless every spec parses and none is, or shares a seed with, a world of the val or test2
-    split (the worlds that choices and the unseen-world figures are made on)."""
+    """CvloopError unless every spec parses and none is, or shares a seed with, a world of the val, val-oneway
+    or test2 split (the worlds that choices and the unseen-world figures are made on)."""
     from sim.spec import parse_world_spec
 
     if not worlds:
         raise CvloopError("worlds / extra_worlds: at least one training world")
-    seeds = {parse_world_spec(w).seed: w for split in ("val", "test2") for w in SPLIT_WORLDS[split]}
+    seeds = {parse_world_spec(w).seed: w for split in ("val", "val-oneway", "test2") for w in SPLIT_WORLDS[split]}
     for w in worlds:
         spec = parse_world_spec(w)
         if spec.seed in seeds:
