@@ -215,10 +215,10 @@ def evaluate_query_sets(localizer, doc: dict, sets, progress: bool = True, truth
     errs: list[list] = [[] for _ in sets]  # per set: (lon, lat, head, ms) per query
     worlds: list[list] = [[] for _ in sets]  # per set: the world of each of errs' queries
     done = read_query_log(log, request, len(jobs)) if log is not None else {}
+    done = {j: (k, e) for j, (k, e) in done.items() if k == jobs[j][1]}  # a row of another set is asked again
     for j, (k, e) in done.items():
-        if k == jobs[j][1]:
-            errs[k].append(e)
-            worlds[k].append(jobs[j][0].world)
+        errs[k].append(e)
+        worlds[k].append(jobs[j][0].world)
     fh = open_query_log(log, request, bool(done)) if log is not None else None
     pending: list = []  # (query, truth, set index, job index) not yet asked: a batch for localize_batch
 
