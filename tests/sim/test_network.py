@@ -17,8 +17,6 @@ from tests.osm_fixtures import write_small_town
 def build_net_in_cache(t: dict) -> dict:  # top level: fan_out's worker processes import it
     import os
 
-    from sim.network import build_net_file
-
     os.environ["CVLOOP_CACHE"] = t["cache"]
     time.sleep(max(0.0, t["start_at"] - time.time()))  # both workers start building at the same moment
     return {"net": str(build_net_file(parse_world_spec(t["spec"])))}
@@ -29,7 +27,6 @@ def test_worker_processes_building_the_same_network_at_once_share_it(tmp_path):
     moves it into place. Before, both wrote one temporary file; where one's move fell between the
     other's write and move, the other's failed (a 4-scenario drift run lost its second default row)."""
     from benchmarks.fanout import fan_out
-    from sim.network import load_network
 
     spec = "grid:seed=7,blocks=3,block_m=90"
     start_at = time.time() + 6.0  # after both spawned workers have imported what they need
