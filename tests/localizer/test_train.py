@@ -491,13 +491,13 @@ def test_the_default_seed_before_is_its_config_fine_tuned_from_the_base_checkpoi
     _is_fine_tune_served_with_the_search("seed-cpu-rot.pt", "seed-rot.toml", "seed-cpu.pt")
 
 
-def test_the_shipped_seed_is_the_eighth_restart_candidate_served_with_the_paper_s_pipeline():
-    """``seed`` is the eighth warm-restart cycle's one-pass candidate (half its priors near the true heading): no
-    rotation search, one pass, the heading kept within the stated range (its provenance: the parametrised stage test
-    below)."""
+def test_the_shipped_seed_is_the_one_way_cycle_served_with_the_paper_s_pipeline():
+    """``seed`` is the ninth warm-restart cycle's candidate with one-way roads among its worlds (half its priors near
+    the true heading): no rotation search, one pass, the heading kept within the stated range (its provenance: the
+    parametrised stage test below)."""
     from localizer.registry import SHIPPED, shipped_checkpoint
 
-    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart8-near.pt"
+    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.pt"
     cfg = model_from_checkpoint(shipped_checkpoint("seed")).cfg
     assert cfg.yaw_search() is None and cfg.serve_passes == 1 and cfg.heading_within_prior
     assert cfg.tile_frame == "prior" and cfg.optimizer_start == "readout"
@@ -843,14 +843,18 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
      {"steps": 3000, "seed": 17}),
     ("seed-prior-readout-basin-coarse-12000-restart8-near", "seed-prior-readout-basin-coarse-12000-restart7",
      {"steps": 3000, "seed": 18, "near_heading_share": 0.5, "near_heading_deg": 2.0}),
+    ("seed-prior-readout-basin-coarse-12000-restart9-near-oneway",
+     "seed-prior-readout-basin-coarse-12000-restart8-near",
+     {"steps": 3000, "seed": 19, "near_heading_share": 0.5, "near_heading_deg": 2.0, "n_extra_worlds": 14}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,...,restart7,restart8-near}.pt:
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,...,restart8-near,restart9-near-oneway}.pt:
     seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
     12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
-    1e-5; the eighth with half its priors near the true heading) on fresh pairs; each step is one its config
-    validated at, and each is served as its start is (the heading kept within the stated range, all three levels);
-    candidates, not the default, but the eighth (the shipped ``seed``)."""
+    1e-5; the eighth and ninth with half their priors near the true heading, the ninth with ``n_extra_worlds`` worlds
+    beside the train split's) on fresh pairs; each step is one its config validated at, and each is served as its
+    start is (the heading kept within the stated range, all three levels); candidates, not the default, but the ninth
+    (the shipped ``seed``)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -858,9 +862,11 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
 
     cfg = load_config(str(CHECKPOINT_DIR.parent / "configs" / f"{name}.toml"))
     ro = load_config(str(CHECKPOINT_DIR.parent / "configs" / "seed-prior-readout.toml"))
+    fields = dict(train_fields)
+    assert len(cfg.train.extra_worlds) == fields.pop("n_extra_worlds", 0)
     assert cfg.model == ro.model
     assert cfg.train == dataclasses.replace(
-        ro.train, **COARSE_BASIN, **train_fields, val_every=250, init_fresh=(),
+        ro.train, **COARSE_BASIN, **fields, val_every=250, init_fresh=(), extra_worlds=cfg.train.extra_worlds,
         init_from=str((CHECKPOINT_DIR / f"{base}.pt").resolve()))
     ckpt = load_checkpoint(CHECKPOINT_DIR / f"{name}.pt")
     assert "optim" not in ckpt and 0 < ckpt["step"] <= cfg.train.steps and ckpt["step"] % cfg.train.val_every == 0
@@ -870,7 +876,7 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     served = dataclasses.replace(cfg.model, heading_within_prior=True)
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
-    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart8-near")
+    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart9-near-oneway")
 
 
 def test_the_near_heading_cycles_are_the_plain_eighth_cycle_with_half_its_priors_near_the_true_heading():
@@ -939,6 +945,32 @@ def test_the_one_way_cycle_is_the_ninth_near_cycle_with_random_worlds_of_one_way
     assert len(extra) == 14 and all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN for s in extra)
     assert all(s.get("bidi") < 1.0 for s in extra) and sum(s.get("bidi") == 0.0 for s in extra) >= 7
     assert not {s.seed for s in extra} & {parse_world_spec(w).seed for w in SPLIT_WORLDS["train"]}
+
+
+def test_the_tenth_cycle_is_the_one_way_cycle_again_from_its_weights_with_twice_its_one_way_worlds():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml is the one-way cycle from
+    the shipped seed's weights (the one-way cycle's) with its own pair seed, its 14 extra worlds and 14 more of new
+    seeds, random, urban or rural, partly or wholly one-way."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+    from sim.spec import Style, WorldKind, parse_world_spec
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    tenth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml"))
+    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml"))
+    assert tenth.model == ninth.model
+    assert tenth.train == dataclasses.replace(
+        ninth.train, seed=20, extra_worlds=tenth.train.extra_worlds,
+        init_from=str((CHECKPOINT_DIR / SHIPPED["seed"]).resolve()))
+    assert tenth.train.extra_worlds[:14] == ninth.train.extra_worlds
+    more = [parse_world_spec(w) for w in tenth.train.extra_worlds[14:]]
+    assert len(more) == 14 and all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN for s in more)
+    assert all(s.get("bidi") < 1.0 for s in more)
+    seeds = {s.seed for s in more}
+    assert len(seeds) == 14 and not seeds & {parse_world_spec(w).seed for w in ninth.train.train_worlds}
+
 
 def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
     from localizer.train import TrainConfig
