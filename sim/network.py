@@ -109,7 +109,7 @@ def _run_tool(args: list[str], what: str) -> None:
 def _netgenerate(spec: WorldSpec, out: Path) -> None:
     seed = spec.seed
     args = [sumo_binary("netgenerate"), "--seed", str(seed), "-L", str(spec.get("lanes")),
-            "--no-turnarounds", "true", "--default.speed", "13.89", "-o", str(out)]
+            "--no-turnarounds", "true", "--default.speed", "13.89"]
     if spec.get("lane_m") != 3.2:  # SUMO's own default otherwise, as every spec before the option was built
         args += ["--default.lanewidth", str(spec.get("lane_m"))]
     if spec.kind is WorldKind.GRID:
@@ -126,7 +126,52 @@ def _netgenerate(spec: WorldSpec, out: Path) -> None:
                  str(spec.get("min_m")), "--rand.max-distance", str(spec.get("max_m")), "-j", "priority"]
         if spec.get("bidi") != 1.0:  # netgenerate's own default (every road two-way) otherwise
             args += ["--bidi-probability", str(spec.get("bidi"))]
-    _run_tool(args, "netgenerate")
+    if spec.kind is not WorldKind.GRID or spec.get("bidi") == 1.0:
+        _run_tool(args + ["-o", str(out)], "netgenerate")
+        return
+    raw = out.with_name(out.name + ".raw.net.xml")  # the two-way grid, then its one-way streets' reverse removed
+    _run_tool(args + ["-o", str(raw)], "netgenerate")
+    try:
+        drops = _grid_one_way_drops(raw, spec)
+        if drops:
+            _run_tool([sumo_binary("netconvert"), "-s", str(raw), "-o", str(out), "--no-turnarounds", "true",
+                       "--remove-edges.explicit", ",".join(drops)], "netconvert (one-way streets)")
+        else:
+            os.replace(raw, out)
+    finally:
+        raw.unlink(missing_ok=True)
+
+
+_GRID_NODE = re.compile(r"^([A-Z]+)(\d+)$")  # netgenerate's grid junctions: column letters, row number
+
+
+def _grid_one_way_drops(net_file: Path, spec: WorldSpec) -> list[str]:
+    """The edge ids to remove from a netgenerate grid so that a share 1 - ``bidi`` of its inner streets (whole
+    columns and rows of junctions, drawn from the spec's seed) is one-way, neighbouring one-way streets of an axis
+    running opposite ways, as a city's alternating one-way streets. The boundary ring stays two-way, so every
+    junction still reaches every other: each one-way street runs from the ring to the ring."""
+    import sumolib
+
+    def grid_index(node_id: str) -> tuple[int, int]:
+        m = _GRID_NODE.match(node_id)
+        if m is None:
+            raise NetworkBuildError(f"netgenerate grid junction {node_id!r}: not column letters and a row number")
+        col = 0
+        for ch in m.group(1):
+            col = col * 26 + ord(ch) - ord("A") + 1
+        return col - 1, int(m.group(2))
+
+    n = spec.get("blocks")  # junctions 0 .. n along each axis; streets 1 .. n - 1 are the inner ones
+    rng = np.random.default_rng([spec.seed, 7919])
+    one_way = {axis: [i for i in range(1, n) if rng.random() >= spec.get("bidi")] for axis in ("col", "row")}
+    ascending = {(axis, i): k % 2 == 0 for axis, streets in one_way.items() for k, i in enumerate(streets)}
+    drops = []
+    for edge in sumolib.net.readNet(str(net_file)).getEdges():
+        (c0, r0), (c1, r1) = grid_index(edge.getFromNode().getID()), grid_index(edge.getToNode().getID())
+        street, up = (("col", c0), r1 > r0) if c0 == c1 else (("row", r0), c1 > c0)
+        if street in ascending and up != ascending[street]:
+            drops.append(edge.getID())
+    return drops
 
 
 def osm_source(spec: WorldSpec) -> Path:

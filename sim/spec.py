@@ -49,7 +49,8 @@ _LANE = {"lane_m": (float, 3.2, (2.5, 5.0))}
 _SILENT_AT_DEFAULT = {"lane_m": 3.2, "bidi": 1.0}
 _OPTIONS: dict[WorldKind, dict] = {
     WorldKind.GRID: {"blocks": (int, 6, (1, 30)), "block_m": (float, 120.0, (40.0, 400.0)),
-                     "perturb_m": (float, 8.0, (0.0, 40.0)), "style": (str, "urban", Style), **_LANE},
+                     "perturb_m": (float, 8.0, (0.0, 40.0)), "style": (str, "urban", Style), **_LANE,
+                     "bidi": (float, 1.0, (0.0, 1.0))},  # the share of inner streets left two-way (else one-way)
     WorldKind.SPIDER: {"arms": (int, 7, (3, 16)), "circles": (int, 4, (1, 20)),
                        "radius_m": (float, 90.0, (40.0, 400.0)), "perturb_m": (float, 5.0, (0.0, 40.0)),
                        "style": (str, "suburban", Style), **_LANE},

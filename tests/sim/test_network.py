@@ -146,3 +146,37 @@ def test_a_random_world_of_one_way_roads_has_no_reverse_edge_and_the_default_kee
     assert all(e.has_opposite for e in both.edges.values())
     assert str(parse_world_spec(spec + ",bidi=1")) == str(parse_world_spec(spec)) and "bidi" not in str(
         parse_world_spec(spec))
+
+
+def test_a_grid_of_one_way_streets_alternates_them_keeps_its_ring_two_way_and_every_junction_reachable():
+    """``bidi`` on a grid: a share 1 - bidi of its inner streets is one-way, neighbouring one-way streets of an axis
+    running opposite ways; the boundary ring stays two-way, so every junction reaches every other; at 1 the option
+    is left out of the canonical spec."""
+    spec = "grid:seed=3,blocks=4,block_m=60"
+    one_way = load_network(build_net_file(parse_world_spec(spec + ",bidi=0")))
+    both = load_network(build_net_file(parse_world_spec(spec)))
+    assert all(e.has_opposite for e in both.edges.values()) and len(both.edges) == 80  # 2 x 2 x 5 x 4 segments
+    single = [e for e in one_way.edges.values() if not e.has_opposite]
+    assert len(one_way.edges) == 80 - 24 and len(single) == 24  # 3 + 3 inner streets of 4 segments, each one-way
+    # neighbouring one-way columns run opposite ways: their edges' mean heading differs by 180 deg
+    by_x = {}
+    for e in single:
+        pts = np.asarray(e.lanes[0].shape)
+        d = pts[-1] - pts[0]
+        if abs(d[1]) > abs(d[0]):  # a column's segment
+            by_x.setdefault(round(float(pts[:, 0].mean()) / 60), []).append(np.sign(d[1]))
+    signs = [np.mean(by_x[k]) for k in sorted(by_x)]
+    assert len(signs) == 3 and all(abs(v) == 1 for v in signs) and signs[0] == -signs[1] == signs[2]
+    succ = {}
+    for e in one_way.edges.values():
+        succ.setdefault(e.from_node, set()).add(e.to_node)
+    nodes = set(succ) | {n for v in succ.values() for n in v}
+    for start in nodes:
+        seen, todo = {start}, [start]
+        while todo:
+            for nxt in succ.get(todo.pop(), ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        assert seen == nodes
+    assert str(parse_world_spec(spec + ",bidi=1")) == str(parse_world_spec(spec))
