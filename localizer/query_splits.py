@@ -12,8 +12,9 @@ localizer is measured on the same offsets.
 * ``test2``: worlds of seeds and kinds never seen in training (and other capture times);
 * ``val``: worlds of seeds of their own (neither training's nor test2's) and capture times of their own,
   for choosing checkpoints and recipes (``TrainConfig.val_every``); the test splits are for reporting only;
-* ``val-oneway``: two random worlds of seeds of their own whose roads are all one-way, val's capture times: a
-  road type neither the train split nor val has (test2's highway carriageways are one-way), to choose on beside val;
+* ``val-oneway``: two random worlds whose roads are all one-way and a grid whose inner streets are, of seeds of their
+  own, val's capture times: a road type neither the train split nor val has (test2's highway carriageways are
+  one-way), to choose on beside val;
 * ``test2-junction`` (a file of split test2): test2's worlds and times, every truth near a junction (on its
   interior lanes or within 30 m of a lane's end or start, which the others never draw).
 
@@ -54,9 +55,12 @@ SPLIT_WORLDS = {
     "test2": ["grid:seed=21,blocks=5,block_m=140", "spider:seed=22,arms=6,style=urban",
               "random:seed=23,style=suburban", "highway:layout=merge,seed=24,length_m=1200"],
     "val": ["grid:seed=31,blocks=4,block_m=130,style=suburban", "spider:seed=32,arms=5", "random:seed=33,style=urban"],
-    # Roads of one direction only (random worlds with bidi = 0), which neither the train split nor val has: the
-    # road type of test2's highway carriageways, on a training kind (docs/findings.md, "One-way roads").
-    "val-oneway": ["random:seed=34,style=rural,bidi=0.0", "random:seed=35,style=urban,bidi=0.0,lanes=2"],
+    # Roads of one direction only (random worlds with bidi = 0, a grid of one-way inner streets), which neither the
+    # train split nor val has: the road type of test2's highway carriageways, on training kinds (docs/findings.md,
+    # "One-way roads", "One-way streets on grids"). The grid came last: the two random worlds' queries are those of
+    # the split before it (one generator drawn world after world, 100 queries each).
+    "val-oneway": ["random:seed=34,style=rural,bidi=0.0", "random:seed=35,style=urban,bidi=0.0,lanes=2",
+                   "grid:seed=36,bidi=0.0"],
 }
 # Capture conditions: (ground: sun azimuth, elevation, season), (satellite: azimuth, elevation, season).
 SPLIT_TIMES = {

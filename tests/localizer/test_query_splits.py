@@ -256,17 +256,18 @@ def test_the_training_worlds_are_dozens_and_keep_test2_s_kind_and_styles_out():
 
 
 def test_the_one_way_val_split_is_one_way_roads_of_its_own_seeds_at_val_s_times():
-    """localizer/splits/val-oneway.json: the command it names, on the val-oneway worlds (random, every road
-    one-way), of seeds no training, val or test2 world has, at val's capture times."""
+    """localizer/splits/val-oneway.json: the command it names, on the val-oneway worlds (two random ones with every
+    road one-way, then a grid with every inner street one-way), 100 queries each, of seeds no training, val or test2
+    world has, at val's capture times."""
     from localizer.query_splits import SPLIT_TIMES
 
     doc = load_split("val-oneway")
-    assert doc["split"] == "val-oneway" and doc["n"] == len(doc["queries"]) == 200
-    assert doc["command"] == ("python -m localizer.query_splits --split val-oneway --n 200 "
+    assert doc["split"] == "val-oneway" and doc["n"] == len(doc["queries"]) == 300
+    assert doc["command"] == ("python -m localizer.query_splits --split val-oneway --n 300 "
                               "--out localizer/splits/val-oneway.json")
     worlds = [parse_world_spec(w) for w in SPLIT_WORLDS["val-oneway"]]
-    assert {q.world for q in doc["queries"]} == {str(w) for w in worlds}
-    assert all(w.kind.value == "random" and w.get("bidi") == 0.0 for w in worlds)
+    assert [q.world for q in doc["queries"]] == [str(w) for w in worlds for _ in range(100)]
+    assert [w.kind.value for w in worlds] == ["random", "random", "grid"] and all(w.get("bidi") == 0.0 for w in worlds)
     others = {parse_world_spec(w).seed for s in ("train", "val", "test2") for w in SPLIT_WORLDS[s]}
     assert not {w.seed for w in worlds} & others
     assert SPLIT_TIMES["val-oneway"] == SPLIT_TIMES["val"]
