@@ -972,6 +972,32 @@ def test_the_tenth_cycle_is_the_one_way_cycle_again_from_its_weights_with_twice_
     assert len(seeds) == 14 and not seeds & {parse_world_spec(w).seed for w in ninth.train.train_worlds}
 
 
+def test_the_grid_cycle_is_the_one_way_cycle_again_from_its_weights_with_grids_of_one_way_streets():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid.toml is the one-way cycle
+    from the shipped seed's weights (the one-way cycle's) with its own pair seed, its 14 random worlds and 10 grids of
+    new seeds whose inner streets are partly or wholly one-way."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.train import load_config
+    from sim.spec import WorldKind, parse_world_spec
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    grid = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid.toml"))
+    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml"))
+    tenth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml"))
+    assert grid.model == ninth.model
+    assert grid.train == dataclasses.replace(
+        ninth.train, seed=21, extra_worlds=grid.train.extra_worlds,
+        init_from=str((CHECKPOINT_DIR / SHIPPED["seed"]).resolve()))
+    assert grid.train.extra_worlds[:14] == ninth.train.extra_worlds
+    grids = [parse_world_spec(w) for w in grid.train.extra_worlds[14:]]
+    assert len(grids) == 10 and all(s.kind is WorldKind.GRID and s.get("bidi") < 1.0 for s in grids)
+    seeds = {s.seed for s in grids}
+    used = {parse_world_spec(w).seed for w in tenth.train.train_worlds}
+    assert len(seeds) == 10 and not seeds & used
+
+
 def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
     from localizer.train import TrainConfig
 
