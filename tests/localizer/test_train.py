@@ -947,55 +947,50 @@ def test_the_one_way_cycle_is_the_ninth_near_cycle_with_random_worlds_of_one_way
     assert not {s.seed for s in extra} & {parse_world_spec(w).seed for w in SPLIT_WORLDS["train"]}
 
 
-def test_the_tenth_cycle_is_the_one_way_cycle_again_from_its_weights_with_twice_its_one_way_worlds():
-    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml is the one-way cycle from
-    the shipped seed's weights (the one-way cycle's) with its own pair seed, its 14 extra worlds and 14 more of new
-    seeds, random, urban or rural, partly or wholly one-way."""
+def _the_one_way_cycle_again(name: str, seed: int, n_more: int) -> list:
+    """The world specs a config adds to the one-way cycle's: ``name`` must be that cycle (its model, its train
+    fields) from the shipped seed's weights with pair seed ``seed``, its 14 extra worlds first, then ``n_more`` of
+    seeds no earlier cycle's worlds have."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
     from localizer.train import load_config
-    from sim.spec import Style, WorldKind, parse_world_spec
+    from sim.spec import parse_world_spec
 
     configs = CHECKPOINT_DIR.parent / "configs"
-    tenth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml"))
+    cfg = load_config(str(configs / f"{name}.toml"))
     ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml"))
-    assert tenth.model == ninth.model
-    assert tenth.train == dataclasses.replace(
-        ninth.train, seed=20, extra_worlds=tenth.train.extra_worlds,
-        init_from=str((CHECKPOINT_DIR / SHIPPED["seed"]).resolve()))
-    assert tenth.train.extra_worlds[:14] == ninth.train.extra_worlds
-    more = [parse_world_spec(w) for w in tenth.train.extra_worlds[14:]]
-    assert len(more) == 14 and all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN for s in more)
-    assert all(s.get("bidi") < 1.0 for s in more)
+    tenth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml"))
+    assert cfg.model == ninth.model
+    assert cfg.train == dataclasses.replace(ninth.train, seed=seed, extra_worlds=cfg.train.extra_worlds,
+                                            init_from=str((CHECKPOINT_DIR / SHIPPED["seed"]).resolve()))
+    assert cfg.train.extra_worlds[:14] == ninth.train.extra_worlds
+    more = [parse_world_spec(w) for w in cfg.train.extra_worlds[14:]]
+    earlier = set(tenth.train.train_worlds) - set(cfg.train.extra_worlds[14:])  # the tenth's: every earlier cycle's
     seeds = {s.seed for s in more}
-    assert len(seeds) == 14 and not seeds & {parse_world_spec(w).seed for w in ninth.train.train_worlds}
+    assert len(more) == n_more and len(seeds) == n_more and not seeds & {parse_world_spec(w).seed for w in earlier}
+    assert all(s.get("bidi") < 1.0 for s in more)
+    return more
+
+
+def test_the_tenth_cycle_is_the_one_way_cycle_again_from_its_weights_with_twice_its_one_way_worlds():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml is the one-way cycle from
+    the shipped seed's weights (the one-way cycle's) with its own pair seed, its 14 extra worlds and 14 more of new
+    seeds, random, urban or rural, partly or wholly one-way."""
+    from sim.spec import Style, WorldKind
+
+    more = _the_one_way_cycle_again("seed-prior-readout-basin-coarse-12000-restart10-near-oneway", 20, 14)
+    assert all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN for s in more)
 
 
 def test_the_grid_cycle_is_the_one_way_cycle_again_from_its_weights_with_grids_of_one_way_streets():
     """localizer/configs/seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid.toml is the one-way cycle
     from the shipped seed's weights (the one-way cycle's) with its own pair seed, its 14 random worlds and 10 grids of
-    new seeds whose inner streets are partly or wholly one-way."""
-    import dataclasses
+    new seeds (none of the tenth cycle's) whose inner streets are partly or wholly one-way."""
+    from sim.spec import WorldKind
 
-    from localizer.registry import CHECKPOINT_DIR, SHIPPED
-    from localizer.train import load_config
-    from sim.spec import WorldKind, parse_world_spec
-
-    configs = CHECKPOINT_DIR.parent / "configs"
-    grid = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid.toml"))
-    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml"))
-    tenth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml"))
-    assert grid.model == ninth.model
-    assert grid.train == dataclasses.replace(
-        ninth.train, seed=21, extra_worlds=grid.train.extra_worlds,
-        init_from=str((CHECKPOINT_DIR / SHIPPED["seed"]).resolve()))
-    assert grid.train.extra_worlds[:14] == ninth.train.extra_worlds
-    grids = [parse_world_spec(w) for w in grid.train.extra_worlds[14:]]
-    assert len(grids) == 10 and all(s.kind is WorldKind.GRID and s.get("bidi") < 1.0 for s in grids)
-    seeds = {s.seed for s in grids}
-    used = {parse_world_spec(w).seed for w in tenth.train.train_worlds}
-    assert len(seeds) == 10 and not seeds & used
+    more = _the_one_way_cycle_again("seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid", 21, 10)
+    assert all(s.kind is WorldKind.GRID for s in more)
 
 
 def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
