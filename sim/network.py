@@ -142,7 +142,9 @@ def _netgenerate(spec: WorldSpec, out: Path) -> None:
         raw.unlink(missing_ok=True)
 
 
-_GRID_NODE = re.compile(r"^([A-Z]+)(\d+)$")  # netgenerate's grid junctions: column letters, row number
+# netgenerate's grid junctions: column letters (base 26, "A" = 0, one letter up to 26 columns and two from
+# "AA" past that), row number
+_GRID_NODE = re.compile(r"^([A-Z]+)(\d+)$")
 
 
 def _grid_one_way_drops(net_file: Path, spec: WorldSpec) -> list[str]:
@@ -158,8 +160,8 @@ def _grid_one_way_drops(net_file: Path, spec: WorldSpec) -> list[str]:
             raise NetworkBuildError(f"netgenerate grid junction {node_id!r}: not column letters and a row number")
         col = 0
         for ch in m.group(1):
-            col = col * 26 + ord(ch) - ord("A") + 1
-        return col - 1, int(m.group(2))
+            col = col * 26 + ord(ch) - ord("A")
+        return col, int(m.group(2))
 
     n = spec.get("blocks")  # junctions 0 .. n along each axis; streets 1 .. n - 1 are the inner ones
     rng = np.random.default_rng([spec.seed, 7919])

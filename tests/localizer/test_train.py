@@ -848,13 +848,13 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
      {"steps": 3000, "seed": 19, "near_heading_share": 0.5, "near_heading_deg": 2.0, "n_extra_worlds": 14}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
-    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,...,restart8-near,restart9-near-oneway}.pt:
-    seed-prior-readout with the coarse basin, every module trained on from the checkpoint named (the tail: at the
-    12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the rate back at 1e-4, then
-    1e-5; the eighth and ninth with half their priors near the true heading, the ninth with ``n_extra_worlds`` worlds
-    beside the train split's) on fresh pairs; each step is one its config validated at, and each is served as its
-    start is (the heading kept within the stated range, all three levels); candidates, not the default, but the ninth
-    (the shipped ``seed``)."""
+    """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,...,restart8-near,
+    restart9-near-oneway}.pt: seed-prior-readout with the coarse basin, every module trained on from the checkpoint
+    named (the tail: at the 12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the
+    rate back at 1e-4, then 1e-5; the eighth and ninth with half their priors near the true heading, the ninth with
+    ``n_extra_worlds`` worlds beside the train split's) on fresh pairs; each step is one its config validated at, and
+    each is served as its start is (the heading kept within the stated range, all three levels); candidates, not the
+    default, but the ninth (the shipped ``seed``)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED

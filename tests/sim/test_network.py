@@ -180,3 +180,10 @@ def test_a_grid_of_one_way_streets_alternates_them_keeps_its_ring_two_way_and_ev
                     todo.append(nxt)
         assert seen == nodes
     assert str(parse_world_spec(spec + ",bidi=1")) == str(parse_world_spec(spec))
+
+
+def test_a_grid_past_26_columns_makes_every_inner_street_one_way_too():
+    """netgenerate names a grid's columns by two letters past 26 ("AA" = 0); every inner street is still found."""
+    net = load_network(build_net_file(parse_world_spec("grid:seed=5,blocks=30,block_m=40,bidi=0")))
+    single = sum(not e.has_opposite for e in net.edges.values())
+    assert single == 2 * 29 * 30 and len(net.edges) == 2 * 2 * 31 * 30 - single  # 29 inner streets an axis
