@@ -15,6 +15,8 @@ localizer is measured on the same offsets.
 * ``val-oneway``: two random worlds whose roads are all one-way and a grid whose inner streets are, of seeds of their
   own, val's capture times: a road type neither the train split nor val has (test2's highway carriageways are
   one-way), to choose on beside val;
+* ``val-lanes``: three worlds of roads of three and four lanes a direction (one-way and two-way), of seeds of their
+  own, val's capture times: a road width neither the train split nor val has, to choose on beside val;
 * ``test2-junction`` (a file of split test2): test2's worlds and times, every truth near a junction (on its
   interior lanes or within 30 m of a lane's end or start, which the others never draw).
 
@@ -61,7 +63,13 @@ SPLIT_WORLDS = {
     # the split before it (one generator drawn world after world, 100 queries each).
     "val-oneway": ["random:seed=34,style=rural,bidi=0.0", "random:seed=35,style=urban,bidi=0.0,lanes=2",
                    "grid:seed=36,bidi=0.0"],
+    # Roads of three and four lanes a direction, which neither the train split nor val has (docs/findings.md,
+    # "Roads of three lanes").
+    "val-lanes": ["random:seed=37,style=rural,bidi=0.0,lanes=3,lane_m=3.75", "spider:seed=38,arms=5,lanes=3",
+                  "grid:seed=39,style=suburban,bidi=0.0,lanes=4"],
 }
+# The splits that choices and the unseen-world figures are made on: no training world may share a seed with theirs.
+HELD_OUT_SPLITS = ("val", "val-oneway", "val-lanes", "test2")
 # Capture conditions: (ground: sun azimuth, elevation, season), (satellite: azimuth, elevation, season).
 SPLIT_TIMES = {
     "train": [((220.0, 38.0, "summer"), (150.0, 55.0, "spring")), ((100.0, 30.0, "spring"), (200.0, 45.0, "summer")),
@@ -70,8 +78,8 @@ SPLIT_TIMES = {
     "test2": [((140.0, 45.0, "summer"), (230.0, 40.0, "autumn")), ((200.0, 50.0, "spring"), (120.0, 35.0, "summer"))],
     "val": [((170.0, 42.0, "summer"), (210.0, 48.0, "autumn")), ((230.0, 35.0, "spring"), (140.0, 50.0, "summer"))],
 }
-SPLIT_TIMES["val-oneway"] = SPLIT_TIMES["val"]
-SPLIT_SEEDS = {"train": 1000, "test1": 2000, "test2": 3000, "val": 4000, "val-oneway": 4100}
+SPLIT_TIMES["val-oneway"] = SPLIT_TIMES["val-lanes"] = SPLIT_TIMES["val"]
+SPLIT_SEEDS = {"train": 1000, "test1": 2000, "test2": 3000, "val": 4000, "val-oneway": 4100, "val-lanes": 4200}
 QUERY_TILE_M_PER_PX = 0.2  # the satellite tile a query carries, as the paper's (512 px for +-20 m priors)
 
 

@@ -32,7 +32,7 @@ from localizer.curves import plot_runs
 from localizer.losses import KendallWeights, pose_l1, triplet, truth_uv
 from localizer.model import CPU, LEVELS, PAPER, SeedConfig, SeedModel, torch_device
 from localizer.projection import camera_matrices
-from localizer.query_splits import SPLIT_WORLDS
+from localizer.query_splits import HELD_OUT_SPLITS, SPLIT_WORLDS
 
 PRIOR_ROT_DEG = 10.0  # the heading prior of training pairs, +- [deg] (the paper's)
 
@@ -52,8 +52,8 @@ class TrainConfig:
     threads: int = 2  # torch threads of the machine, shared by its DDP ranks (``rank_share``)
     worlds: tuple[str, ...] = tuple(SPLIT_WORLDS["train"])
     # World specs drawn from beside ``worlds`` (``train_worlds``: the two together), so that a config widens the
-    # training worlds without restating the train split's; neither may hold a world seed of the val, val-oneway
-    # or test2 split (a CvloopError).
+    # training worlds without restating the train split's; neither may hold a world seed of a split of
+    # ``query_splits.HELD_OUT_SPLITS`` (val, val-oneway, val-lanes, test2; a CvloopError).
     extra_worlds: tuple[str, ...] = ()
     run: int = 32  # samples drawn per (world, capture time) before it is replaced by a new draw
     # (world, capture time) pairs held at once, each sample drawn from one of them at random: a batch mixes
@@ -193,18 +193,18 @@ class TrainConfig:
 
 
 def _check_train_worlds(worlds: tuple[str, ...]) -> None:
-    """CvloopError unless every spec parses and none is, or shares a seed with, a world of the val, val-oneway
-    or test2 split (the worlds that choices and the unseen-world figures are made on)."""
+    """CvloopError unless every spec parses and none is, or shares a seed with, a world of a split of
+    ``HELD_OUT_SPLITS`` (the worlds that choices and the unseen-world figures are made on)."""
     from sim.spec import parse_world_spec
 
     if not worlds:
         raise CvloopError("worlds / extra_worlds: at least one training world")
-    seeds = {parse_world_spec(w).seed: w for split in ("val", "val-oneway", "test2") for w in SPLIT_WORLDS[split]}
+    seeds = {parse_world_spec(w).seed: w for split in HELD_OUT_SPLITS for w in SPLIT_WORLDS[split]}
     for w in worlds:
         spec = parse_world_spec(w)
         if spec.seed in seeds:
             raise CvloopError(f"training world {w}: seed {spec.seed} is that of {seeds[spec.seed]}, a world of "
-                              "the val or test2 split; train on other seeds")
+                              f"a held-out split ({', '.join(HELD_OUT_SPLITS)}); train on other seeds")
 
 
 @dataclass(frozen=True)

@@ -272,3 +272,22 @@ def test_the_one_way_val_split_is_one_way_roads_of_its_own_seeds_at_val_s_times(
     assert not {w.seed for w in worlds} & others
     assert SPLIT_TIMES["val-oneway"] == SPLIT_TIMES["val"]
     assert doc["times"] == [list(map(list, t)) for t in SPLIT_TIMES["val"]]
+
+
+def test_the_lanes_val_split_is_roads_of_three_and_four_lanes_of_its_own_seeds_at_val_s_times():
+    """localizer/splits/val-lanes.json: the command it names, on the val-lanes worlds (a random world one-way, a
+    spider two-way, a grid of one-way inner streets, every road of three or four lanes a direction), 100 queries
+    each, of seeds no training, val, val-oneway or test2 world has, at val's capture times; training refuses them."""
+    from localizer.query_splits import HELD_OUT_SPLITS, SPLIT_TIMES
+
+    doc = load_split("val-lanes")
+    assert doc["split"] == "val-lanes" and doc["n"] == len(doc["queries"]) == 300
+    assert doc["command"] == ("python -m localizer.query_splits --split val-lanes --n 300 "
+                              "--out localizer/splits/val-lanes.json")
+    worlds = [parse_world_spec(w) for w in SPLIT_WORLDS["val-lanes"]]
+    assert [q.world for q in doc["queries"]] == [str(w) for w in worlds for _ in range(100)]
+    assert [w.kind.value for w in worlds] == ["random", "spider", "grid"] and all(w.get("lanes") >= 3 for w in worlds)
+    assert [w.get("bidi") for w in worlds if w.kind.value != "spider"] == [0.0, 0.0]
+    others = {parse_world_spec(w).seed for s in ("train", "val", "val-oneway", "test2") for w in SPLIT_WORLDS[s]}
+    assert not {w.seed for w in worlds} & others
+    assert "val-lanes" in HELD_OUT_SPLITS and doc["times"] == [list(map(list, t)) for t in SPLIT_TIMES["val"]]
