@@ -969,7 +969,6 @@ def _the_one_way_cycle_again(name: str, seed: int, n_more: int) -> list:
     earlier = set(tenth.train.train_worlds) - set(cfg.train.extra_worlds[14:])  # the tenth's: every earlier cycle's
     seeds = {s.seed for s in more}
     assert len(more) == n_more and len(seeds) == n_more and not seeds & {parse_world_spec(w).seed for w in earlier}
-    assert all(s.get("bidi") < 1.0 for s in more)
     return more
 
 
@@ -980,7 +979,7 @@ def test_the_tenth_cycle_is_the_one_way_cycle_again_from_its_weights_with_twice_
     from sim.spec import Style, WorldKind
 
     more = _the_one_way_cycle_again("seed-prior-readout-basin-coarse-12000-restart10-near-oneway", 20, 14)
-    assert all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN for s in more)
+    assert all(s.kind is WorldKind.RANDOM and s.style is not Style.SUBURBAN and s.get("bidi") < 1.0 for s in more)
 
 
 def test_the_grid_cycle_is_the_one_way_cycle_again_from_its_weights_with_grids_of_one_way_streets():
@@ -990,7 +989,25 @@ def test_the_grid_cycle_is_the_one_way_cycle_again_from_its_weights_with_grids_o
     from sim.spec import WorldKind
 
     more = _the_one_way_cycle_again("seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid", 21, 10)
-    assert all(s.kind is WorldKind.GRID for s in more)
+    assert all(s.kind is WorldKind.GRID and s.get("bidi") < 1.0 for s in more)
+
+
+def test_the_lanes_cycle_is_the_one_way_cycle_again_from_its_weights_with_roads_of_three_and_four_lanes():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart12-near-lanes.toml is the one-way cycle from
+    the shipped seed's weights with its own pair seed, its 14 random one-way worlds and 14 worlds of new seeds (none
+    of an earlier cycle's) whose roads have three or four lanes a direction: every kind of the train split, one-way
+    and two-way."""
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+    from sim.spec import parse_world_spec
+
+    more = _the_one_way_cycle_again("seed-prior-readout-basin-coarse-12000-restart12-near-lanes", 22, 14)
+    grid = load_config(str(CHECKPOINT_DIR.parent / "configs"
+                           / "seed-prior-readout-basin-coarse-12000-restart11-near-oneway-grid.toml"))
+    assert not {s.seed for s in more} & {parse_world_spec(w).seed for w in grid.train.extra_worlds}
+    assert all(s.get("lanes") >= 3 for s in more)
+    assert {s.kind.value for s in more} == {"random", "grid", "spider"}
+    assert {s.get("bidi") == 1.0 for s in more if s.kind.value != "spider"} == {True, False}
 
 
 def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
@@ -998,7 +1015,8 @@ def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
 
     extra = ("grid:seed=131,blocks=2",)
     assert TrainConfig(extra_worlds=extra).train_worlds == tuple(SPLIT_WORLDS["train"]) + extra
-    for bad in ("grid:seed=31,blocks=2", "random:seed=22,style=rural"):  # val's grid seed; test2's spider seed
+    # val's grid seed, test2's spider seed, val-oneway's and val-lanes' grid seeds
+    for bad in ("grid:seed=31,blocks=2", "random:seed=22,style=rural", "grid:seed=36", "random:seed=39"):
         with pytest.raises(CvloopError, match="seed"):
             TrainConfig(extra_worlds=(bad,))
     with pytest.raises(CvloopError, match="at least one"):
