@@ -34,12 +34,13 @@ MODELS = ("seed", "seed-gp", "seed-nounc", "lm")
 ENTRY_POINT_GROUP = "crossview_loop.localizers"
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 # The shipped checkpoint of each seed name. seed: the paper's pipeline without a rotation search (tiles turned to
-# the prior's heading, the pose optimizer started at the read-out), the 12000-step recipe through nine warm-restart
-# cycles, the last two with half their priors near the true heading and the ninth with random worlds of one-way roads
-# beside the train split's (localizer/configs/seed-prior-readout-basin-coarse-12000*.toml). seed-gp / seed-nounc: the
-# ablations fine-tuned from the base run seed-cpu.pt, as seed-cpu-rot.pt (the default seed before) was; not trained
-# alike with seed. Every checkpoint and its figures: docs/checkpoints.md.
-SHIPPED = {"seed": "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.pt", "seed-gp": "seed-gp-cpu.pt",
+# the prior's heading, the pose optimizer started at the read-out), the 12000-step recipe through ten warm-restart
+# cycles, the last three with half their priors near the true heading, the last two with random worlds of one-way
+# roads beside the train split's and the last also with worlds of roads of three and four lanes
+# (localizer/configs/seed-prior-readout-basin-coarse-12000*.toml). seed-gp / seed-nounc: the ablations fine-tuned
+# from the base run seed-cpu.pt, as seed-cpu-rot.pt (the default seed before) was; not trained alike with seed.
+# Every checkpoint and its figures: docs/checkpoints.md.
+SHIPPED = {"seed": "seed-prior-readout-basin-coarse-12000-restart12-near-lanes.pt", "seed-gp": "seed-gp-cpu.pt",
            "seed-nounc": "seed-nounc-cpu.pt"}
 LM_CHECKPOINT = "seed-cpu-rot.pt"  # whose backbones ``lm`` reads (localizer.lm), the figures' of docs/findings.md
 

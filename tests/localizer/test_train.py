@@ -491,13 +491,13 @@ def test_the_default_seed_before_is_its_config_fine_tuned_from_the_base_checkpoi
     _is_fine_tune_served_with_the_search("seed-cpu-rot.pt", "seed-rot.toml", "seed-cpu.pt")
 
 
-def test_the_shipped_seed_is_the_one_way_cycle_served_with_the_paper_s_pipeline():
-    """``seed`` is the ninth warm-restart cycle's candidate with one-way roads among its worlds (half its priors near
-    the true heading): no rotation search, one pass, the heading kept within the stated range (its provenance: the
-    parametrised stage test below)."""
+def test_the_shipped_seed_is_the_lanes_cycle_served_with_the_paper_s_pipeline():
+    """``seed`` is the lanes cycle's candidate (the one-way cycle again with roads of three and four lanes among its
+    worlds, half its priors near the true heading): no rotation search, one pass, the heading kept within the stated
+    range (its provenance: the parametrised stage test below)."""
     from localizer.registry import SHIPPED, shipped_checkpoint
 
-    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.pt"
+    assert SHIPPED["seed"] == "seed-prior-readout-basin-coarse-12000-restart12-near-lanes.pt"
     cfg = model_from_checkpoint(shipped_checkpoint("seed")).cfg
     assert cfg.yaw_search() is None and cfg.serve_passes == 1 and cfg.heading_within_prior
     assert cfg.tile_frame == "prior" and cfg.optimizer_start == "readout"
@@ -846,15 +846,19 @@ def test_the_staged_candidate_is_its_configs_last_step_on_the_6000_step_weights(
     ("seed-prior-readout-basin-coarse-12000-restart9-near-oneway",
      "seed-prior-readout-basin-coarse-12000-restart8-near",
      {"steps": 3000, "seed": 19, "near_heading_share": 0.5, "near_heading_deg": 2.0, "n_extra_worlds": 14}),
+    ("seed-prior-readout-basin-coarse-12000-restart12-near-lanes",
+     "seed-prior-readout-basin-coarse-12000-restart9-near-oneway",
+     {"steps": 3000, "seed": 22, "near_heading_share": 0.5, "near_heading_deg": 2.0, "n_extra_worlds": 28}),
 ])
 def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_step(name, base, train_fields):
     """localizer/checkpoints/seed-prior-readout-basin-coarse-12000-{tail,restart,...,restart8-near,
-    restart9-near-oneway}.pt: seed-prior-readout with the coarse basin, every module trained on from the checkpoint
-    named (the tail: at the 12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the stage before, the
-    rate back at 1e-4, then 1e-5; the eighth and ninth with half their priors near the true heading, the ninth with
-    ``n_extra_worlds`` worlds beside the train split's) on fresh pairs; each step is one its config validated at, and
-    each is served as its start is (the heading kept within the stated range, all three levels); candidates, not the
-    default, but the ninth (the shipped ``seed``)."""
+    restart9-near-oneway,restart12-near-lanes}.pt: seed-prior-readout with the coarse basin, every module trained on
+    from the checkpoint named (the tail: at the 12000-step run's dropped rate, 1e-5 then 2e-6; each restart: from the
+    stage before, the rate back at 1e-4, then 1e-5; the eighth on with half its priors near the true heading, the
+    ninth on with ``n_extra_worlds`` worlds beside the train split's: one-way roads, then also roads of three and four
+    lanes) on fresh pairs; each step is one its config validated at, and each is served as its start is (the heading
+    kept within the stated range, all three levels); candidates, not the default, but the lanes cycle (the shipped
+    ``seed``)."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR, SHIPPED
@@ -876,7 +880,7 @@ def test_the_stages_on_the_12000_step_weights_are_their_configs_best_validation_
     served = dataclasses.replace(cfg.model, heading_within_prior=True)
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{name}.pt").cfg == served
     assert model_from_checkpoint(CHECKPOINT_DIR / f"{base}.pt").cfg == served
-    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart9-near-oneway")
+    assert (f"{name}.pt" in SHIPPED.values()) == name.endswith("-restart12-near-lanes")
 
 
 def test_the_near_heading_cycles_are_the_plain_eighth_cycle_with_half_its_priors_near_the_true_heading():
@@ -947,23 +951,26 @@ def test_the_one_way_cycle_is_the_ninth_near_cycle_with_random_worlds_of_one_way
     assert not {s.seed for s in extra} & {parse_world_spec(w).seed for w in SPLIT_WORLDS["train"]}
 
 
+NINTH = "seed-prior-readout-basin-coarse-12000-restart9-near-oneway"  # the one-way cycle
+
+
 def _the_one_way_cycle_again(name: str, seed: int, n_more: int) -> list:
     """The world specs a config adds to the one-way cycle's: ``name`` must be that cycle (its model, its train
-    fields) from the shipped seed's weights with pair seed ``seed``, its 14 extra worlds first, then ``n_more`` of
+    fields) from its own weights (the ninth cycle's) with pair seed ``seed``, its 14 extra worlds first, then ``n_more`` of
     seeds no earlier cycle's worlds have."""
     import dataclasses
 
-    from localizer.registry import CHECKPOINT_DIR, SHIPPED
+    from localizer.registry import CHECKPOINT_DIR
     from localizer.train import load_config
     from sim.spec import parse_world_spec
 
     configs = CHECKPOINT_DIR.parent / "configs"
     cfg = load_config(str(configs / f"{name}.toml"))
-    ninth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart9-near-oneway.toml"))
+    ninth = load_config(str(configs / f"{NINTH}.toml"))
     tenth = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart10-near-oneway.toml"))
     assert cfg.model == ninth.model
     assert cfg.train == dataclasses.replace(ninth.train, seed=seed, extra_worlds=cfg.train.extra_worlds,
-                                            init_from=str((CHECKPOINT_DIR / SHIPPED["seed"]).resolve()))
+                                            init_from=str((CHECKPOINT_DIR / f"{NINTH}.pt").resolve()))
     assert cfg.train.extra_worlds[:14] == ninth.train.extra_worlds
     more = [parse_world_spec(w) for w in cfg.train.extra_worlds[14:]]
     earlier = set(tenth.train.train_worlds) - set(cfg.train.extra_worlds[14:])  # the tenth's: every earlier cycle's
@@ -1008,6 +1015,22 @@ def test_the_lanes_cycle_is_the_one_way_cycle_again_from_its_weights_with_roads_
     assert all(s.get("lanes") >= 3 for s in more)
     assert {s.kind.value for s in more} == {"random", "grid", "spider"}
     assert {s.get("bidi") == 1.0 for s in more if s.kind.value != "spider"} == {True, False}
+
+
+def test_the_lanes_cycle_again_is_the_lanes_cycle_from_its_own_weights_with_its_own_pair_seed():
+    """localizer/configs/seed-prior-readout-basin-coarse-12000-restart13-near-lanes.toml is the lanes cycle (its
+    model, its train fields, its worlds) from the lanes cycle's checkpoint with pair seed 23, nothing else."""
+    import dataclasses
+
+    from localizer.registry import CHECKPOINT_DIR
+    from localizer.train import load_config
+
+    configs = CHECKPOINT_DIR.parent / "configs"
+    lanes = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart12-near-lanes.toml"))
+    again = load_config(str(configs / "seed-prior-readout-basin-coarse-12000-restart13-near-lanes.toml"))
+    assert again.model == lanes.model
+    assert again.train == dataclasses.replace(lanes.train, seed=23, init_from=str(
+        (CHECKPOINT_DIR / "seed-prior-readout-basin-coarse-12000-restart12-near-lanes.pt").resolve()))
 
 
 def test_training_worlds_may_not_share_a_seed_with_the_val_or_test2_worlds():
