@@ -956,8 +956,8 @@ NINTH = "seed-prior-readout-basin-coarse-12000-restart9-near-oneway"  # the one-
 
 def _the_one_way_cycle_again(name: str, seed: int, n_more: int) -> list:
     """The world specs a config adds to the one-way cycle's: ``name`` must be that cycle (its model, its train
-    fields) from its own weights (the ninth cycle's) with pair seed ``seed``, its 14 extra worlds first, then ``n_more`` of
-    seeds no earlier cycle's worlds have."""
+    fields) from its own weights (the ninth cycle's) with pair seed ``seed``, its 14 extra worlds first, then
+    ``n_more`` of seeds no earlier cycle's worlds have."""
     import dataclasses
 
     from localizer.registry import CHECKPOINT_DIR
