@@ -89,6 +89,30 @@ def _check_common(c) -> None:
 # Shadows
 
 
+def remap_window(src: np.ndarray, mu: np.ndarray, mv: np.ndarray, border_value) -> np.ndarray:
+    """``cv2.remap(src, mu, mv, INTER_LINEAR, BORDER_CONSTANT, border_value)``, pixel for pixel, on the window of
+    ``src`` the maps reach (their bounding box, 2 px wider, within ``src``) with the maps shifted to it.
+
+    OpenCV's remap indexes its source with 32-bit offsets: on a texture of over 2**31 bytes (a large world's
+    finest level, e.g. 25 000 x 31 000 px RGB) it reads outside the array and the process dies (SIGSEGV). The
+    window is a few hundred pixels on a side. The shift is by whole pixels, exact in float32 for these maps, so the
+    output is the full remap's; maps that miss the source wholly give the border value everywhere."""
+    h, w = src.shape[:2]
+    with np.errstate(invalid="ignore"):
+        lo_u, hi_u = np.nanmin(mu), np.nanmax(mu)
+        lo_v, hi_v = np.nanmin(mv), np.nanmax(mv)
+    u0 = max(int(math.floor(lo_u)) - 2, 0) if np.isfinite(lo_u) else 0
+    v0 = max(int(math.floor(lo_v)) - 2, 0) if np.isfinite(lo_v) else 0
+    u1 = min(int(math.ceil(hi_u)) + 3, w) if np.isfinite(hi_u) else w
+    v1 = min(int(math.ceil(hi_v)) + 3, h) if np.isfinite(hi_v) else h
+    if u0 >= u1 or v0 >= v1:  # the maps miss the source: every output pixel is the border's
+        out = np.empty(mu.shape + src.shape[2:], src.dtype)
+        out[...] = np.asarray(border_value, src.dtype)[:src.shape[2]] if src.ndim == 3 else border_value[0]
+        return out
+    return cv2.remap(src[v0:v1, u0:u1], mu - np.float32(u0), mv - np.float32(v0), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=border_value)
+
+
 def shadow_mask(solids: Solids, geo: frames.TileGeoref, sun: np.ndarray, cars: np.ndarray | None = None,
                 darkness: int = 110, include_cars: bool = True) -> np.ndarray:
     """uint8 [H, W] lighting factor of the ground (255 lit, ``darkness`` in shadow) on raster ``geo``."""
@@ -481,8 +505,7 @@ class GroundCamera:
             f, lt = self._fwd[r0:r1], self._left[r0:r1]
             mu = cv2.addWeighted(f, float(M[0, 0] * k), lt, float(M[0, 1] * k), float(off[0] * k))
             mv = cv2.addWeighted(f, float(M[1, 0] * k), lt, float(M[1, 1] * k), float(off[1] * k))
-            band = cv2.remap(self.levels[lvl], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                             borderValue=(110, 100, 80))
+            band = remap_window(self.levels[lvl], mu, mv, (110, 100, 80))
             img[g0 + r0:g0 + r1] = band
         ground = img[g0:]
         ground *= self._ground_keep

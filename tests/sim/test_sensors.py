@@ -206,3 +206,27 @@ def test_rendering_is_deterministic_and_seed_dependent():
     gc, tc = images(c)
     assert ga.tobytes() == gb.tobytes() and ta.tobytes() == tb.tobytes()
     assert ga.tobytes() != gc.tobytes() and ta.tobytes() != tc.tobytes()
+
+
+def test_the_ground_texture_is_sampled_on_a_window_pixel_for_pixel_as_on_the_whole_texture():
+    """``remap_window`` (the ground camera's texture lookup; OpenCV's remap overflows its 32-bit offsets on a
+    texture of over 2 GiB) gives exactly ``cv2.remap`` on the whole source: maps turned, scaled and shifted across
+    the source's edges and wholly outside it, and maps with NaN."""
+    import cv2
+
+    from sim.sensors import remap_window
+
+    rng = np.random.default_rng(0)
+    src = rng.integers(0, 255, (300, 400, 3), dtype=np.uint8)
+    f, left = np.meshgrid(np.arange(64, dtype=np.float32), np.arange(32, dtype=np.float32))
+    for trial in range(120):
+        cu, cv = rng.uniform(-60, 460), rng.uniform(-60, 360)
+        a, k = rng.uniform(0, 2 * math.pi), rng.uniform(0.2, 3.0)
+        mu = (cu + k * (math.cos(a) * f - math.sin(a) * left)).astype(np.float32)
+        mv = (cv + k * (math.sin(a) * f + math.cos(a) * left)).astype(np.float32)
+        if trial % 10 == 0:
+            mu[3, 5] = np.nan
+        full = cv2.remap(src, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(110, 100, 80))
+        assert np.array_equal(remap_window(src, mu, mv, (110, 100, 80)), full)
+    far = np.full((8, 8), -500.0, np.float32)
+    assert (remap_window(src, far, far, (110, 100, 80)) == (110, 100, 80)).all()
