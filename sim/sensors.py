@@ -93,9 +93,9 @@ def remap_window(src: np.ndarray, mu: np.ndarray, mv: np.ndarray, border_value) 
     """``cv2.remap(src, mu, mv, INTER_LINEAR, BORDER_CONSTANT, border_value)``, pixel for pixel, on the window of
     ``src`` the maps reach (their bounding box, 2 px wider, within ``src``) with the maps shifted to it.
 
-    OpenCV's remap indexes its source with 32-bit offsets: on a texture of over 2**31 bytes (a large world's
-    finest level, e.g. 25 000 x 31 000 px RGB) it reads outside the array and the process dies (SIGSEGV). The
-    window is a few hundred pixels on a side. The shift is by whole pixels, exact in float32 for these maps, so the
+    On a texture of over 2**31 bytes (a large world's finest level, e.g. 25 000 x 31 000 px RGB) OpenCV's remap
+    read outside the array and the process died (SIGSEGV; 32-bit source offsets overflow there); the window is a
+    few hundred pixels on a side. The shift is by whole pixels, exact in float32 for these maps, so the
     output is the full remap's; maps that miss the source wholly give the border value everywhere."""
     h, w = src.shape[:2]
     with np.errstate(invalid="ignore"):
