@@ -98,9 +98,7 @@ def remap_window(src: np.ndarray, mu: np.ndarray, mv: np.ndarray, border_value) 
     few hundred pixels on a side. The shift is by whole pixels, exact in float32 for these maps, so the
     output is the full remap's; maps that miss the source wholly give the border value everywhere."""
     h, w = src.shape[:2]
-    with np.errstate(invalid="ignore"):
-        lo_u, hi_u = np.nanmin(mu), np.nanmax(mu)
-        lo_v, hi_v = np.nanmin(mv), np.nanmax(mv)
+    lo_u, hi_u, lo_v, hi_v = float(mu.min()), float(mu.max()), float(mv.min()), float(mv.max())  # NaN: whole extent
     u0 = max(int(math.floor(lo_u)) - 2, 0) if np.isfinite(lo_u) else 0
     v0 = max(int(math.floor(lo_v)) - 2, 0) if np.isfinite(lo_v) else 0
     u1 = min(int(math.ceil(hi_u)) + 3, w) if np.isfinite(hi_u) else w
